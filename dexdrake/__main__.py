@@ -1,0 +1,5 @@
+import sys
+
+from dexdrake.cli.main import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Command-line interface: `dexdrake <command>`; one module per command."""

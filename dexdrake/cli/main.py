@@ -1,0 +1,64 @@
+"""`dexdrake` console script: one sub-command per module in dexdrake/cli/.
+
+Each command module defines ``register(subparsers)``, which adds its parser and sets ``handler`` to a
+function ``(args) -> int``. Command modules import heavy libraries (pydrake, torch) inside their
+handlers, so ``dexdrake --help`` stays fast. A `DexdrakeError` becomes one line on stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from dexdrake.errors import DexdrakeError
+
+# The command-line surface of DESIGN.md, in the order `--help` lists it.
+COMMAND_MODULES = (
+    "run",
+    "objects",
+    "trial",
+    "datagen",
+    "train",
+    "generate",
+    "evaluate",
+    "metrics",
+    "bench",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dexdrake",
+        description="Learned dexterous grasping (DexGANGrasp) with a Kuka iiwa and a Robotiq 3F hand in Drake.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"dexdrake.cli.{name}")
+        except ModuleNotFoundError as error:
+            if error.name == f"dexdrake.cli.{name}":
+                continue  # command not built yet
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "handler", None) is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.handler(args) or 0)
+    except DexdrakeError as error:
+        print(f"dexdrake {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dexdrake {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Dataset generation: heuristic grasp sampler, floating-hand lift trials, rendered views."""

@@ -1,0 +1,1 @@
+"""Pure PyTorch + numpy learning core (BPS, networks, training, metrics); never imports pydrake."""

@@ -1,0 +1,1 @@
+"""Object library: procedural objects with named parts, and loaders for user mesh/URDF/SDF files."""

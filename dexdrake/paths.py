@@ -1,0 +1,51 @@
+"""Where the package's data lives, from a checkout or an installed wheel.
+
+The SDF models are a ROS-style package named ``dexdrake`` (``models/sdf/package.xml``), so model files
+refer to each other as ``package://dexdrake/<file>``. The folders are found through the installed
+Python packages ``dexdrake.models`` and ``dexdrake.scenarios``, never through the working directory.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from pathlib import Path
+
+PACKAGE_NAME = "dexdrake"
+
+
+def models_dir() -> Path:
+    """The folder that holds ``sdf/`` (robot, hand, table and object models)."""
+    return Path(str(importlib.resources.files("dexdrake.models")))
+
+
+def sdf_dir() -> Path:
+    """The ROS package folder ``models/sdf`` (has ``package.xml``); ``package://dexdrake/`` maps here."""
+    return models_dir() / "sdf"
+
+
+def scenarios_dir() -> Path:
+    """The folder of shipped scenario YAML files."""
+    return Path(str(importlib.resources.files("dexdrake.scenarios")))
+
+
+def package_uri(relative_path: str) -> str:
+    """``package://dexdrake/<relative_path>`` for a file inside ``models/sdf``."""
+    return f"package://{PACKAGE_NAME}/{relative_path}"
+
+
+def resolve_package_uri(uri: str) -> Path:
+    """The file a ``package://dexdrake/...`` URI names; other strings are taken as plain paths."""
+    prefix = f"package://{PACKAGE_NAME}/"
+    if uri.startswith(prefix):
+        return sdf_dir() / uri[len(prefix):]
+    return Path(uri)
+
+
+def register_package(parser) -> None:
+    """Make ``package://dexdrake/...`` resolvable for a pydrake ``Parser``.
+
+    Takes the parser rather than importing pydrake here, so this module stays importable without Drake.
+    """
+    package_map = parser.package_map()
+    if not package_map.Contains(PACKAGE_NAME):
+        package_map.Add(PACKAGE_NAME, str(sdf_dir()))

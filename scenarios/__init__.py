@@ -1,0 +1,1 @@
+"""Scenario YAML files for `dexdrake run`; every one is smoke-tested."""

@@ -1,0 +1,1 @@
+"""Drake LeafSystems of the grasp pipeline, one per module (installed as dexdrake.systems)."""
