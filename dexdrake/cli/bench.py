@@ -1,0 +1,66 @@
+"""`dexdrake bench {inference,trials,pipeline}`: latency and throughput figures (benchmarks, not tests).
+
+Each benchmark is a function in the library (dexdrake.learning.benchmark, dexdrake.datagen.benchmark,
+dexdrake.pipeline_benchmark); this module only parses arguments and prints the dict it returns.
+"""
+
+from __future__ import annotations
+
+import json
+
+
+def _print_figures(figures: dict, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(figures, indent=2))
+        return
+    width = max(len(key) for key in figures)
+    for key, value in figures.items():
+        shown = f"{value:.2f}" if isinstance(value, float) else str(value)
+        print(f"{key:<{width}}  {shown}")
+
+
+def _bench_inference(args) -> int:
+    from dexdrake.learning.benchmark import inference_benchmark
+
+    _print_figures(inference_benchmark(num_samples=args.n, repeats=args.repeats), args.json)
+    return 0
+
+
+def _bench_trials(args) -> int:
+    from dexdrake.datagen.benchmark import trials_benchmark
+
+    _print_figures(trials_benchmark(num_trials=args.n, seed=args.seed), args.json)
+    return 0
+
+
+def _bench_pipeline(args) -> int:
+    from dexdrake.pipeline_benchmark import pipeline_benchmark
+
+    _print_figures(pipeline_benchmark(num_samples=args.n, repeats=args.repeats, seed=args.seed), args.json)
+    return 0
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("bench", help="latency and throughput benchmarks")
+    benchmarks = parser.add_subparsers(dest="benchmark", metavar="BENCHMARK", required=True)
+
+    inference = benchmarks.add_parser(
+        "inference", help="BPS encoding + generating N grasps + scoring them, on this machine's CPU threads"
+    )
+    inference.add_argument("--n", type=int, default=1000, help="grasps generated per cloud (default 1000)")
+    inference.add_argument("--repeats", type=int, default=30, help="timed repetitions; the median is shown")
+    inference.add_argument("--json", action="store_true", help="print the figures as JSON")
+    inference.set_defaults(handler=_bench_inference)
+
+    trials = benchmarks.add_parser("trials", help="floating-hand lift trials per second per core")
+    trials.add_argument("--n", type=int, default=20, help="trials to time (default 20)")
+    trials.add_argument("--seed", type=int, default=0, help="seed for the sampled grasps")
+    trials.add_argument("--json", action="store_true", help="print the figures as JSON")
+    trials.set_defaults(handler=_bench_trials)
+
+    pipeline = benchmarks.add_parser("pipeline", help="depth image -> planned trajectory, by stage")
+    pipeline.add_argument("--n", type=int, default=400, help="grasp candidates generated (default 400)")
+    pipeline.add_argument("--repeats", type=int, default=5, help="timed repetitions; the median is shown")
+    pipeline.add_argument("--seed", type=int, default=0, help="scenario / sampling seed")
+    pipeline.add_argument("--json", action="store_true", help="print the figures as JSON")
+    pipeline.set_defaults(handler=_bench_pipeline)
