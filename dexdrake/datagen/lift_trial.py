@@ -1,0 +1,378 @@
+"""Floating-hand lift trials: place the Robotiq 3F at a grasp, close it adaptively, lift 20 cm, hold.
+
+Frames: W world (z up; the table's top surface is the plane z = 0 and its centre is W's origin), T the
+table-top frame of a stable pose (T = W here), O the object frame, G the hand's grasp frame
+``palm_link_robotiq`` (+x = approach), P the palm body frame. A grasp is X_OG (4x4) plus 12 joints in
+``dexdrake.hand.JOINT_NAMES`` order. The object rests in one of its stable poses, turned by ``yaw``
+about W's z: X_WO = Rz(yaw) · X_TO.
+
+The hand hangs on a world-attached gantry (prismatic x, y, z along W's axes, then revolute joints about
+W's x, y, z through the palm origin; all zero at the grasp), held by SAP implicit PD actuators; gravity
+is off for the hand and the gantry (a stiff arm would hold them). The plant is discrete (SAP, point
+contact) and rebuilt per trial, which costs milliseconds; nothing is visualised.
+
+Outcomes:
+  ``collision``  the hand penetrates the object or the table at the grasp (nothing simulated);
+  ``lifted``     the object rose >= ``min_rise`` and moved less than ``max_translation`` /
+                 ``max_rotation`` relative to the palm between the end of closing and the end of holding;
+  ``slipped``    it rose at least ``min_slip_rise`` but moved in the hand (or did not rise fully);
+  ``dropped``    not held (or it left the table region: squeezed out and thrown).
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+import time
+
+import numpy as np
+
+OUTCOMES = ("lifted", "slipped", "dropped", "collision")
+
+
+@dc.dataclass
+class LiftTrialConfig:
+    """Timing, thresholds and gains of one lift trial (SI units: s, m, rad, N/m)."""
+
+    # Discrete time step of the MultibodyPlant (s); 2e-3 agrees with 1e-3 on ~90 % of outcomes.
+    time_step: float = 2e-3
+    # Seconds the fingers get to close before the lift starts.
+    close_duration: float = 0.7
+    # Height (m) the palm rises.
+    lift_height: float = 0.2
+    # Seconds the lift takes (a smooth cubic, zero speed at both ends).
+    lift_duration: float = 0.6
+    # Seconds the hand holds still at the top before the outcome is read.
+    hold_duration: float = 0.4
+    # The object must rise at least this much (m) to count as lifted.
+    min_rise: float = 0.15
+    # A rise of at least this much (m) that is not a clean lift is `slipped`; less is `dropped`.
+    min_slip_rise: float = 0.05
+    # Largest motion of the object relative to the palm (m, rad) for a clean lift.
+    max_translation: float = 0.02
+    max_rotation: float = math.radians(15.0)
+    # A hand-object or hand-table penetration deeper than this (m) at the grasp is a `collision`.
+    collision_tolerance: float = 1e-3
+    # The trial ends early as `dropped` when the object's origin leaves this horizontal radius (m)
+    # around its start or falls this far (m) below its start.
+    table_region_radius: float = 0.35
+    table_region_drop: float = 0.05
+    # Grip force setting in [0, 1] (the real hand's rFR: 0 ~ 15 N, 1 ~ 60 N per finger).
+    grip_force: float = 1.0
+    # Finger closing speed in command counts per second (255 counts = the full stroke).
+    closing_speed: float = 400.0
+    # Gantry PD gains: translation (N/m, N·s/m) and rotation (N·m/rad, N·m·s/rad).
+    gantry_translation_gains: tuple[float, float] = (2.0e4, 4.0e2)
+    gantry_rotation_gains: tuple[float, float] = (2.0e3, 4.0e1)
+    # Coulomb friction of the table top (static, dynamic).
+    table_friction: tuple[float, float] = (0.9, 0.8)
+    # Gap (m) the object starts above the table, so it does not start in contact penetration.
+    drop_clearance: float = 5e-4
+
+    @property
+    def duration(self) -> float:
+        """Total simulated seconds of a non-colliding trial."""
+        return self.close_duration + self.lift_duration + self.hold_duration
+
+
+@dc.dataclass(frozen=True)
+class TrialResult:
+    """One lift trial. Poses are 4x4 in the object frame O; lengths in m, angles in rad, times in s."""
+
+    outcome: str
+    X_OG: np.ndarray
+    joints: np.ndarray
+    final_joints: np.ndarray
+    object_rise: float
+    relative_motion_translation: float
+    relative_motion_rotation: float
+    sim_time: float
+    wall_time: float
+    # Why the trial ended as it did, in words (deepest penetration pair, early stop, ...).
+    note: str = ""
+
+    @property
+    def success(self) -> bool:
+        return self.outcome == "lifted"
+
+    def to_json(self) -> dict:
+        """A JSON-ready dict (palm_pose is X_OG, row-major 4x4)."""
+        return {
+            "outcome": self.outcome,
+            "palm_pose": np.asarray(self.X_OG).round(6).tolist(),
+            "joints": np.asarray(self.joints).round(6).tolist(),
+            "final_joints": np.asarray(self.final_joints).round(6).tolist(),
+            "object_rise": round(float(self.object_rise), 6),
+            "relative_motion_translation": round(float(self.relative_motion_translation), 6),
+            "relative_motion_rotation": round(float(self.relative_motion_rotation), 6),
+            "sim_time": round(float(self.sim_time), 4),
+            "wall_time": round(float(self.wall_time), 4),
+            "note": self.note,
+        }
+
+
+def _rotation_z(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _as_pose(X) -> np.ndarray:
+    X = np.asarray(X, dtype=float)
+    if X.shape != (4, 4) or not np.all(np.isfinite(X)):
+        from dexdrake.errors import DexdrakeError
+
+        raise DexdrakeError(f"a grasp pose must be a finite 4x4 matrix, got shape {X.shape}")
+    return X
+
+
+def _rotation_angle(R: np.ndarray) -> float:
+    return float(math.acos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+class _TrialScene:
+    """The diagram of one trial and handles into it (built by `_build_scene`)."""
+
+    def __init__(self, **fields):
+        self.__dict__.update(fields)
+
+
+def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, config: LiftTrialConfig):
+    from pydrake.geometry import Box, CollisionFilterDeclaration, ProximityProperties, AddContactMaterial
+    from pydrake.math import RigidTransform, RotationMatrix
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+    from pydrake.multibody.tree import (
+        PdControllerGains,
+        PrismaticJoint,
+        RevoluteJoint,
+        SpatialInertia,
+        UnitInertia,
+    )
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from dexdrake import hand
+    from dexdrake.paths import register_package
+    from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(
+        MultibodyPlantConfig(time_step=config.time_step, discrete_contact_approximation="sap",
+                             contact_model="point"),
+        builder)
+
+    # Table: one static box whose top is W's z = 0 plane.
+    table_properties = ProximityProperties()
+    AddContactMaterial(friction=CoulombFriction(*config.table_friction), properties=table_properties)
+    plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform([0.0, 0.0, -0.025]),
+                                    Box(1.2, 1.2, 0.05), "table_top", table_properties)
+
+    object_instance = obj.add_to_plant(plant)
+    object_body = plant.GetBodyByName(obj.body_name, object_instance)
+
+    parser = Parser(plant)
+    register_package(parser)
+    (hand_instance,) = parser.AddModels(url=hand.MODEL_URI)
+    palm = plant.GetBodyByName(hand.PALM_BODY, hand_instance)
+    X_PG = plant.GetFrameByName(hand.GRASP_FRAME, hand_instance).GetFixedPoseInBodyFrame()
+    X_WP = RigidTransform(X_WG) @ X_PG.inverse()
+
+    # Gantry: world -> x -> y -> z -> roll -> pitch -> yaw bodies; the palm is welded to the last one.
+    gantry = plant.AddModelInstance("gantry")
+    inertia = SpatialInertia(mass=0.05, p_PScm_E=np.zeros(3), G_SP_E=UnitInertia.SolidSphere(0.02))
+    axes = np.eye(3)
+    parent_frame = plant.AddFrame(_fixed_frame(plant.world_frame(), RigidTransform(X_WP.translation()),
+                                               "gantry_base"))
+    joints_added = []
+    for i, kind in enumerate(("x", "y", "z", "rx", "ry", "rz")):
+        body = plant.AddRigidBody(f"gantry_{kind}", gantry, inertia)
+        axis = axes[i % 3]
+        if i < 3:
+            joint = PrismaticJoint(f"gantry_{kind}", parent_frame, body.body_frame(), axis, damping=0.0)
+        else:
+            joint = RevoluteJoint(f"gantry_{kind}", parent_frame, body.body_frame(), axis, damping=0.0)
+        joints_added.append(plant.AddJoint(joint))
+        parent_frame = body.body_frame()
+    plant.WeldFrames(parent_frame, palm.body_frame(), RigidTransform(X_WP.rotation()))
+    for i, joint in enumerate(joints_added):
+        actuator = plant.AddJointActuator(f"{joint.name()}_actuator", joint)
+        gains = config.gantry_translation_gains if i < 3 else config.gantry_rotation_gains
+        actuator.set_controller_gains(PdControllerGains(p=gains[0], d=gains[1]))
+    plant.set_gravity_enabled(gantry, False)
+    plant.set_gravity_enabled(hand_instance, False)
+
+    controller_config = AdaptiveHandControllerConfig(force=config.grip_force, closing_speed=config.closing_speed)
+    AdaptiveHandController.apply_gains(plant, hand_instance, controller_config)
+    plant.Finalize()
+
+    # The hand never collides with itself (its fingers pass each other when closing on nothing).
+    hand_bodies = [plant.get_body(index) for index in plant.GetBodyIndices(hand_instance)]
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeWithin(plant.CollectRegisteredGeometries(hand_bodies)))
+    hand_geometries = {g for body in hand_bodies for g in plant.GetCollisionGeometriesForBody(body)}
+
+    controller = AdaptiveHandController.AddToBuilder(
+        builder=builder, plant=plant, hand_instance=hand_instance, config=controller_config,
+        initial_joints=joints)
+    command = np.asarray(hand.joints_to_command(joints), dtype=float).copy()
+    command[:3] = 255.0  # close every finger; the scissor holds its preshape
+    command_source = builder.AddSystem(ConstantVectorSource(command))
+    builder.Connect(command_source.get_output_port(), controller.GetInputPort("command"))
+
+    # Gantry: hold during closing, lift along W's z with a smooth cubic, hold at the top.
+    t_lift = config.close_duration
+    t_top = t_lift + config.lift_duration
+    t_end = t_top + config.hold_duration
+    breaks = [0.0, t_lift, t_top, max(t_end, t_top + 1e-3)]
+    samples = np.zeros((6, 4))
+    samples[2, 2:] = config.lift_height
+    profile = PiecewisePolynomial.CubicHermite(breaks, samples, np.zeros((6, 4)))
+    gantry_source = builder.AddSystem(TrajectorySource(profile, output_derivative_order=1))
+    builder.Connect(gantry_source.get_output_port(), plant.get_desired_state_input_port(gantry))
+
+    diagram = builder.Build()
+    return _TrialScene(diagram=diagram, plant=plant, scene_graph=scene_graph, controller=controller,
+                       hand_instance=hand_instance, object_instance=object_instance, object_body=object_body,
+                       palm=palm, X_PG=X_PG, hand_geometries=hand_geometries, X_WP=X_WP,
+                       RotationMatrix=RotationMatrix, RigidTransform=RigidTransform)
+
+
+def _fixed_frame(parent, X_PF, name):
+    from pydrake.multibody.tree import FixedOffsetFrame
+
+    return FixedOffsetFrame(name, parent, X_PF)
+
+
+def _deepest_hand_penetration(scene, query) -> tuple[float, str]:
+    """Deepest penetration (m, >= 0) of any hand geometry into anything, and the pair's names."""
+    inspector = query.inspector()
+    hand_ids = scene.hand_geometries
+    deepest, names = 0.0, ""
+    for pair in query.ComputePointPairPenetration():
+        ids = (pair.id_A, pair.id_B)
+        if not (ids[0] in hand_ids or ids[1] in hand_ids):
+            continue
+        if pair.depth > deepest:
+            deepest = float(pair.depth)
+            names = f"{inspector.GetName(pair.id_A)} / {inspector.GetName(pair.id_B)}"
+    return deepest, names
+
+
+def _hand_joint_vector(plant, plant_context, hand_instance) -> np.ndarray:
+    from dexdrake import hand
+
+    values = np.zeros(len(hand.JOINT_NAMES))
+    for i, name in enumerate(hand.JOINT_NAMES):
+        joint = plant.GetJointByName(name, hand_instance)
+        if joint.num_positions() == 1:
+            values[i] = joint.GetOnePosition(plant_context)
+    return values
+
+
+def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float = 0.0,
+                   config: LiftTrialConfig | None = None) -> TrialResult:
+    """Simulate one floating-hand lift trial of grasp (X_OG, joints) on ``obj`` (an ObjectModel).
+
+    ``X_OG`` (4x4) is the grasp frame G in the object frame O (metres); ``joints`` (12,) the preshape
+    in rad (clipped to the hand's limits). The object rests in ``obj.stable_poses()[stable_pose_index]``
+    turned by ``yaw`` (rad) about the table normal. Deterministic: the same inputs give the same result.
+    """
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import EventStatus
+
+    from dexdrake import hand
+    from dexdrake.errors import DexdrakeError
+
+    config = config or LiftTrialConfig()
+    start = time.perf_counter()
+    X_OG = _as_pose(X_OG)
+    joints = np.asarray(joints, dtype=float).reshape(-1)
+    if joints.shape != (len(hand.JOINT_NAMES),) or not np.all(np.isfinite(joints)):
+        raise DexdrakeError(f"grasp joints must be {len(hand.JOINT_NAMES)} finite values, got {joints.shape}")
+    joints = np.asarray(hand.clip_to_limits(joints), dtype=float)
+    poses = obj.stable_poses()
+    if not 0 <= stable_pose_index < len(poses):
+        raise DexdrakeError(f"object {obj.name!r} has {len(poses)} stable poses; "
+                            f"stable_pose_index {stable_pose_index} is out of range")
+    X_TO = poses[stable_pose_index][0]
+    X_WO = np.eye(4)
+    X_WO[:3, :3] = _rotation_z(yaw) @ X_TO[:3, :3]
+    X_WO[:3, 3] = _rotation_z(yaw) @ X_TO[:3, 3]
+    X_WO[2, 3] += config.drop_clearance
+    X_WG = X_WO @ X_OG
+
+    scene = _build_scene(obj, X_WO, X_WG, joints, config)
+    plant, diagram = scene.plant, scene.diagram
+    RigidTransform = scene.RigidTransform
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyMutableContextFromRoot(context)
+    plant.SetFreeBodyPose(plant_context, scene.object_body, RigidTransform(X_WO))
+    for i, name in enumerate(hand.JOINT_NAMES):
+        joint = plant.GetJointByName(name, scene.hand_instance)
+        if joint.num_positions() == 1:
+            joint.set_angle(plant_context, float(joints[i]))
+
+    def result(outcome, final_joints, rise=0.0, translation=0.0, rotation=0.0, sim_time=0.0, note=""):
+        return TrialResult(outcome=outcome, X_OG=X_OG.copy(), joints=joints.copy(),
+                           final_joints=np.asarray(final_joints, dtype=float), object_rise=float(rise),
+                           relative_motion_translation=float(translation),
+                           relative_motion_rotation=float(rotation), sim_time=float(sim_time),
+                           wall_time=time.perf_counter() - start, note=note)
+
+    query = plant.get_geometry_query_input_port().Eval(plant_context)
+    depth, pair = _deepest_hand_penetration(scene, query)
+    if depth > config.collision_tolerance:
+        return result("collision", joints, note=f"penetration {depth * 1000:.1f} mm: {pair}")
+
+    simulator = Simulator(diagram, context)
+    p_WO_start = X_WO[:3, 3].copy()
+    state = {"left": False}
+
+    def monitor(root_context):
+        p_WO = plant.EvalBodyPoseInWorld(plant_context, scene.object_body).translation()
+        if (np.linalg.norm(p_WO[:2] - p_WO_start[:2]) > config.table_region_radius
+                or p_WO[2] < p_WO_start[2] - config.table_region_drop):
+            state["left"] = True
+            return EventStatus.ReachedTermination(diagram, "object left the table region")
+        return EventStatus.DidNothing()
+
+    simulator.set_monitor(monitor)
+    simulator.Initialize()
+
+    def X_GO_now():
+        X_WO_now = plant.EvalBodyPoseInWorld(plant_context, scene.object_body)
+        X_WG_now = plant.EvalBodyPoseInWorld(plant_context, scene.palm) @ scene.X_PG
+        return X_WG_now.inverse() @ X_WO_now
+
+    simulator.AdvanceTo(config.close_duration)
+    X_GO_closed = X_GO_now() if not state["left"] else None
+    if not state["left"]:
+        simulator.AdvanceTo(config.duration)
+    sim_time = context.get_time()
+    final_joints = _hand_joint_vector(plant, plant_context, scene.hand_instance)
+    p_WO_end = plant.EvalBodyPoseInWorld(plant_context, scene.object_body).translation()
+    rise = float(p_WO_end[2] - p_WO_start[2])
+    if state["left"]:
+        return result("dropped", final_joints, rise, sim_time=sim_time,
+                      note=f"object left the table region at t = {sim_time:.2f} s")
+    X_GO_end = X_GO_now()
+    translation = float(np.linalg.norm(X_GO_end.translation() - X_GO_closed.translation()))
+    rotation = _rotation_angle(X_GO_closed.rotation().matrix().T @ X_GO_end.rotation().matrix())
+    held = translation < config.max_translation and rotation < config.max_rotation
+    if rise >= config.min_rise and held:
+        outcome = "lifted"
+    elif rise >= config.min_slip_rise:
+        outcome = "slipped"
+    else:
+        outcome = "dropped"
+    return result(outcome, final_joints, rise, translation, rotation, sim_time)
+
+
+def summarize(results: list[TrialResult]) -> dict:
+    """Counts per outcome and the success rate (lifted / all, collisions counted)."""
+    counts = {name: 0 for name in OUTCOMES}
+    for trial in results:
+        counts[trial.outcome] += 1
+    total = len(results)
+    return {"success_rate": counts["lifted"] / total if total else 0.0, "outcomes": counts}

@@ -1,0 +1,92 @@
+"""CPU latency of the inference path: BPS encoding + generating N grasps + scoring them.
+
+`inference_benchmark` uses randomly initialised default-size networks (the latency does not depend on
+the weights) and a synthetic 2,000-point partial cloud of a 6 x 8 x 12 cm box, and reports medians over
+`repeats` runs in milliseconds:
+
+    encode_ms       centroid frame + BPS (4096 nearest distances)
+    generate_ms     FastGenerator: N latents -> N grasps (6-D -> matrix, 2.5 cm pull-back)
+    evaluate_ms     FastEvaluator: N scores (sigmoid)
+    total_ms        GraspModel.generate end to end (encode + generate + evaluate + numpy conversion)
+    naive_total_ms  the same with the plain modules in eval mode (every sample through the full network)
+    threads         torch intra-op threads used
+"""
+
+from __future__ import annotations
+
+import os
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from dexdrake.learning import bps as bps_module
+from dexdrake.learning.inference import FastEvaluator, FastGenerator, GraspModel, pull_back
+from dexdrake.learning.networks import DexEvaluator, DexGenerator
+
+
+def synthetic_cloud(num_points: int = 2000, seed: int = 0) -> np.ndarray:
+    """(num_points, 3) points on the three camera-facing faces of a 6 x 8 x 12 cm box, 0.6 m ahead of a camera (m)."""
+    rng = np.random.default_rng(seed)
+    half = np.array([0.03, 0.04, 0.06])
+    points = rng.uniform(-half, half, size=(num_points, 3))
+    face = rng.integers(0, 3, size=num_points)
+    points[np.arange(num_points), face] = -half[face]  # the faces towards the camera (-x, -y, -z)
+    points += rng.normal(scale=0.001, size=points.shape)
+    return points + np.array([0.05, -0.02, 0.6])
+
+
+def _median_ms(function, repeats: int, warmup: int) -> float:
+    for _ in range(warmup):
+        function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return 1e3 * statistics.median(times)
+
+
+def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int = 3, threads: int | None = None, seed: int = 0) -> dict:
+    """Median latencies (ms) of the real-time path and of the naive path; see the module docstring."""
+    previous_threads = torch.get_num_threads()
+    threads = int(threads or os.cpu_count() or 1)
+    torch.set_num_threads(threads)
+    try:
+        torch.manual_seed(seed)
+        generator = DexGenerator().eval()
+        evaluator = DexEvaluator().eval()
+        cloud_C = synthetic_cloud(seed=seed)
+        fast_model = GraspModel(generator, evaluator, fast=True)
+        naive_model = GraspModel(generator, evaluator, fast=False)
+        fast_generator: FastGenerator = fast_model.fast_generator
+        fast_evaluator: FastEvaluator = fast_model.fast_evaluator
+        bps, _ = bps_module.encode_cloud(cloud_C)
+        bps_tensor = torch.from_numpy(bps).unsqueeze(0)
+        sample = fast_generator.sample(bps_tensor, num_samples, torch.Generator().manual_seed(seed))
+        rotations = sample.rotation
+        translations = pull_back(rotations, sample.translation)
+
+        def generate():
+            s = fast_generator.sample(bps_tensor, num_samples, torch.Generator().manual_seed(seed))
+            pull_back(s.rotation, s.translation)
+
+        def evaluate():
+            torch.sigmoid(fast_evaluator(bps_tensor, rotations, translations))
+
+        result = {
+            "encode_ms": _median_ms(lambda: bps_module.encode_cloud(cloud_C), repeats, warmup),
+            "generate_ms": _median_ms(generate, repeats, warmup),
+            "evaluate_ms": _median_ms(evaluate, repeats, warmup),
+            "total_ms": _median_ms(lambda: fast_model.generate(cloud_C, num_samples, seed=seed), repeats, warmup),
+            "naive_total_ms": _median_ms(
+                lambda: naive_model.generate(cloud_C, num_samples, seed=seed), max(3, repeats // 4), 1
+            ),
+            "threads": threads,
+            "num_samples": int(num_samples),
+            "cloud_points": int(cloud_C.shape[0]),
+        }
+        return {key: round(value, 3) if isinstance(value, float) else value for key, value in result.items()}
+    finally:
+        torch.set_num_threads(previous_threads)

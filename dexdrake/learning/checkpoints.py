@@ -1,0 +1,170 @@
+"""Checkpoints: a directory with ``weights.pt`` (a plain ``state_dict``) and ``config.yaml`` (the architecture).
+
+Layout of a checkpoint directory::
+
+    config.yaml   kind: generator | discriminator | evaluator | ffhnet
+                  format_version: 1
+                  config: {the config dataclass's fields}       (FFHNet nests its generator's)
+                  metadata: {free-form: epoch, dataset, metrics, ...}
+    weights.pt    torch.save(state_dict), float32 or float16 tensors only
+
+Loading uses ``torch.load(weights_only=True)`` (no pickled code) and rebuilds the network from the typed
+config, so a checkpoint of the wrong kind, unknown config keys, a missing file or a state dict that does
+not fit the architecture give a `DexdrakeError` that names the problem.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from pathlib import Path
+
+import torch
+import yaml
+from torch import nn
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning import networks
+
+FORMAT_VERSION = 1
+WEIGHTS_FILE = "weights.pt"
+CONFIG_FILE = "config.yaml"
+
+# kind -> (network class, config class); the one place a kind string maps to code.
+KINDS: dict[str, tuple[type[nn.Module], type]] = {
+    "generator": (networks.DexGenerator, networks.GeneratorConfig),
+    "discriminator": (networks.DexDiscriminator, networks.DiscriminatorConfig),
+    "evaluator": (networks.DexEvaluator, networks.EvaluatorConfig),
+    "ffhnet": (networks.FFHGenerator, networks.FFHNetConfig),
+}
+
+
+class CheckpointError(DexdrakeError):
+    """A checkpoint directory that is missing, incomplete, of the wrong kind or does not fit its architecture."""
+
+
+def kind_of(network: nn.Module) -> str:
+    """The checkpoint kind string of a network instance."""
+    for kind, (network_class, _) in KINDS.items():
+        if type(network) is network_class:
+            return kind
+    raise TypeError(f"cannot checkpoint a {type(network).__name__}; expected one of {sorted(KINDS)}")
+
+
+def _config_to_dict(config) -> dict:
+    return dc.asdict(config)
+
+
+def _config_from_dict(kind: str, data, source: Path):
+    config_class = KINDS[kind][1]
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise CheckpointError(f"{source}: 'config' must be a mapping of architecture fields")
+    known = {field.name for field in dc.fields(config_class)}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise CheckpointError(
+            f"{source}: unknown {kind} config key(s) {unknown}; known keys are {sorted(known)}"
+        )
+    data = dict(data)
+    if config_class is networks.FFHNetConfig and "generator" in data:
+        generator = data["generator"] or {}
+        generator_known = {field.name for field in dc.fields(networks.GeneratorConfig)}
+        generator_unknown = sorted(set(generator) - generator_known)
+        if generator_unknown:
+            raise CheckpointError(f"{source}: unknown generator config key(s) {generator_unknown}")
+        data["generator"] = networks.GeneratorConfig(**generator)
+    try:
+        return config_class(**data)
+    except (TypeError, ValueError) as error:
+        raise CheckpointError(f"{source}: invalid {kind} config: {error}") from None
+
+
+def save(directory, network: nn.Module, metadata: dict | None = None, half: bool = False) -> Path:
+    """Write `network` to checkpoint `directory` (created if needed); returns the directory.
+
+    half: store floating-point weights as float16 (half the size; loaded back as float32).
+    metadata: free-form YAML-serialisable values (epoch, dataset name, metrics) kept in config.yaml.
+    """
+    directory = Path(directory)
+    kind = kind_of(network)
+    directory.mkdir(parents=True, exist_ok=True)
+    state = {}
+    for name, tensor in network.state_dict().items():
+        tensor = tensor.detach().cpu()
+        if half and tensor.is_floating_point():
+            tensor = tensor.half()
+        state[name] = tensor.clone().contiguous()
+    torch.save(state, directory / WEIGHTS_FILE)
+    document = {
+        "kind": kind,
+        "format_version": FORMAT_VERSION,
+        "config": _config_to_dict(network.config),
+        "metadata": dict(metadata or {}),
+    }
+    with open(directory / CONFIG_FILE, "w", encoding="utf-8") as stream:
+        yaml.safe_dump(document, stream, sort_keys=False)
+    return directory
+
+
+def read_config(directory) -> tuple[str, object, dict]:
+    """(kind, config dataclass, metadata) of a checkpoint directory, without loading weights."""
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise CheckpointError(f"checkpoint directory {directory} does not exist; train a model or pass another path")
+    config_path = directory / CONFIG_FILE
+    if not config_path.is_file():
+        raise CheckpointError(f"{config_path} is missing; a checkpoint directory needs {CONFIG_FILE} and {WEIGHTS_FILE}")
+    try:
+        with open(config_path, encoding="utf-8") as stream:
+            document = yaml.safe_load(stream)
+    except yaml.YAMLError as error:
+        raise CheckpointError(f"{config_path} is not valid YAML: {error}") from None
+    if not isinstance(document, dict) or "kind" not in document:
+        raise CheckpointError(f"{config_path} has no 'kind' key; it is not a dexdrake checkpoint")
+    kind = document["kind"]
+    if kind not in KINDS:
+        raise CheckpointError(f"{config_path}: unknown kind {kind!r}; expected one of {sorted(KINDS)}")
+    version = document.get("format_version", FORMAT_VERSION)
+    if version != FORMAT_VERSION:
+        raise CheckpointError(f"{config_path}: format_version {version} is not supported (expected {FORMAT_VERSION})")
+    config = _config_from_dict(kind, document.get("config"), config_path)
+    return kind, config, dict(document.get("metadata") or {})
+
+
+def load(directory, expected_kind: str | None = None, device: str | torch.device = "cpu") -> nn.Module:
+    """The network stored in checkpoint `directory`, on `device`, in eval mode, float32.
+
+    expected_kind: when given ("generator", "discriminator", "evaluator", "ffhnet"), a checkpoint of
+    another kind is an error.
+    """
+    directory = Path(directory)
+    if expected_kind is not None and expected_kind not in KINDS:
+        raise ValueError(f"unknown expected_kind {expected_kind!r}; expected one of {sorted(KINDS)}")
+    kind, config, metadata = read_config(directory)
+    if expected_kind is not None and kind != expected_kind:
+        raise CheckpointError(f"{directory} holds a {kind} checkpoint, but a {expected_kind} was expected")
+    weights_path = directory / WEIGHTS_FILE
+    if not weights_path.is_file():
+        raise CheckpointError(f"{weights_path} is missing; the checkpoint is incomplete (re-save or re-train)")
+    try:
+        state = torch.load(weights_path, map_location="cpu", weights_only=True)
+    except Exception as error:  # noqa: BLE001 - corrupt or non-tensor file
+        raise CheckpointError(f"{weights_path} cannot be read as a state dict: {error}") from None
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{weights_path} does not hold a state dict")
+    network_class = KINDS[kind][0]
+    network = network_class(config)
+    state = {name: (t.float() if t.is_floating_point() else t) for name, t in state.items()}
+    try:
+        network.load_state_dict(state, strict=True)
+    except RuntimeError as error:
+        summary = " ".join(str(error).split())
+        if len(summary) > 400:
+            summary = summary[:400] + "..."
+        raise CheckpointError(
+            f"{weights_path} does not fit the {kind} architecture in {CONFIG_FILE} ({summary}); "
+            "the weights and config.yaml come from different networks"
+        ) from None
+    network.checkpoint_metadata = metadata
+    return network.to(device).eval()

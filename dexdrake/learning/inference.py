@@ -1,0 +1,431 @@
+"""Real-time grasp generation and scoring on a CPU, and the `GraspModel` inference API.
+
+Why it is fast: the BPS vector is the same for all N samples of one cloud. At inference every
+BatchNorm is a fixed affine map, so the input BatchNorm folds into the first Linear of each residual
+block that sees X0, and the BatchNorm after a Linear folds into that Linear. The part of each X0-block's
+first Linear and shortcut Linear that multiplies the BPS is then computed once per cloud (a 4096-wide
+matrix-vector product) and broadcast; per sample only the latent / grasp columns (5 or 12) and the
+previous block's output (512) are multiplied. That removes about 90 % of the multiply-adds of a naive
+batched forward, and the results agree with ``module.eval()`` to float32 rounding (tested to 1e-5).
+
+Tensor contract (N samples of one cloud, or B clouds with N each, cloud-major rows b * N + i):
+
+    FastGenerator.forward   bps (4096,) or (B, 4096), z (B·N, 5) -> rotation_6d, translation, joints
+    FastGenerator.sample    bps, num_samples, generator -> GeneratorSample (same z draws as DexGenerator.sample)
+    FastEvaluator.forward   bps (4096,) or (B, 4096), rotation (B·N, 9 | 3, 3), translation (B·N, 3) -> logits
+    FastDiscriminator       as the evaluator, plus joints (B·N, 12)
+
+`GraspModel.generate` works in the centroid frame of the cloud (bps.centroid_frame: camera axes,
+origin at the centroid) and also returns the grasps in the caller's frame F of the input cloud.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning import bps as bps_module
+from dexdrake.learning import checkpoints, networks
+from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.learning.rotations import rotation_6d_to_matrix
+
+# The paper pulls each generated palm back along its approach axis (+x of the grasp frame) by this (m).
+PULL_BACK_DISTANCE = 0.025
+PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+GENERATOR_SUBDIR = "generator"
+EVALUATOR_SUBDIR = "evaluator"
+
+
+def _bn_affine(bn: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:
+    """(scale, shift) in float64 with bn(x) == scale * x + shift in eval mode."""
+    if bn.running_mean is None or bn.running_var is None:
+        raise ValueError("the fast path needs BatchNorm layers that track running statistics")
+    mean, var = bn.running_mean.double(), bn.running_var.double()
+    weight = bn.weight.double() if bn.weight is not None else torch.ones_like(mean)
+    bias = bn.bias.double() if bn.bias is not None else torch.zeros_like(mean)
+    scale = weight / torch.sqrt(var + bn.eps)
+    return scale, bias - mean * scale
+
+
+def _fold_linear_bn(linear: nn.Linear, bn: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:
+    """(weight, bias) in float64 of bn(linear(x)) in eval mode."""
+    scale, shift = _bn_affine(bn)
+    weight = linear.weight.double() * scale[:, None]
+    bias = linear.bias.double() if linear.bias is not None else torch.zeros_like(shift)
+    return weight, bias * scale + shift
+
+
+class _FoldedX0Block(nn.Module):
+    """A ResBlock whose input is [X0, x_prev] with X0 = s0 ⊙ raw0 + c0 and raw0 holding BPS and per-sample columns.
+
+    Buffers (float32): `bps_weight` (H + O, bps_dim) and `constant` (H + O,) give the per-cloud part;
+    `per_sample_weight_t` (P, H + O) and `previous_weight_t` (X, H + O) the per-sample part; `fc2_weight_t`
+    (H, O), `fc2_bias` (O,) the second Linear with its BatchNorm folded in. H = hidden, O = block output.
+    """
+
+    def __init__(self, block: networks.ResBlock, x0_scale, x0_shift, bps_columns, per_sample_columns, previous_dim):
+        super().__init__()
+        if block.shortcut is None:
+            raise ValueError(
+                "the fast path needs a Linear shortcut in blocks that see X0 (input width == block width); "
+                "choose a block_width different from the input width"
+            )
+        x0_dim = x0_scale.shape[0]
+        if block.in_features != x0_dim + previous_dim:
+            raise ValueError(f"block input {block.in_features} != X0 {x0_dim} + previous {previous_dim}")
+        fc1_weight, fc1_bias = _fold_linear_bn(block.fc1, block.bn1)
+        shortcut_weight = block.shortcut.weight.double()
+        shortcut_bias = block.shortcut.bias.double()
+        weight = torch.cat((fc1_weight, shortcut_weight))  # (H + O, in)
+        bias = torch.cat((fc1_bias, shortcut_bias))
+        x0_weight = weight[:, :x0_dim] * x0_scale[None, :]
+        constant = bias + weight[:, :x0_dim] @ x0_shift
+        self.hidden_width = fc1_weight.shape[0]
+        self.register_buffer("bps_weight", x0_weight[:, bps_columns].float().contiguous())
+        self.register_buffer("constant", constant.float().contiguous())
+        self.register_buffer("per_sample_weight_t", x0_weight[:, per_sample_columns].t().float().contiguous())
+        self.register_buffer(
+            "previous_weight_t", weight[:, x0_dim:].t().float().contiguous() if previous_dim else None
+        )
+        fc2_weight, fc2_bias = _fold_linear_bn(block.fc2, block.bn2)
+        self.register_buffer("fc2_weight_t", fc2_weight.t().float().contiguous())
+        self.register_buffer("fc2_bias", fc2_bias.float().contiguous())
+
+    def cloud_term(self, bps: torch.Tensor) -> torch.Tensor:
+        """(B, bps_dim) -> (B, H + O): everything the BPS and the constants contribute, once per cloud."""
+        return torch.addmm(self.constant, bps, self.bps_weight.t())
+
+    def forward(self, cloud_term, per_sample, previous=None):
+        """cloud_term (1 | M, H + O), per_sample (M, P), previous (M, X) or None -> (M, O)."""
+        if previous is None:
+            pre = torch.addmm(cloud_term, per_sample, self.per_sample_weight_t)
+        else:
+            pre = torch.addmm(cloud_term, previous, self.previous_weight_t)
+            pre.addmm_(per_sample, self.per_sample_weight_t)
+        F.leaky_relu(pre, networks.LEAKY_SLOPE, inplace=True)  # branch hidden and shortcut alike
+        out = torch.addmm(self.fc2_bias, pre[:, : self.hidden_width], self.fc2_weight_t)
+        out += pre[:, self.hidden_width :]
+        return F.leaky_relu(out, networks.LEAKY_SLOPE, inplace=True)
+
+
+def _as_bps_rows(bps, dtype, device) -> torch.Tensor:
+    bps = torch.as_tensor(bps, dtype=dtype, device=device)
+    return bps.unsqueeze(0) if bps.dim() == 1 else bps
+
+
+def _expand_cloud_terms(term: torch.Tensor, rows: int) -> torch.Tensor:
+    """(B, W) per-cloud terms -> broadcastable to (rows, W), cloud-major."""
+    clouds = term.shape[0]
+    if clouds == 1:
+        return term
+    if rows % clouds:
+        raise ValueError(f"{rows} rows cannot be split evenly over {clouds} clouds")
+    return term.repeat_interleave(rows // clouds, dim=0)
+
+
+class _FastStack(nn.Module):
+    """Shared machinery: a chain of X0-blocks, each after the first also seeing the previous output."""
+
+    def __init__(self, blocks, x0_scale, x0_shift, bps_columns, per_sample_columns):
+        super().__init__()
+        folded = []
+        previous_dim = 0
+        for block in blocks:
+            folded.append(_FoldedX0Block(block, x0_scale, x0_shift, bps_columns, per_sample_columns, previous_dim))
+            previous_dim = block.out_features
+        self.blocks = nn.ModuleList(folded)
+        self.bps_dim = len(bps_columns)
+
+    @torch.inference_mode()
+    def cloud_terms(self, bps_rows: torch.Tensor) -> list[torch.Tensor]:
+        """One (B, H + O) tensor per block; reuse them for any number of samples of these clouds."""
+        if bps_rows.shape[-1] != self.bps_dim:
+            raise ValueError(f"bps has {bps_rows.shape[-1]} features, the network expects {self.bps_dim}")
+        return [block.cloud_term(bps_rows) for block in self.blocks]
+
+    def run_blocks(self, terms, per_sample: torch.Tensor) -> torch.Tensor:
+        rows = per_sample.shape[0]
+        x = None
+        for block, term in zip(self.blocks, terms):
+            x = block(_expand_cloud_terms(term, rows), per_sample, x)
+        return x
+
+
+class FastGenerator(_FastStack):
+    """Inference-only DexGenerator with folded BatchNorms and per-cloud BPS terms (float32).
+
+    Built from a DexGenerator (or an FFHGenerator, whose decoder is used); later changes to the source
+    module are not seen: rebuild after training.
+    """
+
+    def __init__(self, module: nn.Module):
+        if isinstance(module, networks.FFHGenerator):
+            module = module.decoder
+        if not isinstance(module, networks.DexGenerator):
+            raise TypeError(f"FastGenerator needs a DexGenerator, got {type(module).__name__}")
+        config = module.config
+        bps_scale, bps_shift = _bn_affine(module.bn_bps)
+        latent = config.latent_dim
+        x0_scale = torch.cat((torch.ones(latent, dtype=torch.float64, device=bps_scale.device), bps_scale))
+        x0_shift = torch.cat((torch.zeros(latent, dtype=torch.float64, device=bps_shift.device), bps_shift))
+        per_sample_columns = list(range(latent))
+        bps_columns = list(range(latent, latent + config.bps_dim))
+        with torch.no_grad():
+            super().__init__([module.rb1, module.rb2], x0_scale, x0_shift, bps_columns, per_sample_columns)
+            heads = (module.rotation_head, module.translation_head, module.joints_head)
+            self.register_buffer("head_weight_t", torch.cat([h.weight for h in heads]).t().float().contiguous())
+            self.register_buffer("head_bias", torch.cat([h.bias for h in heads]).float().contiguous())
+        self.config = config
+
+    @torch.inference_mode()
+    def forward(self, bps, z: torch.Tensor, terms=None):
+        """bps (bps_dim,) or (B, bps_dim), z (B·N, latent) -> rotation_6d (B·N, 6), translation (B·N, 3), joints."""
+        z = torch.as_tensor(z, dtype=self.head_bias.dtype, device=self.head_bias.device)
+        if terms is None:
+            terms = self.cloud_terms(_as_bps_rows(bps, z.dtype, z.device))
+        x = self.run_blocks(terms, z)
+        heads = torch.addmm(self.head_bias, x, self.head_weight_t)
+        return heads[:, 0:6], heads[:, 6:9], heads[:, 9:]
+
+    @torch.inference_mode()
+    def sample(self, bps, num_samples: int, generator: torch.Generator | None = None) -> networks.GeneratorSample:
+        """Like `DexGenerator.sample` (identical z draws for the same torch.Generator state)."""
+        dtype, device = self.head_bias.dtype, self.head_bias.device
+        bps_rows = _as_bps_rows(bps, dtype, device)
+        count = bps_rows.shape[0] * int(num_samples)
+        z = torch.randn(count, self.config.latent_dim, generator=generator, device=device, dtype=dtype)
+        rotation_6d, translation, joints = self.forward(bps_rows, z)
+        return networks.GeneratorSample(rotation_6d, rotation_6d_to_matrix(rotation_6d), translation, joints, z)
+
+
+class FastEvaluator(_FastStack):
+    """Inference-only DexEvaluator (dropout off, BatchNorms folded, per-cloud BPS terms), float32."""
+
+    def __init__(self, module: networks.DexEvaluator):
+        if not isinstance(module, networks.DexEvaluator):
+            raise TypeError(f"FastEvaluator needs a DexEvaluator, got {type(module).__name__}")
+        self._init_from(module, [module.rb1, module.rb2, module.rb3], per_sample_dim=12)
+
+    def _init_from(self, module, blocks, per_sample_dim: int):
+        config = module.config
+        x0_scale, x0_shift = _bn_affine(module.bn_input)
+        bps_columns = list(range(config.bps_dim))
+        per_sample_columns = list(range(config.bps_dim, config.bps_dim + per_sample_dim))
+        with torch.no_grad():
+            super().__init__(blocks, x0_scale, x0_shift, bps_columns, per_sample_columns)
+            self.register_buffer("output_weight_t", module.output.weight.t().float().contiguous())
+            self.register_buffer("output_bias", module.output.bias.float().contiguous())
+        self.config = config
+
+    def _logits(self, bps, per_sample):
+        if self.blocks[0].per_sample_weight_t.shape[0] != per_sample.shape[1]:
+            raise ValueError(f"expected {self.blocks[0].per_sample_weight_t.shape[0]} per-sample features")
+        terms = self.cloud_terms(_as_bps_rows(bps, per_sample.dtype, per_sample.device))
+        x = self.run_blocks(terms, per_sample)
+        return torch.addmm(self.output_bias, x, self.output_weight_t).squeeze(-1)
+
+    @torch.inference_mode()
+    def forward(self, bps, rotation, translation) -> torch.Tensor:
+        """bps (bps_dim,) or (B, bps_dim), rotation (M, 9) or (M, 3, 3), translation (M, 3) -> logits (M,)."""
+        dtype, device = self.output_bias.dtype, self.output_bias.device
+        rotation = torch.as_tensor(rotation, dtype=dtype, device=device)
+        translation = torch.as_tensor(translation, dtype=dtype, device=device)
+        per_sample = torch.cat((rotation.reshape(rotation.shape[0], 9), translation), dim=1)
+        return self._logits(bps, per_sample)
+
+
+class FastDiscriminator(FastEvaluator):
+    """Inference-only DexDiscriminator (to use it as a grasp filter, as the paper's ablation does)."""
+
+    def __init__(self, module: networks.DexDiscriminator):
+        if not isinstance(module, networks.DexDiscriminator):
+            raise TypeError(f"FastDiscriminator needs a DexDiscriminator, got {type(module).__name__}")
+        self._init_from(module, [module.rb1, module.rb2], per_sample_dim=12 + module.config.num_joints)
+
+    @torch.inference_mode()
+    def forward(self, bps, rotation, translation, joints) -> torch.Tensor:
+        """bps, rotation (M, 9 | 3, 3), translation (M, 3), joints (M, J) -> logits (M,)."""
+        dtype, device = self.output_bias.dtype, self.output_bias.device
+        rotation = torch.as_tensor(rotation, dtype=dtype, device=device)
+        translation = torch.as_tensor(translation, dtype=dtype, device=device)
+        joints = torch.as_tensor(joints, dtype=dtype, device=device)
+        per_sample = torch.cat((rotation.reshape(rotation.shape[0], 9), translation, joints), dim=1)
+        return self._logits(bps, per_sample)
+
+
+def pull_back(rotations, translations, distance: float = PULL_BACK_DISTANCE):
+    """t <- t - R·[distance, 0, 0]: move each palm back along its approach axis (+x of G). Works on torch or numpy."""
+    return translations - distance * rotations[..., :, 0]
+
+
+@dc.dataclass(frozen=True)
+class GenerationResult:
+    """Grasps for one cloud, in its centroid frame and in the caller's frame F (same order, same scores).
+
+    `X_F_Centroid` (4, 4) is the centroid frame in F (identity when the input was a BPS vector);
+    `bps` (bps_dim,) float32 the features used.
+    """
+
+    grasps_centroid: GraspCandidates
+    grasps: GraspCandidates
+    X_F_Centroid: np.ndarray
+    bps: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.grasps)
+
+    def filter(self, threshold: float | None = None, top_k: int | None = None) -> "GenerationResult":
+        """Keep grasps with score >= threshold, best first, at most top_k; both frames alike."""
+        scores = self.grasps_centroid.scores
+        index = np.argsort(np.where(np.isnan(scores), -np.inf, -scores), kind="stable")
+        if threshold is not None:
+            index = index[scores[index] >= threshold]
+        if top_k is not None:
+            index = index[: max(int(top_k), 0)]
+        return dc.replace(self, grasps_centroid=self.grasps_centroid[index], grasps=self.grasps[index])
+
+
+def _load_network(source, kind: str, device):
+    if isinstance(source, nn.Module):
+        return source.to(device).eval()
+    return checkpoints.load(source, expected_kind=None if kind == "generator" else kind, device=device)
+
+
+class GraspModel:
+    """A trained generator (DexGenerator, or FFHNet's cVAE decoder) plus a DexEvaluator, ready for inference.
+
+    generator / evaluator: a module, or a checkpoint directory (see `checkpoints`). `fast` uses the
+    folded per-cloud path (FastGenerator / FastEvaluator); `fast=False` runs the modules in eval mode.
+    `pull_back_distance` (m): the paper's 2.5 cm pull-back, applied before scoring (ANCHORS §1 order).
+    """
+
+    def __init__(self, generator, evaluator, device="cpu", fast: bool = True, pull_back_distance: float = PULL_BACK_DISTANCE):
+        self.device = torch.device(device)
+        generator_module = _load_network(generator, "generator", self.device)
+        if isinstance(generator_module, networks.FFHGenerator):
+            generator_module = generator_module.decoder
+        if not isinstance(generator_module, networks.DexGenerator):
+            raise DexdrakeError(f"the generator checkpoint holds a {type(generator_module).__name__}, not a generator")
+        self.generator_module = generator_module
+        self.evaluator_module = _load_network(evaluator, "evaluator", self.device)
+        if not isinstance(self.evaluator_module, networks.DexEvaluator):
+            raise DexdrakeError(f"the evaluator is a {type(self.evaluator_module).__name__}, not a DexEvaluator")
+        if generator_module.config.bps_dim != self.evaluator_module.config.bps_dim:
+            raise DexdrakeError(
+                f"generator (bps_dim {generator_module.config.bps_dim}) and evaluator "
+                f"(bps_dim {self.evaluator_module.config.bps_dim}) expect different BPS sizes"
+            )
+        self.bps_dim = generator_module.config.bps_dim
+        self.fast = fast
+        self.pull_back_distance = float(pull_back_distance)
+        self.fast_generator = FastGenerator(generator_module) if fast else None
+        self.fast_evaluator = FastEvaluator(self.evaluator_module) if fast else None
+        self.basis = bps_module.default_basis() if self.bps_dim == bps_module.NUM_BASIS_POINTS else bps_module.make_basis(self.bps_dim)
+
+    @classmethod
+    def from_directory(cls, model_dir=None, device="cpu", fast: bool = True) -> "GraspModel":
+        """Load `model_dir`/generator and `model_dir`/evaluator; default: the shipped pretrained model."""
+        directory = Path(model_dir) if model_dir is not None else PRETRAINED_DIR
+        if model_dir is None and not (directory / GENERATOR_SUBDIR / checkpoints.CONFIG_FILE).is_file():
+            raise DexdrakeError(
+                "no pretrained model is shipped yet (dexdrake/learning/pretrained/ is empty); train one with "
+                "`dexdrake train gan` and `dexdrake train evaluator`, then pass --model DIR"
+            )
+        if not directory.is_dir():
+            raise DexdrakeError(f"model directory {directory} does not exist; pass a directory with generator/ and evaluator/")
+        for sub in (GENERATOR_SUBDIR, EVALUATOR_SUBDIR):
+            if not (directory / sub).is_dir():
+                raise DexdrakeError(f"model directory {directory} has no {sub}/ checkpoint; it needs generator/ and evaluator/")
+        return cls(directory / GENERATOR_SUBDIR, directory / EVALUATOR_SUBDIR, device=device, fast=fast)
+
+    # -- encoding -------------------------------------------------------------------------------------
+    def encode(self, points_F) -> tuple[np.ndarray, np.ndarray]:
+        """Cloud (P, 3) in frame F (metres) -> (bps (bps_dim,) float32, X_F_Centroid (4, 4))."""
+        return bps_module.encode_cloud(points_F, basis=self.basis)
+
+    def _bps_and_frame(self, cloud_or_bps):
+        array = np.asarray(cloud_or_bps, dtype=np.float32)
+        if array.ndim == 1 or (array.ndim == 2 and array.shape[0] == 1 and array.shape[1] != 3):
+            if array.size != self.bps_dim:
+                raise DexdrakeError(
+                    f"a BPS vector must have {self.bps_dim} values, got {array.size}; or pass a (P, 3) point cloud"
+                )
+            if not np.all(np.isfinite(array)):
+                raise DexdrakeError("the BPS vector contains NaN or inf")
+            return array.reshape(self.bps_dim), np.eye(4), False
+        bps, X_F_Centroid = self.encode(cloud_or_bps)
+        return bps, X_F_Centroid, True
+
+    # -- generation and scoring ------------------------------------------------------------------------
+    def _evaluate_logits(self, bps_tensor, rotations, translations) -> torch.Tensor:
+        if self.fast:
+            return self.fast_evaluator(bps_tensor, rotations, translations)
+        with torch.inference_mode():
+            rows = bps_tensor.expand(rotations.shape[0], -1)
+            return self.evaluator_module(rows, rotations.reshape(-1, 9), translations)
+
+    def _sample(self, bps_tensor, num_samples, generator):
+        if self.fast:
+            return self.fast_generator.sample(bps_tensor, num_samples, generator)
+        with torch.inference_mode():
+            return self.generator_module.sample(bps_tensor, num_samples, generator)
+
+    def generate(self, cloud_or_bps, num_samples: int, seed: int | None = None, frame: str = "camera", score: bool = True) -> GenerationResult:
+        """Sample `num_samples` grasps for one object.
+
+        cloud_or_bps: a (P, 3) segmented cloud in the caller's frame F (metres; it is centred here), or a
+        (bps_dim,) BPS vector already computed in the centroid frame. seed: seeds z (None: random).
+        frame: the name given to F in the result. Returns grasps in the centroid frame and in F, pulled
+        back by `pull_back_distance` along the approach axis, scored by the evaluator when `score`.
+        """
+        num_samples = int(num_samples)
+        if num_samples < 1:
+            raise DexdrakeError(f"the number of grasps must be at least 1, got {num_samples}")
+        bps, X_F_Centroid, from_cloud = self._bps_and_frame(cloud_or_bps)
+        generator = torch.Generator(device=self.device)
+        if seed is None:
+            generator.seed()
+        else:
+            generator.manual_seed(int(seed))
+        bps_tensor = torch.from_numpy(bps).to(self.device).unsqueeze(0)
+        sample = self._sample(bps_tensor, num_samples, generator)
+        rotations = sample.rotation
+        translations = pull_back(rotations, sample.translation, self.pull_back_distance)
+        if score:
+            scores = torch.sigmoid(self._evaluate_logits(bps_tensor, rotations, translations)).cpu().numpy()
+        else:
+            scores = np.full(num_samples, np.nan)
+        grasps_centroid = GraspCandidates(
+            rotations.cpu().numpy(), translations.cpu().numpy(), sample.joints.cpu().numpy(), scores, "centroid"
+        )
+        grasps = grasps_centroid.transformed(X_F_Centroid, frame) if from_cloud else grasps_centroid
+        return GenerationResult(grasps_centroid, grasps, X_F_Centroid, bps)
+
+    def score(self, bps, grasps: GraspCandidates, X_F_Centroid: np.ndarray | None = None) -> GraspCandidates:
+        """The same grasps with evaluator probabilities as scores.
+
+        bps: (bps_dim,) features of the cloud. grasps: in the centroid frame, or in frame F when
+        `X_F_Centroid` (the centroid frame in F) is given. Translations are scored as given (no pull-back).
+        """
+        if len(grasps) == 0:
+            return grasps
+        bps_array, _, _ = self._bps_and_frame(bps)
+        grasps_centroid = grasps
+        if X_F_Centroid is not None:
+            grasps_centroid = grasps.transformed(np.linalg.inv(np.asarray(X_F_Centroid, dtype=np.float64)), "centroid")
+        bps_tensor = torch.from_numpy(bps_array).to(self.device).unsqueeze(0)
+        rotations = torch.as_tensor(grasps_centroid.rotations, dtype=torch.float32, device=self.device)
+        translations = torch.as_tensor(grasps_centroid.translations, dtype=torch.float32, device=self.device)
+        scores = torch.sigmoid(self._evaluate_logits(bps_tensor, rotations, translations)).cpu().numpy()
+        return grasps.with_scores(scores)
+
+    @staticmethod
+    def filter(grasps, threshold: float | None = None, top_k: int | None = None):
+        """Best first, score >= threshold, at most top_k (a GraspCandidates or a GenerationResult)."""
+        return grasps.filter(threshold=threshold, top_k=top_k)

@@ -1,0 +1,300 @@
+"""DexGANGrasp's networks (DexGenerator, DexDiscriminator, DexEvaluator) and the FFHNet cVAE baseline.
+
+Everything is built from fully connected residual blocks (ANCHORS §1). Tensor contract (B = batch;
+all inputs are expressed in the centroid frame of the object's point cloud, metres and radians):
+
+    DexGenerator.forward      bps (B, 4096), z (B, 5)
+                              -> rotation_6d (B, 6), translation (B, 3), joints (B, 12)
+    DexDiscriminator.forward  bps (B, 4096), rotation (B, 9) row-major R_CG, translation (B, 3),
+                              joints (B, 12) -> logits (B,)   (sigmoid gives P(real))
+    DexEvaluator.forward      bps (B, 4096), rotation (B, 9), translation (B, 3)
+                              -> logits (B,)   (sigmoid gives P(success)); it never sees the joints
+    FFHGenerator.forward      bps, rotation (B, 9), translation, joints
+                              -> rotation_6d, translation, joints, mu (B, 5), logvar (B, 5)
+
+The networks return logits, not probabilities: training uses BCE-with-logits, which is the paper's
+sigmoid followed by BCE, computed stably. The 6-D rotation is decoded by
+`dexdrake.learning.rotations.rotation_6d_to_matrix`. Default widths give the paper's sizes: about
+7.0 M (generator), 7.0 M (discriminator), 10.7 M (evaluator) and 14.0 M (FFHNet cVAE) parameters.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from dexdrake.learning.rotations import rotation_6d_to_matrix
+
+LEAKY_SLOPE = 0.2
+INIT_GAIN = 0.02
+ROTATION_MATRIX_DIM = 9
+TRANSLATION_DIM = 3
+
+
+@dc.dataclass
+class GeneratorConfig:
+    """Architecture of the DexGenerator (also the FFHNet cVAE decoder)."""
+
+    # Length of the BPS feature vector (number of basis points).
+    bps_dim: int = 4096
+    # Dimension of the latent z ~ N(0, I).
+    latent_dim: int = 5
+    # Hidden width inside every residual block.
+    hidden_width: int = 256
+    # Output width of every residual block.
+    block_width: int = 512
+    # Number of hand joints predicted (the paper's 12, ANCHORS §2 order).
+    num_joints: int = 12
+
+
+@dc.dataclass
+class DiscriminatorConfig:
+    """Architecture of the DexDiscriminator."""
+
+    # Length of the BPS feature vector.
+    bps_dim: int = 4096
+    # Hidden width inside every residual block.
+    hidden_width: int = 256
+    # Output width of every residual block.
+    block_width: int = 512
+    # Number of hand joints in a grasp.
+    num_joints: int = 12
+
+
+@dc.dataclass
+class EvaluatorConfig:
+    """Architecture of the DexEvaluator (FFHNet's evaluator)."""
+
+    # Length of the BPS feature vector.
+    bps_dim: int = 4096
+    # Hidden width inside every residual block.
+    hidden_width: int = 256
+    # Output width of every residual block.
+    block_width: int = 512
+    # Dropout probability after each residual block (training only).
+    dropout: float = 0.3
+
+
+@dc.dataclass
+class FFHNetConfig:
+    """Architecture of the FFHNet cVAE: an encoder (grasp + BPS -> mu, logvar) and a DexGenerator decoder."""
+
+    # The decoder (a DexGenerator); its latent_dim and bps_dim must equal the encoder's.
+    generator: GeneratorConfig = dc.field(default_factory=GeneratorConfig)
+    # Dimension of the latent space (output of the encoder).
+    latent_dim: int = 5
+    # Length of the BPS feature vector seen by the encoder.
+    bps_dim: int = 4096
+    # Hidden width inside the encoder's residual blocks.
+    hidden_width: int = 256
+    # Output width of the encoder's residual blocks.
+    block_width: int = 512
+    # Number of hand joints the encoder sees.
+    num_joints: int = 12
+
+    def __post_init__(self):
+        if isinstance(self.generator, dict):
+            self.generator = GeneratorConfig(**self.generator)
+        if self.generator.latent_dim != self.latent_dim or self.generator.bps_dim != self.bps_dim:
+            raise ValueError(
+                "FFHNetConfig: generator.latent_dim/bps_dim "
+                f"({self.generator.latent_dim}, {self.generator.bps_dim}) must equal latent_dim/bps_dim "
+                f"({self.latent_dim}, {self.bps_dim})"
+            )
+        if self.generator.num_joints != self.num_joints:
+            raise ValueError(
+                f"FFHNetConfig: generator.num_joints ({self.generator.num_joints}) must equal "
+                f"num_joints ({self.num_joints})"
+            )
+
+
+def init_weights(module: nn.Module) -> None:
+    """ANCHORS §1 initialisation: Linear Xavier-normal (gain 0.02), bias 0; BatchNorm weight N(1, 0.02), bias 0."""
+    for child in module.modules():
+        if isinstance(child, nn.Linear):
+            nn.init.xavier_normal_(child.weight, gain=INIT_GAIN)
+            if child.bias is not None:
+                nn.init.zeros_(child.bias)
+        elif isinstance(child, nn.BatchNorm1d):
+            nn.init.normal_(child.weight, mean=1.0, std=INIT_GAIN)
+            nn.init.zeros_(child.bias)
+
+
+class ResBlock(nn.Module):
+    """FC(in -> hidden), BN, LeakyReLU(0.2), FC(hidden -> out), BN; shortcut = identity when in == out,
+    else LeakyReLU(FC(in -> out)); output LeakyReLU(shortcut + branch). Shapes: (B, in) -> (B, out)."""
+
+    def __init__(self, in_features: int, out_features: int, hidden_width: int = 256):
+        super().__init__()
+        self.in_features = in_features
+        self.out_features = out_features
+        self.fc1 = nn.Linear(in_features, hidden_width)
+        self.bn1 = nn.BatchNorm1d(hidden_width)
+        self.fc2 = nn.Linear(hidden_width, out_features)
+        self.bn2 = nn.BatchNorm1d(out_features)
+        self.shortcut = None if in_features == out_features else nn.Linear(in_features, out_features)
+        self.activation = nn.LeakyReLU(LEAKY_SLOPE)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        branch = self.bn2(self.fc2(self.activation(self.bn1(self.fc1(x)))))
+        shortcut = x if self.shortcut is None else self.activation(self.shortcut(x))
+        return self.activation(shortcut + branch)
+
+
+class GeneratorSample(NamedTuple):
+    """Output of `DexGenerator.sample`: M = B * num_samples grasps, cloud-major (row b * num_samples + i)."""
+
+    rotation_6d: torch.Tensor  # (M, 6)
+    rotation: torch.Tensor  # (M, 3, 3) R_CG
+    translation: torch.Tensor  # (M, 3) p_CG, metres (not pulled back)
+    joints: torch.Tensor  # (M, 12) radians
+    z: torch.Tensor  # (M, latent_dim) the latents used
+
+
+class DexGenerator(nn.Module):
+    """X0 = cat[z, BN(bps)]; x = rb1(X0); x = rb2(cat[X0, x]); heads for joints, 6-D rotation, translation."""
+
+    def __init__(self, config: GeneratorConfig | None = None):
+        super().__init__()
+        self.config = config = config or GeneratorConfig()
+        input_dim = config.latent_dim + config.bps_dim
+        self.bn_bps = nn.BatchNorm1d(config.bps_dim)
+        self.rb1 = ResBlock(input_dim, config.block_width, config.hidden_width)
+        self.rb2 = ResBlock(input_dim + config.block_width, config.block_width, config.hidden_width)
+        self.joints_head = nn.Linear(config.block_width, config.num_joints)
+        self.rotation_head = nn.Linear(config.block_width, 6)
+        self.translation_head = nn.Linear(config.block_width, TRANSLATION_DIM)
+        init_weights(self)
+
+    def forward(self, bps: torch.Tensor, z: torch.Tensor):
+        """bps (B, bps_dim), z (B, latent_dim) -> rotation_6d (B, 6), translation (B, 3), joints (B, J)."""
+        x0 = torch.cat((z, self.bn_bps(bps)), dim=1)
+        x = self.rb1(x0)
+        x = self.rb2(torch.cat((x0, x), dim=1))
+        return self.rotation_head(x), self.translation_head(x), self.joints_head(x)
+
+    def sample_latent(self, count: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """(count, latent_dim) standard-normal latents on this module's device and dtype."""
+        weight = self.rb1.fc1.weight
+        return torch.randn(
+            count, self.config.latent_dim, generator=generator, device=weight.device, dtype=weight.dtype
+        )
+
+    @torch.no_grad()
+    def sample(
+        self, bps: torch.Tensor, num_samples: int, generator: torch.Generator | None = None
+    ) -> GeneratorSample:
+        """num_samples grasps per cloud from z ~ N(0, I): bps (bps_dim,) or (B, bps_dim) -> B * num_samples.
+
+        Runs without gradients in the module's current mode: call `.eval()` first for inference (in
+        training mode BatchNorm would use the statistics of the repeated batch). `generator` seeds z.
+        """
+        bps = torch.as_tensor(bps, dtype=self.rb1.fc1.weight.dtype, device=self.rb1.fc1.weight.device)
+        if bps.dim() == 1:
+            bps = bps.unsqueeze(0)
+        bps_rows = bps.repeat_interleave(int(num_samples), dim=0)
+        z = self.sample_latent(bps_rows.shape[0], generator)
+        rotation_6d, translation, joints = self(bps_rows, z)
+        return GeneratorSample(rotation_6d, rotation_6d_to_matrix(rotation_6d), translation, joints, z)
+
+
+class DexDiscriminator(nn.Module):
+    """X0 = BN(cat[bps, R9, t, joints]); x = rb1(X0); x = rb2(cat[X0, x]); Linear -> one logit."""
+
+    def __init__(self, config: DiscriminatorConfig | None = None):
+        super().__init__()
+        self.config = config = config or DiscriminatorConfig()
+        input_dim = config.bps_dim + ROTATION_MATRIX_DIM + TRANSLATION_DIM + config.num_joints
+        self.bn_input = nn.BatchNorm1d(input_dim)
+        self.rb1 = ResBlock(input_dim, config.block_width, config.hidden_width)
+        self.rb2 = ResBlock(input_dim + config.block_width, config.block_width, config.hidden_width)
+        self.output = nn.Linear(config.block_width, 1)
+        init_weights(self)
+
+    def forward(self, bps, rotation, translation, joints) -> torch.Tensor:
+        """bps (B, bps_dim), rotation (B, 9) or (B, 3, 3), translation (B, 3), joints (B, J) -> logits (B,)."""
+        rotation = rotation.reshape(rotation.shape[0], ROTATION_MATRIX_DIM)
+        x0 = self.bn_input(torch.cat((bps, rotation, translation, joints), dim=1))
+        x = self.rb1(x0)
+        x = self.rb2(torch.cat((x0, x), dim=1))
+        return self.output(x).squeeze(-1)
+
+
+class DexEvaluator(nn.Module):
+    """X0 = BN(cat[bps, R9, t]); rb1, dropout, rb2(cat[X0, x]), dropout, rb3(cat[X0, x]), dropout, Linear."""
+
+    def __init__(self, config: EvaluatorConfig | None = None):
+        super().__init__()
+        self.config = config = config or EvaluatorConfig()
+        input_dim = config.bps_dim + ROTATION_MATRIX_DIM + TRANSLATION_DIM
+        self.bn_input = nn.BatchNorm1d(input_dim)
+        self.rb1 = ResBlock(input_dim, config.block_width, config.hidden_width)
+        self.rb2 = ResBlock(input_dim + config.block_width, config.block_width, config.hidden_width)
+        self.rb3 = ResBlock(input_dim + config.block_width, config.block_width, config.hidden_width)
+        self.dropout = nn.Dropout(config.dropout)
+        self.output = nn.Linear(config.block_width, 1)
+        init_weights(self)
+
+    def forward(self, bps, rotation, translation) -> torch.Tensor:
+        """bps (B, bps_dim), rotation (B, 9) or (B, 3, 3), translation (B, 3) -> logits (B,)."""
+        rotation = rotation.reshape(rotation.shape[0], ROTATION_MATRIX_DIM)
+        x0 = self.bn_input(torch.cat((bps, rotation, translation), dim=1))
+        x = self.dropout(self.rb1(x0))
+        x = self.dropout(self.rb2(torch.cat((x0, x), dim=1)))
+        x = self.dropout(self.rb3(torch.cat((x0, x), dim=1)))
+        return self.output(x).squeeze(-1)
+
+
+class FFHEncoder(nn.Module):
+    """X0 = BN(cat[bps, R9, t, joints]); x = rb1(X0); x = rb2(cat[X0, x]); mu, logvar = Linear(x) each."""
+
+    def __init__(self, config: FFHNetConfig):
+        super().__init__()
+        input_dim = config.bps_dim + ROTATION_MATRIX_DIM + TRANSLATION_DIM + config.num_joints
+        self.bn_input = nn.BatchNorm1d(input_dim)
+        self.rb1 = ResBlock(input_dim, config.block_width, config.hidden_width)
+        self.rb2 = ResBlock(input_dim + config.block_width, config.block_width, config.hidden_width)
+        self.mu_head = nn.Linear(config.block_width, config.latent_dim)
+        self.logvar_head = nn.Linear(config.block_width, config.latent_dim)
+
+    def forward(self, bps, rotation, translation, joints):
+        """-> mu (B, latent_dim), logvar (B, latent_dim)."""
+        rotation = rotation.reshape(rotation.shape[0], ROTATION_MATRIX_DIM)
+        x0 = self.bn_input(torch.cat((bps, rotation, translation, joints), dim=1))
+        x = self.rb1(x0)
+        x = self.rb2(torch.cat((x0, x), dim=1))
+        return self.mu_head(x), self.logvar_head(x)
+
+
+class FFHGenerator(nn.Module):
+    """FFHNet's cVAE: `encoder` (grasp + BPS -> mu, logvar), z = mu + exp(logvar / 2)·eps, `decoder` (DexGenerator).
+
+    At inference only the decoder is used (`decoder.sample`), exactly like the DexGenerator.
+    """
+
+    def __init__(self, config: FFHNetConfig | None = None):
+        super().__init__()
+        self.config = config = config or FFHNetConfig()
+        self.encoder = FFHEncoder(config)
+        self.decoder = DexGenerator(config.generator)
+        init_weights(self)
+
+    def forward(self, bps, rotation, translation, joints, generator: torch.Generator | None = None):
+        """-> rotation_6d (B, 6), translation (B, 3), joints (B, J), mu (B, latent), logvar (B, latent)."""
+        mu, logvar = self.encoder(bps, rotation, translation, joints)
+        eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+        z = mu + torch.exp(0.5 * logvar) * eps
+        rotation_6d, translation_out, joints_out = self.decoder(bps, z)
+        return rotation_6d, translation_out, joints_out, mu, logvar
+
+    def sample(self, bps, num_samples: int, generator: torch.Generator | None = None) -> GeneratorSample:
+        """Decoder samples from the prior z ~ N(0, I); see `DexGenerator.sample`."""
+        return self.decoder.sample(bps, num_samples, generator)
+
+
+def parameter_count(module: nn.Module) -> int:
+    """Number of trainable parameters (BatchNorm running statistics are buffers, not counted)."""
+    return sum(parameter.numel() for parameter in module.parameters() if parameter.requires_grad)

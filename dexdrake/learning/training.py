@@ -1,0 +1,492 @@
+"""Training: one loop, three small strategies (DexGAN, FFHNet cVAE, DexEvaluator), ANCHORS §1 exactly.
+
+    train_gan(data, out_dir=None, config=TrainingConfig(), ...)        -> TrainingResult
+    train_vae(data, out_dir=None, config=TrainingConfig(), ...)        -> TrainingResult
+    train_evaluator(data, out_dir=None, config=TrainingConfig(), ...)  -> TrainingResult
+
+`data` is a training set from dexdrake.learning.dataset (GeneratorTrainingSet for the generators,
+EvaluatorTrainingSet for the evaluator), a list of ObjectRecord (wrapped with `config.seed`), or a dict
+of tensors (`TensorTrainingSet`), so tests can train on in-memory toy data. Batches hold, in the view's
+centroid frame: bps (B, D) metres, rotation (B, 9) row-major R_CG, translation (B, 3) metres p_CG,
+joints (B, 12) radians, label (B,) for the evaluator.
+
+Per batch:
+- GAN: one generator forward (z ~ N(0, I)); a discriminator step on the real and the detached fake
+  grasps, L_D = (BCE(D(real), 1) + BCE(D(fake), 0)) / 2; then a generator step re-scored by the
+  updated discriminator, L_G = BCE(D(fake), 1) + 100 MSE(t) + 1 MSE(R9) + 10 MSE(joints) (the distance
+  terms against the positive grasp paired with the same BPS row; `distance_losses=False` drops them: the
+  vanilla cGAN of the paper's ablation).
+- cVAE: L = 5e-3 KL + 100 MSE(t) + 1 MSE(R9) + 10 MSE(joints), KL = mean over the batch of
+  -1/2 sum(1 + logvar - mu² - exp(logvar)).
+- Evaluator: BCE(logit, label).
+All use Adam(lr 1e-4, betas (0.9, 0.999), weight decay 5e-4).
+
+With `out_dir`, the loop writes ``metrics.csv`` (one row per epoch), TensorBoard events when
+tensorboard is installed, and every `checkpoint_every` epochs (and at the end) the networks as
+checkpoints (`checkpoints.save`: ``out_dir/generator``, ``discriminator``, ``ffhnet`` or ``evaluator``;
+copies under ``snapshots/epoch_NNNN/`` when `keep_snapshots`) plus ``training_state.pt`` (epoch,
+full-precision weights, optimiser states, RNG states) for `resume=True`. Data order and every random
+draw derive from `config.seed` and the epoch number, so the same seed gives the same weights on the CPU
+and a resumed run continues exactly like an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses as dc
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning import checkpoints
+from dexdrake.learning.dataset import EvaluatorTrainingSet, GeneratorTrainingSet, ObjectRecord
+from dexdrake.learning.networks import (
+    DexDiscriminator,
+    DexEvaluator,
+    DexGenerator,
+    DiscriminatorConfig,
+    EvaluatorConfig,
+    FFHGenerator,
+    FFHNetConfig,
+    GeneratorConfig,
+)
+from dexdrake.learning.rotations import rotation_6d_to_matrix
+
+STATE_FILE = "training_state.pt"
+METRICS_FILE = "metrics.csv"
+
+
+@dc.dataclass
+class TrainingConfig:
+    """Optimisation settings shared by the three trainers (defaults: the paper's, ANCHORS §1)."""
+
+    # Passes over the training set.
+    epochs: int = 60
+    # Items per optimiser step (the paper: 32 for the GAN; FFHNet ~5000; the evaluator 1024).
+    batch_size: int = 32
+    # Seed for the initial weights, the data order, the latents and dropout.
+    seed: int = 0
+    # Torch device for the networks ("cpu", "cuda", "cuda:1").
+    device: str = "cpu"
+    # Adam settings for every network.
+    learning_rate: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 5e-4
+    # Loss weights of the distance terms (GAN generator and cVAE) and of the cVAE's KL term.
+    translation_weight: float = 100.0
+    rotation_weight: float = 1.0
+    joints_weight: float = 10.0
+    kl_weight: float = 5e-3
+    # GAN only: False trains the vanilla cGAN (adversarial loss only), the paper's ablation.
+    distance_losses: bool = True
+    # Write checkpoints every this many epochs (and after the last one).
+    checkpoint_every: int = 5
+    # Also keep a copy of each checkpoint under snapshots/epoch_NNNN/ (the paper picked epoch 32 of 90).
+    keep_snapshots: bool = True
+    # Show a tqdm progress bar on stderr.
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.epochs < 0 or self.batch_size < 2 or self.checkpoint_every < 1:
+            raise DexdrakeError(
+                f"training needs epochs >= 0, batch_size >= 2 (batch norm) and checkpoint_every >= 1; got "
+                f"{self.epochs}, {self.batch_size}, {self.checkpoint_every}"
+            )
+        self.betas = tuple(float(b) for b in self.betas)
+
+
+@dc.dataclass
+class TrainingResult:
+    """What a training run returns: the networks (on config.device, train mode off) and per-epoch metrics."""
+
+    networks: dict[str, nn.Module]
+    history: list[dict]
+    epochs_completed: int
+    out_dir: Path | None = None
+
+
+class TensorTrainingSet:
+    """A training set from in-memory tensors: dict of (N, ...) arrays with the batch keys above."""
+
+    def __init__(self, tensors: dict):
+        self.tensors = {key: torch.as_tensor(np.asarray(value), dtype=torch.float32) for key, value in tensors.items()}
+        lengths = {value.shape[0] for value in self.tensors.values()}
+        if len(lengths) != 1:
+            raise DexdrakeError(f"training tensors must share their first dimension, got {sorted(lengths)}")
+        self.length = lengths.pop()
+        self.bps_dim = self.tensors["bps"].shape[1]
+
+    def set_epoch(self, epoch: int) -> None:
+        pass
+
+    def __len__(self) -> int:
+        return self.length
+
+    def batch(self, indices) -> dict:
+        index = torch.as_tensor(np.asarray(indices, dtype=np.int64))
+        return {key: value[index] for key, value in self.tensors.items()}
+
+
+# ---------------------------------------------------------------------------------------------------
+# Strategies: which networks, which optimisers, what one step does.
+
+
+def _adam(network: nn.Module, config: TrainingConfig) -> torch.optim.Optimizer:
+    return torch.optim.Adam(
+        network.parameters(), lr=config.learning_rate, betas=config.betas, weight_decay=config.weight_decay
+    )
+
+
+def _distance_terms(config: TrainingConfig, rotation, translation, joints, batch) -> dict[str, torch.Tensor]:
+    return {
+        "mse_translation": F.mse_loss(translation, batch["translation"]),
+        "mse_rotation": F.mse_loss(rotation.reshape(-1, 9), batch["rotation"]),
+        "mse_joints": F.mse_loss(joints, batch["joints"]),
+    }
+
+
+def _weighted_distance(config: TrainingConfig, terms: dict[str, torch.Tensor]) -> torch.Tensor:
+    return (
+        config.translation_weight * terms["mse_translation"]
+        + config.rotation_weight * terms["mse_rotation"]
+        + config.joints_weight * terms["mse_joints"]
+    )
+
+
+class GanStrategy:
+    """DexGAN: generator + discriminator, the paper's update order (module docstring)."""
+
+    kind = "gan"
+    checkpoint_names = ("generator", "discriminator")
+
+    def __init__(self, generator: DexGenerator, discriminator: DexDiscriminator, config: TrainingConfig):
+        self.config = config
+        self.networks = {"generator": generator, "discriminator": discriminator}
+        self.optimisers = {name: _adam(network, config) for name, network in self.networks.items()}
+
+    def step(self, batch: dict, noise: torch.Generator) -> dict[str, float]:
+        generator, discriminator = self.networks["generator"], self.networks["discriminator"]
+        optimiser_g, optimiser_d = self.optimisers["generator"], self.optimisers["discriminator"]
+        bps = batch["bps"]
+        count = bps.shape[0]
+        z = torch.randn(count, generator.config.latent_dim, generator=noise).to(bps.device)
+        rotation_6d, translation, joints = generator(bps, z)
+        rotation = rotation_6d_to_matrix(rotation_6d).reshape(count, 9)
+        ones, zeros = torch.ones(count, device=bps.device), torch.zeros(count, device=bps.device)
+
+        optimiser_d.zero_grad(set_to_none=True)
+        logits_real = discriminator(bps, batch["rotation"], batch["translation"], batch["joints"])
+        logits_fake = discriminator(bps, rotation.detach(), translation.detach(), joints.detach())
+        loss_d = 0.5 * (
+            F.binary_cross_entropy_with_logits(logits_real, ones)
+            + F.binary_cross_entropy_with_logits(logits_fake, zeros)
+        )
+        loss_d.backward()
+        optimiser_d.step()
+
+        optimiser_g.zero_grad(set_to_none=True)
+        logits_rescored = discriminator(bps, rotation, translation, joints)
+        loss_adversarial = F.binary_cross_entropy_with_logits(logits_rescored, ones)
+        terms = _distance_terms(self.config, rotation, translation, joints, batch)
+        loss_g = loss_adversarial
+        if self.config.distance_losses:
+            loss_g = loss_g + _weighted_distance(self.config, terms)
+        loss_g.backward()
+        optimiser_g.step()
+        return {
+            "loss_d": loss_d.item(),
+            "loss_g": loss_g.item(),
+            "loss_adversarial": loss_adversarial.item(),
+            "d_real": torch.sigmoid(logits_real).mean().item(),
+            "d_fake": torch.sigmoid(logits_fake).mean().item(),
+            **{name: value.item() for name, value in terms.items()},
+        }
+
+
+class VaeStrategy:
+    """FFHNet cVAE: encoder + decoder trained on the reconstruction and KL terms."""
+
+    kind = "vae"
+    checkpoint_names = ("ffhnet",)
+
+    def __init__(self, network: FFHGenerator, config: TrainingConfig):
+        self.config = config
+        self.networks = {"ffhnet": network}
+        self.optimisers = {"ffhnet": _adam(network, config)}
+
+    def step(self, batch: dict, noise: torch.Generator) -> dict[str, float]:
+        network, optimiser = self.networks["ffhnet"], self.optimisers["ffhnet"]
+        bps = batch["bps"]
+        optimiser.zero_grad(set_to_none=True)
+        mu, logvar = network.encoder(bps, batch["rotation"], batch["translation"], batch["joints"])
+        eps = torch.randn(mu.shape, generator=noise).to(mu.device)
+        z = mu + torch.exp(0.5 * logvar) * eps
+        rotation_6d, translation, joints = network.decoder(bps, z)
+        rotation = rotation_6d_to_matrix(rotation_6d).reshape(-1, 9)
+        kl = (-0.5 * (1.0 + logvar - mu.pow(2) - logvar.exp()).sum(dim=1)).mean()
+        terms = _distance_terms(self.config, rotation, translation, joints, batch)
+        loss = self.config.kl_weight * kl + _weighted_distance(self.config, terms)
+        loss.backward()
+        optimiser.step()
+        return {"loss": loss.item(), "kl": kl.item(), **{name: value.item() for name, value in terms.items()}}
+
+
+class EvaluatorStrategy:
+    """DexEvaluator: BCE on lifted (1) versus failed or perturbed (0) grasps."""
+
+    kind = "evaluator"
+    checkpoint_names = ("evaluator",)
+
+    def __init__(self, network: DexEvaluator, config: TrainingConfig):
+        self.config = config
+        self.networks = {"evaluator": network}
+        self.optimisers = {"evaluator": _adam(network, config)}
+
+    def step(self, batch: dict, noise: torch.Generator) -> dict[str, float]:
+        network, optimiser = self.networks["evaluator"], self.optimisers["evaluator"]
+        optimiser.zero_grad(set_to_none=True)
+        logits = network(batch["bps"], batch["rotation"], batch["translation"])
+        loss = F.binary_cross_entropy_with_logits(logits, batch["label"])
+        loss.backward()
+        optimiser.step()
+        accuracy = ((logits > 0).float() == batch["label"]).float().mean()
+        return {"loss": loss.item(), "accuracy": accuracy.item()}
+
+
+# ---------------------------------------------------------------------------------------------------
+# The loop
+
+
+class _Logger:
+    """metrics.csv (rewritten from the kept rows on resume) and TensorBoard when available."""
+
+    def __init__(self, out_dir: Path | None, start_epoch: int):
+        self.path = None if out_dir is None else out_dir / METRICS_FILE
+        self.rows: list[dict] = []
+        if self.path is not None and start_epoch > 0 and self.path.is_file():
+            with open(self.path, newline="", encoding="utf-8") as stream:
+                self.rows = [
+                    {key: float(value) for key, value in row.items()}
+                    for row in csv.DictReader(stream)
+                    if int(float(row["epoch"])) <= start_epoch
+                ]
+            for row in self.rows:
+                row["epoch"] = int(row["epoch"])
+        self.tensorboard = None
+        if out_dir is not None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415
+
+                self.tensorboard = SummaryWriter(log_dir=str(out_dir / "tensorboard"), purge_step=start_epoch + 1)
+            except ImportError:
+                self.tensorboard = None
+
+    def log(self, row: dict) -> None:
+        self.rows.append(row)
+        if self.path is not None:
+            keys = list(dict.fromkeys(key for r in self.rows for key in r))
+            temporary = self.path.with_name(f".{self.path.name}.tmp")
+            with open(temporary, "w", newline="", encoding="utf-8") as stream:
+                writer = csv.DictWriter(stream, fieldnames=keys)
+                writer.writeheader()
+                writer.writerows(self.rows)
+            os.replace(temporary, self.path)
+        if self.tensorboard is not None:
+            for key, value in row.items():
+                if key != "epoch":
+                    self.tensorboard.add_scalar(key, value, row["epoch"])
+            self.tensorboard.flush()
+
+    def close(self) -> None:
+        if self.tensorboard is not None:
+            self.tensorboard.close()
+
+
+def _batches(length: int, batch_size: int, seed: int, epoch: int) -> list[np.ndarray]:
+    """The epoch's shuffled batches; a last batch of fewer than 2 items is dropped (batch norm)."""
+    order = np.random.default_rng([int(seed) & 0xFFFFFFFF, int(epoch), 2]).permutation(length)
+    batches = [order[start : start + batch_size] for start in range(0, length, batch_size)]
+    return [batch for batch in batches if len(batch) >= 2]
+
+
+def _save_state(strategy, out_dir: Path, epoch: int, noise: torch.Generator, config: TrainingConfig, metadata: dict):
+    meta = {**metadata, "epoch": epoch, "trainer": strategy.kind, "seed": config.seed}
+    for name in strategy.checkpoint_names:
+        checkpoints.save(out_dir / name, strategy.networks[name], metadata=meta)
+        if config.keep_snapshots:
+            checkpoints.save(out_dir / "snapshots" / f"epoch_{epoch:04d}" / name, strategy.networks[name], metadata=meta)
+    state = {
+        "format_version": 1,
+        "trainer": strategy.kind,
+        "epoch": epoch,
+        "weights": {name: network.state_dict() for name, network in strategy.networks.items()},
+        "optimisers": {name: optimiser.state_dict() for name, optimiser in strategy.optimisers.items()},
+        "torch_rng": torch.get_rng_state(),
+        "noise_rng": noise.get_state(),
+    }
+    if torch.cuda.is_available():
+        state["cuda_rng"] = torch.cuda.get_rng_state_all()
+    temporary = out_dir / f".{STATE_FILE}.tmp"
+    torch.save(state, temporary)
+    os.replace(temporary, out_dir / STATE_FILE)
+    with open(out_dir / "training_config.json", "w", encoding="utf-8") as stream:
+        json.dump({"trainer": strategy.kind, **dc.asdict(config)}, stream, indent=2)
+
+
+def _load_state(strategy, out_dir: Path, noise: torch.Generator, device) -> int:
+    path = out_dir / STATE_FILE
+    if not path.is_file():
+        raise DexdrakeError(f"cannot resume: {path} does not exist; train without --resume first")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # noqa: BLE001 - a corrupt file
+        raise DexdrakeError(f"cannot resume: {path} is unreadable ({error}); train again without --resume") from None
+    if state.get("trainer") != strategy.kind:
+        raise DexdrakeError(f"cannot resume: {path} is from a {state.get('trainer')} run, not {strategy.kind}")
+    try:
+        for name, network in strategy.networks.items():
+            network.load_state_dict(state["weights"][name])
+        for name, optimiser in strategy.optimisers.items():
+            optimiser.load_state_dict(state["optimisers"][name])
+    except (KeyError, RuntimeError, ValueError) as error:
+        summary = " ".join(str(error).split())[:300]
+        raise DexdrakeError(f"cannot resume from {path}: it does not fit these networks ({summary})") from None
+    torch.set_rng_state(state["torch_rng"])
+    noise.set_state(state["noise_rng"])
+    if "cuda_rng" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda_rng"])
+    return int(state["epoch"])
+
+
+def fit(strategy, training_set, config: TrainingConfig, out_dir=None, resume: bool = False,
+        epoch_callback: Callable[[int, dict], dict | None] | None = None, metadata: dict | None = None) -> TrainingResult:
+    """The shared loop. `epoch_callback(epoch, networks)` may return extra metrics for the epoch's row
+    (for example MAGD on a validation split); it runs with the networks in eval mode."""
+    from tqdm import tqdm  # noqa: PLC0415
+
+    out_dir = None if out_dir is None else Path(out_dir)
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    device = torch.device(config.device)
+    noise = torch.Generator().manual_seed(int(config.seed))
+    if resume and out_dir is None:
+        raise DexdrakeError("resume needs the output directory of the earlier run")
+    start_epoch = _load_state(strategy, out_dir, noise, device) if resume else 0
+    logger = _Logger(out_dir, start_epoch)
+    history = logger.rows
+    length = len(training_set)
+    batches_per_epoch = len(_batches(length, config.batch_size, config.seed, 0))
+    if batches_per_epoch == 0:
+        raise DexdrakeError(f"the training set has {length} items; at least 2 are needed for one batch")
+    bar = tqdm(
+        total=max(config.epochs - start_epoch, 0) * batches_per_epoch, desc=f"train {strategy.kind}",
+        unit="batch", file=sys.stderr, disable=not config.progress, dynamic_ncols=True,
+    )
+    try:
+        for epoch in range(start_epoch, config.epochs):
+            training_set.set_epoch(epoch)
+            for network in strategy.networks.values():
+                network.train()
+            sums: dict[str, float] = {}
+            batches = _batches(len(training_set), config.batch_size, config.seed, epoch)
+            for indices in batches:
+                batch = {key: value.to(device) for key, value in training_set.batch(indices).items()}
+                values = strategy.step(batch, noise)
+                for key, value in values.items():
+                    sums[key] = sums.get(key, 0.0) + value
+                bar.update(1)
+            row = {"epoch": epoch + 1, **{key: value / len(batches) for key, value in sums.items()}}
+            for network in strategy.networks.values():
+                network.eval()
+            if epoch_callback is not None:
+                with torch.no_grad():
+                    row.update(epoch_callback(epoch + 1, strategy.networks) or {})
+            bar.set_postfix({key: f"{value:.3g}" for key, value in list(row.items())[1:4]})
+            logger.log(row)
+            finished = epoch + 1
+            if out_dir is not None and (finished % config.checkpoint_every == 0 or finished == config.epochs):
+                _save_state(strategy, out_dir, finished, noise, config, metadata or {})
+    finally:
+        bar.close()
+        logger.close()
+    for network in strategy.networks.values():
+        network.eval()
+    return TrainingResult(strategy.networks, history, max(config.epochs, start_epoch), out_dir)
+
+
+def _training_set(data, kind: str, seed: int):
+    if isinstance(data, dict):
+        return TensorTrainingSet(data)
+    if isinstance(data, (list, tuple)) and (not data or isinstance(data[0], ObjectRecord)):
+        return EvaluatorTrainingSet(list(data), seed=seed) if kind == "evaluator" else GeneratorTrainingSet(list(data), seed=seed)
+    if kind == "evaluator" and isinstance(data, GeneratorTrainingSet):
+        raise DexdrakeError("the evaluator trains on an EvaluatorTrainingSet (with labels), not a GeneratorTrainingSet")
+    return data
+
+
+def _bps_dim(training_set) -> int:
+    return int(training_set.batch([0, 1])["bps"].shape[1])
+
+
+def _check_bps(config_bps: int, training_set, what: str) -> None:
+    data_bps = _bps_dim(training_set)
+    if config_bps != data_bps:
+        raise DexdrakeError(f"the {what} expects BPS vectors of length {config_bps} but the data has {data_bps}")
+
+
+def train_gan(data, out_dir=None, config: TrainingConfig | None = None,
+              generator_config: GeneratorConfig | None = None,
+              discriminator_config: DiscriminatorConfig | None = None,
+              resume: bool = False, epoch_callback=None, metadata: dict | None = None) -> TrainingResult:
+    """Train DexGenerator + DexDiscriminator; result.networks = {"generator", "discriminator"}.
+
+    Config widths default to the paper's with bps_dim taken from the data."""
+    config = config or TrainingConfig()
+    training_set = _training_set(data, "gan", config.seed)
+    bps_dim = _bps_dim(training_set)
+    generator_config = generator_config or GeneratorConfig(bps_dim=bps_dim)
+    discriminator_config = discriminator_config or DiscriminatorConfig(bps_dim=bps_dim)
+    _check_bps(generator_config.bps_dim, training_set, "generator")
+    _check_bps(discriminator_config.bps_dim, training_set, "discriminator")
+    torch.manual_seed(config.seed)
+    generator = DexGenerator(generator_config).to(config.device)
+    discriminator = DexDiscriminator(discriminator_config).to(config.device)
+    strategy = GanStrategy(generator, discriminator, config)
+    meta = {"distance_losses": config.distance_losses, **(metadata or {})}
+    return fit(strategy, training_set, config, out_dir, resume, epoch_callback, meta)
+
+
+def train_vae(data, out_dir=None, config: TrainingConfig | None = None, network_config: FFHNetConfig | None = None,
+              resume: bool = False, epoch_callback=None, metadata: dict | None = None) -> TrainingResult:
+    """Train the FFHNet cVAE; result.networks = {"ffhnet"} (its `.decoder` generates grasps)."""
+    config = config or TrainingConfig()
+    training_set = _training_set(data, "vae", config.seed)
+    bps_dim = _bps_dim(training_set)
+    network_config = network_config or FFHNetConfig(generator=GeneratorConfig(bps_dim=bps_dim), bps_dim=bps_dim)
+    _check_bps(network_config.bps_dim, training_set, "FFHNet cVAE")
+    torch.manual_seed(config.seed)
+    strategy = VaeStrategy(FFHGenerator(network_config).to(config.device), config)
+    return fit(strategy, training_set, config, out_dir, resume, epoch_callback, metadata)
+
+
+def train_evaluator(data, out_dir=None, config: TrainingConfig | None = None,
+                    network_config: EvaluatorConfig | None = None, resume: bool = False,
+                    epoch_callback=None, metadata: dict | None = None) -> TrainingResult:
+    """Train the DexEvaluator; result.networks = {"evaluator"}."""
+    config = config or TrainingConfig()
+    training_set = _training_set(data, "evaluator", config.seed)
+    if "label" not in training_set.batch([0, 1]):
+        raise DexdrakeError("evaluator training data needs a 'label' column (1 = lifted, 0 = failed)")
+    network_config = network_config or EvaluatorConfig(bps_dim=_bps_dim(training_set))
+    _check_bps(network_config.bps_dim, training_set, "evaluator")
+    torch.manual_seed(config.seed)
+    strategy = EvaluatorStrategy(DexEvaluator(network_config).to(config.device), config)
+    return fit(strategy, training_set, config, out_dir, resume, epoch_callback, metadata)

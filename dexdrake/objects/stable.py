@@ -1,0 +1,52 @@
+"""Resting poses of a rigid object on a flat table, from the convex hull of its surface mesh.
+
+Uses trimesh's quasi-static analysis (``compute_stable_poses``, no noise, so deterministic): each hull
+facet the centre of mass projects into is a resting face, with the probability of landing on it when
+dropped from a random orientation. The returned X_TO puts O in a table-top frame T (z up, origin on the
+table surface) with the lowest point of the object exactly at z = 0; the yaw about T's z and the x-y
+position are free and left to callers.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+from trimesh import poses as trimesh_poses
+
+# Poses whose up-direction (T's z seen in O) differs by less than this are the same pose up to yaw.
+_SAME_UP_TOLERANCE = 1e-3
+
+
+def compute_stable_poses(surface_O: trimesh.Trimesh, p_OScm: np.ndarray,
+                         max_count: int = 8) -> list[tuple[np.ndarray, float]]:
+    """The ``max_count`` most probable resting poses, as (X_TO 4x4, probability), most probable first.
+
+    Probabilities of the kept poses are renormalised to sum to 1.
+    """
+    hull = surface_O.convex_hull
+    transforms, probabilities = trimesh_poses.compute_stable_poses(
+        hull, center_mass=np.asarray(p_OScm, dtype=float), sigma=0.0, n_samples=1)
+    order = np.lexsort((np.arange(len(probabilities)), -np.round(np.asarray(probabilities), 12)))
+    kept: list[tuple[np.ndarray, float]] = []
+    ups: list[np.ndarray] = []
+    vertices_O = np.asarray(hull.vertices)
+    for index in order:
+        X_TO = np.asarray(transforms[index], dtype=float).copy()
+        up_O = X_TO[2, :3]  # T's z axis expressed in O (third row of R_TO)
+        if any(np.linalg.norm(up_O - other) < _SAME_UP_TOLERANCE for other in ups):
+            continue
+        p_TV = vertices_O @ X_TO[:3, :3].T + X_TO[:3, 3]
+        X_TO[:2, 3] -= (X_TO[:3, :3] @ p_OScm + X_TO[:3, 3])[:2]  # centre of mass above T's origin
+        X_TO[2, 3] -= p_TV[:, 2].min()  # lowest point on the table
+        kept.append((X_TO, float(probabilities[index])))
+        ups.append(up_O)
+        if len(kept) >= max_count:
+            break
+    if not kept:  # a degenerate hull: rest it on its lowest point as is
+        X_TO = np.eye(4)
+        X_TO[2, 3] = -vertices_O[:, 2].min()
+        kept = [(X_TO, 1.0)]
+    total = sum(probability for _, probability in kept)
+    if total > 0:
+        kept = [(X_TO, probability / total) for X_TO, probability in kept]
+    return kept

@@ -1,0 +1,515 @@
+"""The scenario: one dataclass that says everything a run needs, loaded from YAML in layers.
+
+A scenario file holds either one scenario (its top-level keys are `Scenario` fields) or several named
+ones (Drake hardware_sim style: each top-level key is a scenario name). `LoadScenario` reads, in order,
+the defaults of this module, the file's scenario (``scenario_name``, or the file's first), and then
+``scenario_text`` (YAML overrides, e.g. ``"{random_seed: 3}"``). Unknown keys, bad ``!Tags``,
+missing model files and object names outside the library are a `DexdrakeError` with one line that
+names the key, tag, file or object.
+
+Poses are Drake ``schema.Transform`` values (metres, ``!Rpy {deg: [...]}`` rotations) and may be
+random (``!UniformVector``); they are sampled with ``random_seed``.
+"""
+
+
+import dataclasses as dc
+import re
+import types
+import typing
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydrake.common.schema import Transform
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.manipulation import IiwaDriver
+from pydrake.multibody.parsing import (
+    AddDirectives,
+    AddModel,
+    AddWeld,
+    ModelDirective,
+)
+from pydrake.multibody.plant import MultibodyPlantConfig
+from pydrake.systems.analysis import SimulatorConfig
+from pydrake.systems.sensors import CameraConfig
+from pydrake.visualization import VisualizationConfig
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.paths import PACKAGE_NAME, resolve_package_uri, scenarios_dir
+from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
+
+# The scenario `dexdrake run` uses with no argument.
+DEFAULT_SCENARIO_FILE = "default.yaml"
+DEFAULT_SCENARIO_NAME = "Default"
+
+# Model instance names of the standard models (kept equal to dexdrake.arm / dexdrake.hand).
+IIWA_MODEL_NAME = "iiwa14"
+HAND_MODEL_NAME = "robotiq_3f"
+TABLE_MODEL_NAME = "table"
+# The frame object poses are given in by default: the table's top surface, z up.
+TABLE_TOP_FRAME = "table::table_top"
+
+
+# ----------------------------------------------------------------------------------------------------
+# The grasp pipeline settings.
+
+
+@dc.dataclass
+class DexGan:
+    """The DexGANGrasp generator (a trained cGAN generator checkpoint)."""
+
+    # Checkpoint folder (config.yaml + weights.pt): a path or package://dexdrake/...
+    checkpoint: str = "package://dexdrake/checkpoints/dexgan"
+
+
+@dc.dataclass
+class FFHNet:
+    """The FFHNet baseline (a trained cVAE checkpoint; the decoder samples grasps)."""
+
+    # Checkpoint folder (config.yaml + weights.pt): a path or package://dexdrake/...
+    checkpoint: str = "package://dexdrake/checkpoints/ffhnet"
+
+
+@dc.dataclass
+class Heuristic:
+    """The heuristic surface-normal sampler on the observed cloud (no learned model)."""
+
+
+@dc.dataclass
+class EvaluatorConfig:
+    """The learned grasp evaluator that ranks candidates."""
+
+    # Checkpoint folder of the DexEvaluator; null ranks by the generator's order (no evaluator).
+    checkpoint: typing.Optional[str] = None
+    # Candidates scoring below this success probability (0-1) are dropped.
+    threshold: float = 0.5
+
+
+@dc.dataclass
+class AffordanceConfig:
+    """Task-oriented grasping (DexAfford-Prompt); pass-through when ``task`` is null."""
+
+    # The task, e.g. "hand over" or "use"; null keeps every grasp.
+    task: typing.Optional[str] = None
+    # The object part to grasp; null lets the affordance stage choose from the task.
+    part: typing.Optional[str] = None
+    # How many grasps nearest to the part are kept (the paper's k).
+    num_nearest: int = 30
+
+
+@dc.dataclass
+class IkConfig:
+    """The approach planner: inverse kinematics for pre-grasp, grasp and lift poses."""
+
+    # Pre-grasp standoff (m) back along the grasp frame's approach axis (-x of G).
+    pregrasp_distance: float = 0.12
+    # Lift height (m) above the grasp pose, world +z.
+    lift_height: float = 0.20
+    # Minimum signed distance (m) kept between the robot and the table / object (hand-object at grasp excluded).
+    minimum_distance: float = 0.005
+    # Position tolerance (m) of each IK goal, per axis.
+    position_tolerance: float = 0.005
+    # Orientation tolerance (rad) of each IK goal.
+    orientation_tolerance: float = 0.05
+    # At most this many ranked candidates are tried before reporting "no reachable grasp".
+    max_candidates: int = 50
+    # Fraction (0-1] of the iiwa velocity limits the planned trajectory uses.
+    velocity_scale: float = 0.5
+    # The solver: "snopt" or "ipopt".
+    solver: str = "snopt"
+
+
+@dc.dataclass
+class GraspingConfig:
+    """The perception -> generation -> ranking -> planning -> execution pipeline."""
+
+    # The grasp generator: !DexGan {checkpoint}, !FFHNet {checkpoint} or !Heuristic {}.
+    generator: typing.Union[Heuristic, DexGan, FFHNet] = dc.field(default_factory=Heuristic)
+    # Number of grasp candidates generated per object cloud.
+    num_samples: int = 400
+    # The evaluator that scores and thresholds the candidates.
+    evaluator: EvaluatorConfig = dc.field(default_factory=EvaluatorConfig)
+    # Task-oriented filtering of the candidates.
+    affordance: AffordanceConfig = dc.field(default_factory=AffordanceConfig)
+    # Inverse kinematics options of the approach planner.
+    ik: IkConfig = dc.field(default_factory=IkConfig)
+    # The name of the camera (a key of Scenario.cameras) the perception reads.
+    camera: str = "camera0"
+    # Torch device for the networks ("cpu", "cuda", "cuda:1", ...).
+    device: str = "cpu"
+    # Success: the target rose at least this high (m) above its resting pose and stayed in the hand.
+    lift_success_height: float = 0.15
+
+
+# ----------------------------------------------------------------------------------------------------
+# Objects.
+
+
+def _table_top_pose() -> Transform:
+    return Transform(base_frame=TABLE_TOP_FRAME)
+
+
+@dc.dataclass
+class SceneObject:
+    """One object on the table: from the library or a file, at a pose."""
+
+    # Library name (see `dexdrake objects`) or a mesh / URDF / SDF file (relative to the scenario file).
+    name: str = "mug"
+    # Model instance name in the plant; null uses the object's name (made unique with a suffix).
+    model_name: typing.Optional[str] = None
+    # Pose X_BO of the object frame O in `pose.base_frame` (default the table top, z up), metres.
+    pose: Transform = dc.field(default_factory=_table_top_pose)
+    # Index into the object's stable_poses() it rests in, placed under `pose` (then pose should only
+    # shift x, y and turn about z); null uses `pose` as the full X_BO.
+    resting_pose: typing.Optional[int] = 0
+    # True for the object the grasp pipeline picks; with one object it is the target by default.
+    target: bool = False
+
+
+# ----------------------------------------------------------------------------------------------------
+# The scenario.
+
+
+def _default_directives() -> list[ModelDirective]:
+    """The iiwa with the hand on its flange, and the table in front of it (top at world z = 0)."""
+    return [
+        ModelDirective(add_directives=AddDirectives(file=f"package://{PACKAGE_NAME}/iiwa14_robotiq.dmd.yaml")),
+        ModelDirective(add_model=AddModel(name=TABLE_MODEL_NAME, file=f"package://{PACKAGE_NAME}/table.sdf")),
+        ModelDirective(
+            add_weld=AddWeld(
+                parent="world",
+                child=TABLE_TOP_FRAME,
+                X_PC=Transform(translation=[0.55, 0.0, 0.0]),
+            )
+        ),
+    ]
+
+
+def _default_plant_config() -> MultibodyPlantConfig:
+    # SAP with point contact: stable with this hand and fast (ANCHORS §3).
+    return MultibodyPlantConfig(time_step=0.002, discrete_contact_approximation="sap", contact_model="point")
+
+
+def _default_simulator_config() -> SimulatorConfig:
+    return SimulatorConfig()
+
+
+def _default_drivers() -> dict:
+    return {
+        IIWA_MODEL_NAME: IiwaDriver(hand_model_name=HAND_MODEL_NAME, control_mode="position_only"),
+        HAND_MODEL_NAME: Robotiq3FDriver(),
+    }
+
+
+def _default_cameras() -> dict[str, CameraConfig]:
+    # Looks at the table centre from the far side, 0.6 m up (camera C: +z forward, +y down).
+    return {
+        "camera0": CameraConfig(
+            name="camera0",
+            width=640,
+            height=480,
+            focal=CameraConfig.FovDegrees(y=45.0),
+            depth=True,
+            label=True,
+            z_near=0.1,
+            z_far=3.0,
+            X_PB=Transform(translation=[1.45, 0.0, 0.65], rotation=_rpy_deg([-125.0, 0.0, 90.0])),
+        )
+    }
+
+
+def _rpy_deg(deg):
+    from pydrake.common.schema import Rotation
+
+    return Rotation(value=Rotation.Rpy(deg=np.asarray(deg, dtype=float)))
+
+
+@dc.dataclass
+class Scenario:
+    """Everything one run needs: models, objects, cameras, drivers, grasp pipeline, visualization."""
+
+    # Seed for every random choice (random poses, grasp sampling, latent z). Same seed, same run.
+    random_seed: int = 0
+    # Simulated seconds of the whole run; ignored on hardware.
+    simulation_duration: float = 10.0
+    # Drake's simulator settings (integrator, target real-time rate).
+    simulator_config: SimulatorConfig = dc.field(default_factory=_default_simulator_config)
+    # Drake's plant settings (time step, contact model, discrete contact approximation).
+    plant_config: MultibodyPlantConfig = dc.field(default_factory=_default_plant_config)
+    # Model directives: the iiwa, the hand on its flange, the table (and any fixed scenery).
+    directives: list[ModelDirective] = dc.field(default_factory=_default_directives)
+    # Free objects on the table (procedural library objects or files), each with a pose.
+    objects: list[SceneObject] = dc.field(default_factory=lambda: [SceneObject(target=True)])
+    # Initial joint positions, model instance -> joint -> values (rad); overrides the models' defaults.
+    initial_positions: dict[str, dict[str, list[float]]] = dc.field(default_factory=dict)
+    # Cameras by name (RgbdSensor from Drake's CameraConfig; depth and label images as configured).
+    cameras: dict[str, CameraConfig] = dc.field(default_factory=_default_cameras)
+    # Drivers by model instance name: !IiwaDriver (position control) or !Robotiq3FDriver.
+    model_drivers: dict[str, typing.Union[Robotiq3FDriver, IiwaDriver]] = dc.field(
+        default_factory=_default_drivers
+    )
+    # The grasp pipeline: generator, sample count, evaluator, affordance, IK options.
+    grasping: GraspingConfig = dc.field(default_factory=GraspingConfig)
+    # Meshcat visualization settings (used only when a Meshcat is given).
+    visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
+
+    def target_index(self) -> int:
+        """The index in `objects` of the object to pick."""
+        targets = [i for i, item in enumerate(self.objects) if item.target]
+        if len(targets) == 1:
+            return targets[0]
+        if not targets and len(self.objects) == 1:
+            return 0
+        if not targets:
+            raise DexdrakeError(
+                f"scenario: {len(self.objects)} objects and none has 'target: true'; mark the one to pick"
+            )
+        raise DexdrakeError(f"scenario: objects {targets} all have 'target: true'; mark exactly one")
+
+
+# ----------------------------------------------------------------------------------------------------
+# Loading.
+
+
+def default_scenario_file() -> Path:
+    """The shipped default scenario file (scenarios/default.yaml)."""
+    return scenarios_dir() / DEFAULT_SCENARIO_FILE
+
+
+def scenario_names(filename) -> list[str]:
+    """The scenario names in a file of named scenarios; [] when the file is one scenario."""
+    data = _read_yaml(Path(filename))
+    if not isinstance(data, dict) or _is_single_scenario(data):
+        return []
+    return list(data)
+
+
+def LoadScenario(
+    *, filename=None, scenario_name: str | None = None, scenario_text: str | None = None
+) -> Scenario:
+    """Loads a `Scenario` from defaults, a file (one named scenario of it), and YAML overrides.
+
+    Args:
+        filename: a scenario YAML file; None means no file (defaults + ``scenario_text`` only).
+        scenario_name: which named scenario of the file; None takes the file itself when its top-level
+            keys are Scenario fields, else its first scenario.
+        scenario_text: YAML overrides applied last (a mapping of Scenario fields).
+
+    Raises:
+        DexdrakeError: missing file, unknown scenario name, unknown key, bad tag, bad value, missing model
+            file, unknown object, or an inconsistent target choice.
+    """
+    scenario = Scenario()
+    base_dir = None
+    if filename is not None:
+        path = Path(filename)
+        if not path.is_file():
+            raise DexdrakeError(f"scenario file not found: {path}; give an existing YAML file")
+        base_dir = path.resolve().parent
+        data = _read_yaml(path)
+        if data is None:
+            data = {}
+        if not isinstance(data, dict):
+            raise DexdrakeError(f"{path}: a scenario file must be a YAML mapping, got {type(data).__name__}")
+        child_name = None
+        if scenario_name is not None:
+            if scenario_name not in data:
+                names = ", ".join(map(str, data)) or "none"
+                raise DexdrakeError(f"{path}: no scenario named '{scenario_name}' (the file has: {names})")
+            child_name = scenario_name
+        elif not _is_single_scenario(data):
+            child_name = next(iter(data))
+        where = f"{path}" + (f" scenario '{child_name}'" if child_name else "")
+        body = data[child_name] if child_name else data
+        _check_against_schema(body, Scenario, where)
+        scenario = _load_typed(
+            where, schema=Scenario, filename=str(path), child_name=child_name, defaults=scenario
+        )
+    if scenario_text:
+        try:
+            overrides = yaml.load(scenario_text, Loader=_TagLoader)
+        except yaml.YAMLError as error:
+            raise DexdrakeError(f"--scenario_text is not valid YAML: {_one_line(error)}") from None
+        if overrides is not None:
+            if not isinstance(overrides, dict):
+                raise DexdrakeError("--scenario_text must be a YAML mapping of scenario fields, e.g. '{random_seed: 1}'")
+            _check_against_schema(overrides, Scenario, "--scenario_text")
+            scenario = _load_typed("--scenario_text", schema=Scenario, data=scenario_text, defaults=scenario)
+    _resolve_object_files(scenario, base_dir)
+    check_scenario(scenario)
+    return scenario
+
+
+def check_scenario(scenario: Scenario) -> None:
+    """Checks what can be checked before building: model files exist, objects exist, one target.
+
+    Raises:
+        DexdrakeError naming the missing file, the unknown object, or the target problem.
+    """
+    for directive in scenario.directives:
+        for item in (directive.add_model, directive.add_directives):
+            if item is not None:
+                _check_model_file(item.file)
+    names = set()
+    for item in scenario.objects:
+        from dexdrake.objects import get_object
+
+        get_object(item.name)  # raises DexdrakeError for an unknown name or a missing file
+        if item.model_name is not None:
+            if item.model_name in names:
+                raise DexdrakeError(f"scenario: two objects have model_name '{item.model_name}'; make them unique")
+            names.add(item.model_name)
+    if scenario.objects:
+        scenario.target_index()
+    if scenario.grasping.camera not in scenario.cameras and scenario.cameras:
+        raise DexdrakeError(
+            f"scenario: grasping.camera '{scenario.grasping.camera}' is not a camera "
+            f"(cameras: {', '.join(scenario.cameras)})"
+        )
+    for name, camera in scenario.cameras.items():
+        if camera.name != name:
+            camera.name = name  # the dict key names the camera and its ports
+    if scenario.simulation_duration < 0:
+        raise DexdrakeError(f"scenario: simulation_duration must be >= 0 s, got {scenario.simulation_duration}")
+
+
+def _check_model_file(url: str) -> None:
+    if url.startswith(f"package://{PACKAGE_NAME}/") or "://" not in url:
+        path = resolve_package_uri(url)
+        if not path.is_file():
+            raise DexdrakeError(f"scenario: model file not found: {url} ({path}); fix the path")
+
+
+def _resolve_object_files(scenario: Scenario, base_dir: Path | None) -> None:
+    """Object entries that are relative file paths are taken relative to the scenario file."""
+    if base_dir is None:
+        return
+    for item in scenario.objects:
+        if "://" in item.name or Path(item.name).suffix == "":
+            continue  # a library name or a URI
+        path = Path(item.name)
+        if not path.is_absolute() and (base_dir / path).exists():
+            item.name = str(base_dir / path)
+
+
+def _load_typed(where: str, **kwargs):
+    try:
+        return yaml_load_typed(**kwargs)
+    except (RuntimeError, ValueError, TypeError, yaml.YAMLError) as error:
+        message = _one_line(error)
+        match = re.search(r"The fields \[(.*)\] were unknown", message)
+        if match:
+            raise DexdrakeError(f"{where}: unknown key {match.group(1)}; check its spelling") from None
+        match = re.search(r"yaml type tag value '([^']*)' did not match .* for '([^']*)'", message)
+        if match:
+            raise DexdrakeError(f"{where}: unknown tag !{match.group(1)} for '{match.group(2)}'") from None
+        raise DexdrakeError(f"{where}: {message}") from None
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(str(error).split())
+
+
+# A YAML loader that keeps tags as (tag, value) so the schema walk can check them.
+class _Tagged(typing.NamedTuple):
+    tag: str
+    value: object
+
+
+class _TagLoader(yaml.SafeLoader):
+    pass
+
+
+def _construct_tagged(loader, tag_suffix, node):
+    if isinstance(node, yaml.MappingNode):
+        value = loader.construct_mapping(node, deep=True)
+    elif isinstance(node, yaml.SequenceNode):
+        value = loader.construct_sequence(node, deep=True)
+    else:
+        value = loader.construct_scalar(node)
+    return _Tagged(tag_suffix, value)
+
+
+_TagLoader.add_multi_constructor("!", _construct_tagged)
+
+
+def _read_yaml(path: Path):
+    try:
+        return yaml.load(path.read_text(), Loader=_TagLoader)
+    except yaml.YAMLError as error:
+        raise DexdrakeError(f"{path}: not valid YAML: {_one_line(error)}") from None
+    except OSError as error:
+        raise DexdrakeError(f"cannot read scenario file {path}: {error.strerror}") from None
+
+
+def _field_types(schema) -> dict[str, object] | None:
+    """Field name -> type of a dataclass or a pydrake config struct (``__fields__``); None otherwise."""
+    if dc.is_dataclass(schema):
+        hints = typing.get_type_hints(schema)
+        return {field.name: hints[field.name] for field in dc.fields(schema)}
+    fields = getattr(schema, "__fields__", None)
+    if isinstance(fields, tuple) and all(hasattr(f, "name") for f in fields):
+        return {f.name: f.type for f in fields}
+    return None
+
+
+def _is_single_scenario(data: dict) -> bool:
+    fields = _field_types(Scenario)
+    return all(key in fields for key in data)
+
+
+def _check_against_schema(data, schema, where: str) -> None:
+    """Walks YAML data along the schema and raises on the first unknown key or bad tag, naming its path.
+
+    Drake's loader rejects the same things, but without saying where; this walk only adds the path.
+    Types it cannot see into (numpy arrays, scalars) are left to Drake's loader.
+    """
+    _check_value(data, schema, where, "")
+
+
+def _join(path: str, key) -> str:
+    return f"{path}.{key}" if path else str(key)
+
+
+def _check_value(value, schema, where: str, path: str) -> None:
+    origin = typing.get_origin(schema)
+    args = typing.get_args(schema)
+    if origin is typing.Union or origin is types.UnionType:
+        options = [a for a in args if a is not type(None)]
+        if value is None:
+            return
+        if isinstance(value, _Tagged):
+            by_name = {getattr(a, "__name__", str(a)): a for a in options}
+            if value.tag in by_name:
+                _check_value(value.value, by_name[value.tag], where, path)
+            elif all(_field_types(a) is not None for a in options):
+                allowed = ", ".join(f"!{name}" for name in by_name)
+                raise DexdrakeError(f"{where}: unknown tag !{value.tag} at '{path}' (allowed: {allowed})")
+            return
+        if options and _field_types(options[0]) is not None:
+            _check_value(value, options[0], where, path)  # an untagged value is the first option
+        return
+    if origin in (list, tuple) and args and isinstance(value, list):
+        for i, item in enumerate(value):
+            _check_value(item, args[0], where, f"{path}[{i}]")
+        return
+    if origin is dict and len(args) == 2 and isinstance(value, dict):
+        for key, item in value.items():
+            if key != "<<":
+                _check_value(item, args[1], where, _join(path, key))
+        return
+    fields = _field_types(schema)
+    if fields is None:
+        return
+    if isinstance(value, _Tagged):
+        value = value.value
+    if not isinstance(value, dict):
+        return
+    for key, item in value.items():
+        if key == "<<":
+            continue
+        if key not in fields:
+            raise DexdrakeError(
+                f"{where}: unknown key '{_join(path, key)}' (valid keys there: {', '.join(fields)})"
+            )
+        _check_value(item, fields[key], where, _join(path, key))

@@ -1,0 +1,390 @@
+"""The station: plant, scene graph, objects, cameras and drivers of a scenario, as one Diagram.
+
+`MakeStation` exports ports named so that a hardware interface can export the same ones later:
+
+=============================  ======  ===========================================================
+port                           dir     meaning
+=============================  ======  ===========================================================
+``iiwa.position``              in      commanded joint positions (7,), rad
+``iiwa.torque``                in      feed-forward torques (7,), N·m (only in torque control modes)
+``iiwa.position_commanded``    out     the last commanded positions (7,), rad
+``iiwa.position_measured``     out     joint positions (7,), rad
+``iiwa.velocity_estimated``    out     joint velocities (7,), rad/s
+``iiwa.state_estimated``       out     [position, velocity] (14,)
+``iiwa.torque_commanded``      out     also ``torque_measured``, ``torque_external`` (7,), N·m
+``hand.command``               in      Robotiq 3F command (13,): see ``dexdrake.systems.robotiq_3f_driver``
+``hand.state``                 out     Robotiq 3F status (22,): positions, object detection, motion
+``<camera>.rgb_image``         out     ImageRgba8U (when the camera has ``rgb``)
+``<camera>.depth_image``       out     ImageDepth32F, metres (when ``depth``)
+``<camera>.label_image``       out     ImageLabel16I, per-pixel body index (when ``label``)
+``body_poses``                 out     the plant's body poses (sim only: controller-side ground truth)
+``query_object``               out     the scene graph's QueryObject (for IK collision checks)
+``plant_state``                out     the plant's full state [q, v] (sim only)
+=============================  ======  ===========================================================
+
+With one iiwa driver and one hand driver the prefixes are ``iiwa`` and ``hand``; further drivers of the
+same kind use their model instance name as the prefix. The label image's values are MultibodyPlant
+body indices (``int(body.index())``), as Drake labels every body's perception geometry.
+"""
+
+import dataclasses as dc
+
+import numpy as np
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.paths import register_package
+from dexdrake.scenario import TABLE_TOP_FRAME, Scenario, SceneObject
+from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
+
+
+@dc.dataclass
+class PlacedObject:
+    """Where MakeStation put a scenario object (plant-side names and its initial pose)."""
+
+    # The library / file name from the scenario.
+    name: str
+    # The model instance name in the plant.
+    model_name: str
+    # The object's body name (MultibodyPlant body in that instance).
+    body_name: str
+    # Initial pose X_WO of the object frame in the world (4x4).
+    X_WO: np.ndarray
+    # Whether this is the grasp target.
+    target: bool
+
+
+def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
+    """Builds the station Diagram of ``scenario`` (ports: module docstring), named "station".
+
+    Args:
+        scenario: a loaded `Scenario`.
+        meshcat: a pydrake ``Meshcat`` to visualize in (``scenario.visualization``); None adds no
+            visualizer (and starts no server).
+        hardware: True will build the hardware interface (iiwa over LCM, Robotiq 3F over Modbus TCP)
+            with the same ports; not written yet.
+
+    Returns:
+        The Diagram. Its subsystem "plant" is the MultibodyPlant, "scene_graph" the SceneGraph;
+        ``station_objects(station)`` lists the placed objects.
+
+    Raises:
+        DexdrakeError: hardware=True (not yet), a model file or object that cannot be loaded, a driver
+            for a model that is not in the plant, a camera on a frame that does not exist.
+    """
+    if hardware:
+        raise DexdrakeError(
+            "MakeStation(hardware=True): the hardware interface is not written yet; run in simulation"
+        )
+    from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
+    from pydrake.multibody.plant import AddMultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    parser = Parser(plant)
+    register_package(parser)
+    try:
+        ProcessModelDirectives(ModelDirectives(directives=scenario.directives), plant, parser)
+    except RuntimeError as error:
+        raise DexdrakeError(f"scenario directives: {' '.join(str(error).split())}") from None
+
+    object_instances = _add_objects(plant, scenario.objects)
+    _set_initial_positions(plant, scenario)
+    for model_name, driver in scenario.model_drivers.items():
+        instance = _model_instance(plant, model_name, "model_drivers")
+        if isinstance(driver, Robotiq3FDriver):
+            from dexdrake.systems.robotiq_3f_driver import ApplyRobotiq3FGains
+
+            ApplyRobotiq3FGains(plant, instance, driver)
+    plant.Finalize()
+
+    placed = _place_objects(plant, scenario, object_instances)
+    controller_plants = _add_drivers(builder, plant, scenario)
+    for name, camera in scenario.cameras.items():
+        _add_camera(builder, plant, scene_graph, name, camera)
+
+    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
+
+    if meshcat is not None:
+        from pydrake.lcm import DrakeLcm
+        from pydrake.visualization import ApplyVisualizationConfig
+
+        # In-process LCM: the Meshcat visualizer needs no network; nothing listens to the messages.
+        ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat, lcm=DrakeLcm("memq://"))
+
+    station = builder.Build()
+    station.set_name("station")
+    station.dexdrake_objects = placed
+    # The iiwa drivers refer to their controller plants; the station keeps them alive.
+    station.dexdrake_controller_plants = controller_plants
+    return station
+
+
+def station_objects(station) -> list[PlacedObject]:
+    """The objects MakeStation placed in ``station``, in scenario order."""
+    return list(getattr(station, "dexdrake_objects", []))
+
+
+# ----------------------------------------------------------------------------------------------------
+# Objects.
+
+
+def _add_objects(plant, objects: list[SceneObject]):
+    from dexdrake.objects import get_object
+
+    added = []
+    used = set()
+    for item in objects:
+        model = get_object(item.name)
+        base = item.model_name or model.name
+        model_name = base
+        suffix = 1
+        while model_name in used or plant.HasModelInstanceNamed(model_name):
+            if item.model_name is not None:
+                raise DexdrakeError(f"scenario objects: model_name '{item.model_name}' is already used in the plant")
+            model_name = f"{base}_{suffix}"
+            suffix += 1
+        used.add(model_name)
+        instance = model.add_to_plant(plant, model_name=model_name)
+        added.append((item, model, instance, model_name))
+    return added
+
+
+def _place_objects(plant, scenario: Scenario, object_instances) -> list[PlacedObject]:
+    """Sets each object's default free-body pose from its scenario pose (sampled with the seed)."""
+    from pydrake.common import RandomGenerator
+    from pydrake.math import RigidTransform
+
+    generator = RandomGenerator(scenario.random_seed)
+    context = plant.CreateDefaultContext()
+    target = scenario.target_index() if scenario.objects else -1
+    placed = []
+    for index, (item, model, instance, model_name) in enumerate(object_instances):
+        X_BO = item.pose.Sample(generator)
+        if item.resting_pose is not None:
+            poses = model.stable_poses()
+            if not poses:
+                raise DexdrakeError(f"object '{item.name}' has no stable resting pose; set resting_pose: null")
+            if not 0 <= item.resting_pose < len(poses):
+                raise DexdrakeError(
+                    f"object '{item.name}': resting_pose {item.resting_pose} out of range (it has {len(poses)})"
+                )
+            X_BO = X_BO @ RigidTransform(np.asarray(poses[item.resting_pose][0]))
+        frame = _frame(plant, item.pose.base_frame or "world", f"objects[{index}].pose.base_frame")
+        X_WB = frame.CalcPoseInWorld(context)
+        X_WO = X_WB @ X_BO
+        bodies = plant.GetBodyIndices(instance)
+        body = plant.get_body(bodies[0])
+        plant.SetDefaultFloatingBaseBodyPose(body, X_WO)
+        placed.append(PlacedObject(name=item.name, model_name=model_name, body_name=body.name(),
+                                   X_WO=X_WO.GetAsMatrix4(), target=index == target))
+    return placed
+
+
+# ----------------------------------------------------------------------------------------------------
+# Models, frames, initial positions.
+
+
+def _model_instance(plant, model_name: str, where: str):
+    if not plant.HasModelInstanceNamed(model_name):
+        names = _instance_names(plant)
+        raise DexdrakeError(f"scenario {where}: no model named '{model_name}' in the plant (models: {', '.join(names)})")
+    return plant.GetModelInstanceByName(model_name)
+
+
+def _instance_names(plant) -> list[str]:
+    from pydrake.multibody.tree import ModelInstanceIndex
+
+    return [plant.GetModelInstanceName(ModelInstanceIndex(i)) for i in range(2, plant.num_model_instances())]
+
+
+def _frame(plant, scoped_name: str, where: str):
+    """The plant frame of a scoped name ("world", "model::frame"), or a DexdrakeError naming it."""
+    if scoped_name in ("world", "WorldBody", ""):
+        return plant.world_frame()
+    model_name, sep, frame_name = scoped_name.rpartition("::")
+    try:
+        if sep:
+            instance = _model_instance(plant, model_name, where)
+            return plant.GetFrameByName(frame_name, instance)
+        return plant.GetFrameByName(frame_name)
+    except RuntimeError:
+        raise DexdrakeError(f"scenario {where}: no frame '{scoped_name}' in the plant") from None
+
+
+def _set_initial_positions(plant, scenario: Scenario) -> None:
+    """The hand starts open (hand.OPEN), unless the scenario's initial_positions say otherwise."""
+    from pydrake.manipulation import ApplyNamedPositionsAsDefaults
+
+    from dexdrake import hand
+
+    for model_name, driver in scenario.model_drivers.items():
+        if isinstance(driver, Robotiq3FDriver) and plant.HasModelInstanceNamed(model_name):
+            instance = plant.GetModelInstanceByName(model_name)
+            for name, value in zip(hand.JOINT_NAMES, hand.OPEN):
+                if plant.HasJointNamed(name, instance):
+                    joint = plant.GetJointByName(name, instance)
+                    if joint.num_positions() == 1:
+                        joint.set_default_positions([float(value)])
+    for model_name in scenario.initial_positions:
+        _model_instance(plant, model_name, "initial_positions")
+    try:
+        ApplyNamedPositionsAsDefaults(
+            {m: {j: np.asarray(v, dtype=float) for j, v in joints.items()} for m, joints in scenario.initial_positions.items()},
+            plant,
+        )
+    except RuntimeError as error:
+        raise DexdrakeError(f"scenario initial_positions: {' '.join(str(error).split())}") from None
+
+
+# ----------------------------------------------------------------------------------------------------
+# Drivers.
+
+
+def _port_prefixes(scenario: Scenario) -> dict[str, str]:
+    """Model name -> port prefix: "iiwa" / "hand" for the only driver of its kind, else the model name."""
+    from pydrake.manipulation import IiwaDriver
+
+    kinds = {"iiwa": IiwaDriver, "hand": Robotiq3FDriver}
+    prefixes = {}
+    for prefix, kind in kinds.items():
+        names = [n for n, d in scenario.model_drivers.items() if isinstance(d, kind)]
+        for name in names:
+            prefixes[name] = prefix if len(names) == 1 else name
+    return prefixes
+
+
+def _add_drivers(builder, plant, scenario: Scenario) -> list:
+    """Adds every driver; returns the iiwa controller plants (the caller keeps them alive)."""
+    from pydrake.manipulation import IiwaDriver
+
+    prefixes = _port_prefixes(scenario)
+    controller_plants = []
+    for model_name, driver in scenario.model_drivers.items():
+        instance = plant.GetModelInstanceByName(model_name)
+        prefix = prefixes[model_name]
+        if isinstance(driver, IiwaDriver):
+            controller_plants.append(_add_iiwa_driver(builder, plant, instance, driver, prefix))
+        elif isinstance(driver, Robotiq3FDriver):
+            _add_hand_driver(builder, plant, instance, driver, prefix)
+        else:  # the Scenario's union only admits the two kinds
+            raise DexdrakeError(f"scenario model_drivers: unsupported driver {type(driver).__name__} for '{model_name}'")
+    return controller_plants
+
+
+def _export_unconnected(builder, system, prefix: str) -> None:
+    for i in range(system.num_input_ports()):
+        port = system.get_input_port(i)
+        if not builder.IsConnectedOrExported(port):
+            builder.ExportInput(port, f"{prefix}.{port.get_name()}")
+    for i in range(system.num_output_ports()):
+        port = system.get_output_port(i)
+        if port.get_name() != "actuation":
+            builder.ExportOutput(port, f"{prefix}.{port.get_name()}")
+
+
+def _add_iiwa_driver(builder, plant, iiwa_instance, driver, prefix: str):
+    from pydrake.manipulation import SimIiwaDriver
+
+    controller_plant = _make_iiwa_controller_plant(plant, iiwa_instance, driver.hand_model_name)
+    system = SimIiwaDriver.AddToBuilder(
+        builder=builder, plant=plant, iiwa_instance=iiwa_instance, driver_config=driver,
+        controller_plant=controller_plant,
+    )
+    system.set_name(f"{prefix}.driver")
+    _export_unconnected(builder, system, prefix)
+    return controller_plant
+
+
+def _make_iiwa_controller_plant(plant, iiwa_instance, hand_model_name: str):
+    """A 7-DoF plant of the arm for the driver's inverse dynamics: the arm's bodies and joints, plus the
+    hand (``hand_model_name``, at its default posture) as one rigid body welded to the last link."""
+    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.plant import MultibodyPlant
+
+    model_name = plant.GetModelInstanceName(iiwa_instance)
+    controller_plant = MultibodyPlant(time_step=plant.time_step())
+    parser = Parser(controller_plant)
+    register_package(parser)
+    from dexdrake import arm
+
+    (arm_instance,) = parser.AddModels(url=arm.IIWA_MODEL_URI)
+    if controller_plant.num_positions() != plant.num_positions(iiwa_instance):
+        raise DexdrakeError(f"model '{model_name}' is not the dexdrake iiwa14; the IiwaDriver needs it")
+    context = plant.CreateDefaultContext()
+    base_body = plant.GetBodyByName(arm.BASE_LINK, iiwa_instance)
+    controller_plant.WeldFrames(
+        controller_plant.world_frame(), controller_plant.GetFrameByName(arm.BASE_LINK, arm_instance),
+        base_body.EvalPoseInWorld(context),
+    )
+    if hand_model_name:
+        hand_instance = _model_instance(plant, hand_model_name, "model_drivers IiwaDriver.hand_model_name")
+        link_7 = plant.GetBodyByName("iiwa_link_7", iiwa_instance)
+        bodies = plant.GetBodyIndices(hand_instance)
+        M_L7_L7o_L7 = plant.CalcSpatialInertia(context, link_7.body_frame(), bodies)
+        hand_body = controller_plant.AddRigidBody("hand_lumped", arm_instance, M_L7_L7o_L7)
+        controller_plant.WeldFrames(
+            controller_plant.GetFrameByName("iiwa_link_7", arm_instance), hand_body.body_frame()
+        )
+    controller_plant.Finalize()
+    return controller_plant
+
+
+def _add_hand_driver(builder, plant, hand_instance, driver: Robotiq3FDriver, prefix: str) -> None:
+    from dexdrake import hand
+    from dexdrake.systems.robotiq_3f_driver import AddRobotiq3FSimDriver
+
+    # The driver starts at the hand's default posture (so nothing moves until commanded).
+    joints = np.array(hand.OPEN, dtype=float)
+    for i, name in enumerate(hand.JOINT_NAMES):
+        joint = plant.GetJointByName(name, hand_instance)
+        if joint.num_positions() == 1:
+            joints[i] = joint.default_positions()[0]
+    interface = AddRobotiq3FSimDriver(builder=builder, plant=plant, hand_instance=hand_instance, config=driver,
+                                      name=f"{prefix}.driver", initial_joints=joints)
+    builder.ExportInput(interface.GetInputPort("command"), f"{prefix}.command")
+    builder.ExportOutput(interface.GetOutputPort("status"), f"{prefix}.state")
+
+
+# ----------------------------------------------------------------------------------------------------
+# Cameras.
+
+
+def _add_camera(builder, plant, scene_graph, name: str, config) -> None:
+    from pydrake.geometry import MakeRenderEngineGl, MakeRenderEngineVtk, RenderEngineGlParams, RenderEngineVtkParams
+    from pydrake.math import RigidTransform
+    from pydrake.systems.sensors import RgbdSensor
+
+    if not (config.rgb or config.depth or config.label):
+        return
+    if not scene_graph.HasRenderer(config.renderer_name):
+        renderer_class = config.renderer_class or "RenderEngineVtk"
+        if renderer_class == "RenderEngineVtk":
+            engine = MakeRenderEngineVtk(RenderEngineVtkParams(backend="EGL"))
+        elif renderer_class == "RenderEngineGl":
+            engine = MakeRenderEngineGl(RenderEngineGlParams())
+        else:
+            raise DexdrakeError(
+                f"camera '{name}': renderer_class '{renderer_class}' is not RenderEngineVtk or RenderEngineGl"
+            )
+        scene_graph.AddRenderer(config.renderer_name, engine)
+    color_camera, depth_camera = config.MakeCameras()
+    frame = _frame(plant, config.X_PB.base_frame or "world", f"cameras.{name}.X_PB.base_frame")
+    X_FB = config.X_PB.GetDeterministicValue() if config.X_PB.IsDeterministic() else config.X_PB.Mean()
+    X_BodyF = frame.GetFixedPoseInBodyFrame()
+    body = frame.body()
+    sensor = builder.AddSystem(
+        RgbdSensor(plant.GetBodyFrameIdOrThrow(body.index()), RigidTransform(X_BodyF) @ X_FB,
+                   color_camera, depth_camera)
+    )
+    sensor.set_name(f"rgbd_sensor_{name}")
+    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    if config.rgb:
+        builder.ExportOutput(sensor.color_image_output_port(), f"{name}.rgb_image")
+    if config.depth:
+        builder.ExportOutput(sensor.depth_image_32F_output_port(), f"{name}.depth_image")
+    if config.label:
+        builder.ExportOutput(sensor.label_image_output_port(), f"{name}.label_image")
+    builder.ExportOutput(sensor.body_pose_in_world_output_port(), f"{name}.X_WC")
