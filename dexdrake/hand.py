@@ -206,7 +206,7 @@ for _array in (OPEN, HALF_CLOSED, CLOSED):
 
 # Scissor joint range (rad, palm_finger_1_joint; palm_finger_2_joint is its negative) that
 # random_preshape draws from: the upper limit (fully spread) down to -0.12 rad. Turned further toward
-# each other (palm_finger_1 below about -0.146 rad, scissor command above about 225) the scissor
+# each other (palm_finger_1 below about -0.146 rad, scissor command above about 230) the scissor
 # fingers' distal links touch each other at OPEN, as B and C meet on the real hand in pinch mode;
 # -0.12 keeps at least 6 mm between them for every preshape between OPEN and HALF_CLOSED.
 RANDOM_SCISSOR_RANGE = (-0.12, float(UPPER_LIMITS[_INDEX[SCISSOR_JOINTS[0]]]))
@@ -303,16 +303,31 @@ def get_joint_positions(plant, plant_context, model_instance) -> np.ndarray:
     return joints
 
 
+def set_pd_gains(plant, model_instance, proportional: float, derivative: float) -> None:
+    """Give every hand actuator an implicit PD controller (SAP): u = clamp(-Kp (q - qd) - Kd (v - vd)
+    + u_ff, +-effort limit), Kp in N m/rad, Kd in N m s/rad. Call before ``plant.Finalize()``; then feed
+    ``plant.get_desired_state_input_port(model_instance)`` with [qd; vd] in actuator order (see
+    joints_to_actuator_order). (Before Finalize, plant.GetJointActuatorIndices(instance) is empty, so
+    the actuators are looked up by name here.)"""
+    from pydrake.multibody.tree import PdControllerGains
+
+    for name in MOVING_JOINT_NAMES:
+        index = plant.GetJointActuatorByName(name, model_instance).index()
+        plant.get_mutable_joint_actuator(index).set_controller_gains(PdControllerGains(p=proportional, d=derivative))
+
+
 def actuated_joint_names(plant, model_instance) -> tuple[str, ...]:
     """Names of the joints of the hand's actuators, in the plant's actuator order for the instance
-    (the order of ``get_actuation_input_port(model_instance)`` and of its desired-state port)."""
+    (the order of ``get_actuation_input_port(model_instance)`` and of its desired-state port).
+    Needs a finalized plant."""
     return tuple(plant.get_joint_actuator(index).joint().name()
                  for index in plant.GetJointActuatorIndices(model_instance))
 
 
 def joints_to_actuator_order(plant, model_instance, joints) -> np.ndarray:
     """(11,) values from a (12,) JOINT_NAMES-ordered vector, reordered to the instance's actuators
-    (e.g. desired positions for the plant's per-instance desired-state input, or efforts)."""
+    (e.g. desired positions for the plant's per-instance desired-state input, or efforts).
+    Needs a finalized plant."""
     values = _as_joint_vector(joints)
     return np.array([values[_INDEX[name]] for name in actuated_joint_names(plant, model_instance)])
 

@@ -42,6 +42,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from dexdrake import arm, hand
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.paths import register_package
 
 # Height (m) of the iiwa's shoulder (joint 2 axis) above its base, and the farthest the grasp frame can
 # be from it with the arm straight (base -> flange 1.306 m, flange -> grasp frame 0.0824 m). Used to
@@ -74,7 +75,11 @@ class PlannerOptions:
     # Orientation tolerance (rad) of each IK goal (angle of the rotation error).
     orientation_tolerance: float = 0.05
     # Weight of the cost (per rad^2) for moving the iiwa joints away from each stage's seed.
-    seed_cost_weight: float = 0.1
+    seed_cost_weight: float = 0.01
+    # Weights of the costs that pull the grasp frame onto its goal inside the tolerances: per m^2 of
+    # position error, and c of c * (1 - cos(angle error)).
+    position_cost_weight: float = 1.0e4
+    orientation_cost_weight: float = 1.0e3
     # At most this many ranked candidates are tried before reporting "no reachable grasp".
     max_candidates: int = 50
     # Wall-clock budget (s) for trying candidates; the candidate being solved when it runs out finishes.
@@ -140,10 +145,12 @@ class PlanningScene:
         self.iiwa_position_indices = np.array(
             [plant.GetJointByName(name, self.iiwa).position_start() for name in arm.JOINT_NAMES]
         )
-        self.free_body_names = tuple(plant.get_body(i).name() for i in plant.GetFloatingBaseBodies())
-        if target_body_name is not None and not plant.HasBodyNamed(target_body_name):
-            raise DexdrakeError(f"planning scene: no body named '{target_body_name}'; pass an object's body name")
-        self.target_body_name = target_body_name
+        # Free bodies (the objects) by scoped name "model_instance::body".
+        self.free_bodies = {}
+        for index in sorted(plant.GetFloatingBaseBodies()):
+            body = plant.get_body(index)
+            self.free_bodies[f"{plant.GetModelInstanceName(body.model_instance())}::{body.name()}"] = index
+        self.target_body_name = None if target_body_name is None else self._scoped_name(target_body_name)
         inspector = scene_graph.model_inspector()
         robot_bodies = plant.GetBodiesKinematicallyAffectedBy(
             [plant.GetJointByName(name, self.iiwa).index() for name in arm.JOINT_NAMES]
@@ -169,22 +176,42 @@ class PlanningScene:
         cls,
         add_models: typing.Callable | None = None,
         *,
-        with_table: bool = True,
+        with_arm_and_table: bool = True,
         target_body_name: str | None = None,
     ) -> "PlanningScene":
-        """A scene with the arm and hand (`dexdrake.arm.add_arm_and_hand`), the table (`add_table`) and
-        whatever ``add_models(plant, parser)`` adds (e.g. ``lambda p, _: model.add_to_plant(p)``)."""
+        """A scene with the arm and hand (`dexdrake.arm.add_arm_and_hand`) and the table (`add_table`)
+        (unless ``with_arm_and_table`` is False: then ``add_models`` adds them, e.g. from a scenario's
+        model directives), plus whatever ``add_models(plant, parser)`` adds (e.g. the objects:
+        ``lambda plant, parser: model.add_to_plant(plant)``). ``target_body_name`` names the object the
+        hand may touch at the grasp."""
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
         parser = Parser(plant)
-        arm.add_arm_and_hand(plant, parser)
-        if with_table:
+        register_package(parser)
+        if with_arm_and_table:
+            arm.add_arm_and_hand(plant, parser)
             arm.add_table(plant, parser)
         if add_models is not None:
             add_models(plant, parser)
         plant.Finalize()
         diagram = builder.Build()
         return cls(diagram=diagram, plant=plant, scene_graph=scene_graph, target_body_name=target_body_name)
+
+    @property
+    def free_body_names(self) -> tuple[str, ...]:
+        """Scoped names ("model_instance::body") of the free bodies."""
+        return tuple(self.free_bodies)
+
+    def _scoped_name(self, name: str) -> str:
+        """The scoped free-body name for ``name`` (scoped, or a body name that is unique among them)."""
+        if name in self.free_bodies:
+            return name
+        matches = [scoped for scoped in self.free_bodies if scoped.split("::")[-1] == name]
+        if len(matches) == 1:
+            return matches[0]
+        known = ", ".join(self.free_bodies) or "none"
+        reason = "is ambiguous" if matches else "is not a free body here"
+        raise DexdrakeError(f"planning scene: '{name}' {reason}; use one of the scoped names ({known})")
 
     def CreateDefaultContext(self):
         """A fresh diagram context (the plant's default positions; objects at their default poses)."""
@@ -195,17 +222,17 @@ class PlanningScene:
         if name is None:
             return []
         inspector = self.scene_graph.model_inspector()
-        frame_id = self.plant.GetBodyFrameIdOrThrow(self.plant.GetBodyByName(name).index())
+        frame_id = self.plant.GetBodyFrameIdOrThrow(self.free_bodies[self._scoped_name(name)])
         return [g for g in inspector.GetGeometries(frame_id, Role.kProximity)]
 
     def set_object_poses(self, context, object_poses: dict | None) -> None:
-        """Place free bodies: ``object_poses`` maps a body name to X_WB (RigidTransform or 4x4)."""
+        """Place free bodies: ``object_poses`` maps a free body's name (scoped "model::body", or a unique
+        body name) to X_WB (RigidTransform or 4x4)."""
         plant_context = self.plant.GetMyMutableContextFromRoot(context)
         for name, X_WB in (object_poses or {}).items():
-            if name not in self.free_body_names:
-                raise DexdrakeError(f"planning scene: '{name}' is not a free body here; known: {list(self.free_body_names)}")
+            body = self.plant.get_body(self.free_bodies[self._scoped_name(name)])
             X_WB = X_WB if isinstance(X_WB, RigidTransform) else RigidTransform(np.asarray(X_WB, dtype=float))
-            self.plant.SetFreeBodyPose(plant_context, self.plant.GetBodyByName(name), X_WB)
+            self.plant.SetFreeBodyPose(plant_context, body, X_WB)
 
     def query_object(self, context):
         return self.scene_graph.get_query_output_port().Eval(self.scene_graph.GetMyContextFromRoot(context))
@@ -362,6 +389,10 @@ def _solve_ik(scene: PlanningScene, context, X_WG: RigidTransform, q_seed: np.nd
                              X_WG.translation() - tolerance, X_WG.translation() + tolerance)
     ik.AddOrientationConstraint(plant.world_frame(), X_WG.rotation(), scene.grasp_frame, RotationMatrix(),
                                 options.orientation_tolerance)
+    ik.AddPositionCost(plant.world_frame(), X_WG.translation(), scene.grasp_frame, np.zeros(3),
+                       options.position_cost_weight * np.eye(3))
+    ik.AddOrientationCost(plant.world_frame(), X_WG.rotation(), scene.grasp_frame, RotationMatrix(),
+                          options.orientation_cost_weight)
     ik.AddMinimumDistanceLowerBoundConstraint(minimum_distance, options.influence_distance)
     q_guess = plant.GetPositions(plant_context).copy()
     q_guess[scene.iiwa_position_indices] = q_seed
@@ -473,8 +504,8 @@ def plan_approach(
     plant_context = plant.GetMyMutableContextFromRoot(context)
     for name in hand.MOVING_JOINT_NAMES:
         plant.GetJointByName(name, scene.hand).Lock(plant_context)
-    for name in scene.free_body_names:
-        plant.GetBodyByName(name).Lock(plant_context)
+    for index in scene.free_bodies.values():
+        plant.get_body(index).Lock(plant_context)
     outcomes = []
     stopped_by_time = False
     for index in range(min(len(grasps), options.max_candidates)):

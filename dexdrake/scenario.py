@@ -154,7 +154,7 @@ class SceneObject:
     """One object on the table: from the library or a file, at a pose."""
 
     # Library name (see `dexdrake objects`) or a mesh / URDF / SDF file (relative to the scenario file).
-    name: str = "mug"
+    name: str = "tomato_soup_can"
     # Model instance name in the plant; null uses the object's name (made unique with a suffix).
     model_name: typing.Optional[str] = None
     # Pose X_BO of the object frame O in `pose.base_frame` (default the table top, z up), metres.
@@ -183,6 +183,20 @@ def _default_directives() -> list[ModelDirective]:
             )
         ),
     ]
+
+
+# The arm's start (rad): the hand 0.53 m above the table top, 0.33 m in front of the base, pointing
+# mostly down, clear of the table, the objects and the default camera's view of the table centre.
+READY_POSITIONS = (0.0, -0.3, 0.0, -2.0, 0.0, 1.0, 0.0)
+
+
+def _default_initial_positions() -> dict[str, dict[str, list[float]]]:
+    return {IIWA_MODEL_NAME: {f"iiwa_joint_{i + 1}": [value] for i, value in enumerate(READY_POSITIONS)}}
+
+
+def _default_objects() -> list[SceneObject]:
+    # A soup can resting upright 0.5 m in front of the arm (table-top x = -0.05 m).
+    return [SceneObject(name="tomato_soup_can", pose=Transform(base_frame=TABLE_TOP_FRAME, translation=[-0.05, 0.0, 0.0]), target=True)]
 
 
 def _default_plant_config() -> MultibodyPlantConfig:
@@ -239,9 +253,9 @@ class Scenario:
     # Model directives: the iiwa, the hand on its flange, the table (and any fixed scenery).
     directives: list[ModelDirective] = dc.field(default_factory=_default_directives)
     # Free objects on the table (procedural library objects or files), each with a pose.
-    objects: list[SceneObject] = dc.field(default_factory=lambda: [SceneObject(target=True)])
+    objects: list[SceneObject] = dc.field(default_factory=_default_objects)
     # Initial joint positions, model instance -> joint -> values (rad); overrides the models' defaults.
-    initial_positions: dict[str, dict[str, list[float]]] = dc.field(default_factory=dict)
+    initial_positions: dict[str, dict[str, list[float]]] = dc.field(default_factory=_default_initial_positions)
     # Cameras by name (RgbdSensor from Drake's CameraConfig; depth and label images as configured).
     cameras: dict[str, CameraConfig] = dc.field(default_factory=_default_cameras)
     # Drivers by model instance name: !IiwaDriver (position control) or !Robotiq3FDriver.

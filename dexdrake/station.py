@@ -27,6 +27,7 @@ same kind use their model instance name as the prefix. The label image's values 
 body indices (``int(body.index())``), as Drake labels every body's perception geometry.
 """
 
+import copy
 import dataclasses as dc
 
 import numpy as np
@@ -162,7 +163,9 @@ def _place_objects(plant, scenario: Scenario, object_instances) -> list[PlacedOb
     target = scenario.target_index() if scenario.objects else -1
     placed = []
     for index, (item, model, instance, model_name) in enumerate(object_instances):
-        X_BO = item.pose.Sample(generator)
+        pose = copy.copy(item.pose)
+        pose.base_frame = None  # resolved below
+        X_BO = pose.Sample(generator)
         if item.resting_pose is not None:
             poses = model.stable_poses()
             if not poses:
@@ -311,8 +314,6 @@ def _make_iiwa_controller_plant(plant, iiwa_instance, hand_model_name: str):
     from dexdrake import arm
 
     (arm_instance,) = parser.AddModels(url=arm.IIWA_MODEL_URI)
-    if controller_plant.num_positions() != plant.num_positions(iiwa_instance):
-        raise DexdrakeError(f"model '{model_name}' is not the dexdrake iiwa14; the IiwaDriver needs it")
     context = plant.CreateDefaultContext()
     base_body = plant.GetBodyByName(arm.BASE_LINK, iiwa_instance)
     controller_plant.WeldFrames(
@@ -329,6 +330,8 @@ def _make_iiwa_controller_plant(plant, iiwa_instance, hand_model_name: str):
             controller_plant.GetFrameByName("iiwa_link_7", arm_instance), hand_body.body_frame()
         )
     controller_plant.Finalize()
+    if controller_plant.num_positions() != plant.num_positions(iiwa_instance):
+        raise DexdrakeError(f"model '{model_name}' is not the dexdrake iiwa14 (7 joints); an !IiwaDriver needs it")
     return controller_plant
 
 

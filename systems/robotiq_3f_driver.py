@@ -116,6 +116,27 @@ def _actuator_rows() -> list[np.ndarray]:
     return rows
 
 
+def actuator_positions(q) -> np.ndarray:
+    """Actuator positions [A, B, C, S] (counts 0-255) the hand's encoders would read for joints q (12,).
+
+    A finger's actuator position is 140 · (joint_1's fraction of its travel) + 115 · (joint_2's): on
+    the contact-free path this is exactly the command (``hand.command_to_joints``), and when joint_1 is
+    blocked it keeps growing while the linkage closes joint_2, as the real actuator's does. It is also
+    continuous, unlike reading the command from joint_2 once it leaves 0. S is ``hand.joints_to_command``'s.
+    """
+    q = hand.clip_to_limits(q)
+    lower, upper = hand.LOWER_LIMITS, hand.UPPER_LIMITS
+    split = hand.COMMAND_JOINT_2_START
+    positions = np.zeros(4)
+    for a, rows in enumerate(_actuator_rows()[:3]):
+        j1, j2 = int(rows[0]), int(rows[1])
+        phase_1 = (q[j1] - lower[j1]) / (upper[j1] - lower[j1])
+        phase_2 = (q[j2] - lower[j2]) / (upper[j2] - lower[j2])
+        positions[a] = split * phase_1 + (hand.COMMAND_MAX - split) * phase_2
+    positions[3] = hand.joints_to_command(q)[3]
+    return np.clip(positions, 0.0, 255.0)
+
+
 class Robotiq3FSimInterface(LeafSystem):
     """Converts the hand's command to the adaptive controller's inputs and computes the hand's status.
 
@@ -253,7 +274,7 @@ class Robotiq3FSimInterface(LeafSystem):
         command = self._command(context)
         request = command[[0, 3, 6, 9]]
         q, v = self._joints(context)
-        position = np.clip(hand.joints_to_command(q), 0.0, 255.0)
+        position = actuator_positions(q)
         changed = context.get_discrete_state(self._changed_index).get_value()
         last = context.get_discrete_state(self._request_index).get_value()
         time = context.get_time()
@@ -335,8 +356,11 @@ def AddRobotiq3FSimDriver(*, builder: DiagramBuilder, plant, hand_instance, conf
 
 def ApplyRobotiq3FGains(plant, hand_instance, config: Robotiq3FDriver) -> None:
     """Makes the hand's joint actuators SAP implicit-PD actuators with ``config``'s gains (before Finalize)."""
-    from pydrake.multibody.tree import PdControllerGains
+    from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
 
     gains = PdControllerGains(p=config.stiffness, d=config.damping)
-    for actuator_index in plant.GetJointActuatorIndices(hand_instance):
-        plant.get_joint_actuator(actuator_index).set_controller_gains(gains)
+    # (GetJointActuatorIndices(instance) is empty before Finalize, so walk every actuator.)
+    for i in range(plant.num_actuators()):
+        actuator = plant.get_joint_actuator(JointActuatorIndex(i))
+        if actuator.model_instance() == hand_instance:
+            actuator.set_controller_gains(gains)

@@ -260,3 +260,45 @@ def test_plant_order_helpers_round_trip(scene):
     np.testing.assert_allclose(ordered, [joints[hand.JOINT_NAMES.index(n)] for n in names])
     with pytest.raises(DexdrakeError):
         hand.set_joint_positions(plant, scene.plant_context, instance, np.zeros(11))
+
+
+def test_pd_closing_holds_a_box_against_gravity_along_the_fingers_line():
+    """Physics sanity of the efforts, damping, friction and collision geometry (SAP, dt 2 ms): the
+    hand, welded, closes on a free 6 cm, 0.2 kg box with gravity along grasp -y (parallel to the
+    pads, so only friction holds it): the box slips less than 5 mm along gravity. The two scissor
+    fingers out-push the thumb, so the box settles toward the thumb and the palm by a couple of cm."""
+    from pydrake.geometry import AddContactMaterial, Box, ProximityProperties
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+    from pydrake.multibody.tree import SpatialInertia
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    builder = DiagramBuilder()
+    config = MultibodyPlantConfig(time_step=2e-3, discrete_contact_approximation="sap")
+    plant, _ = AddMultibodyPlant(config, builder)
+    instance = hand.add_hand(plant)
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName(hand.GRASP_FRAME, instance), RigidTransform())
+    size = 0.06
+    box = plant.AddRigidBody("box", plant.AddModelInstance("object"), SpatialInertia.SolidBoxWithMass(0.2, size, size, size))
+    properties = ProximityProperties()
+    AddContactMaterial(friction=CoulombFriction(1.0, 1.0), properties=properties)
+    plant.RegisterCollisionGeometry(box, RigidTransform(), Box(size, size, size), "box", properties)
+    plant.mutable_gravity_field().set_gravity_vector([0.0, -9.81, 0.0])
+    hand.set_pd_gains(plant, instance, proportional=20.0, derivative=0.5)
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    plant_context = plant.GetMyContextFromRoot(context)
+    desired = np.concatenate([hand.joints_to_actuator_order(plant, instance, hand.CLOSED), np.zeros(11)])
+    plant.get_desired_state_input_port(instance).FixValue(plant_context, desired)
+    hand.set_joint_positions(plant, plant_context, instance, hand.OPEN)
+    p_W_start = np.array([0.11, 0.0, 0.02])
+    plant.SetFreeBodyPose(plant_context, box, RigidTransform(p_W_start))
+    Simulator(diagram, context).AdvanceTo(1.0)
+    p_W_end = plant.EvalBodyPoseInWorld(plant_context, box).translation()
+    assert abs(p_W_end[1] - p_W_start[1]) < 0.005
+    assert np.linalg.norm(p_W_end - p_W_start) < 0.03
+    joints = hand.get_joint_positions(plant, plant_context, instance)
+    # The box blocks the proximal phalanges well short of CLOSED.
+    assert np.all(joints[[0, 3, 6]] < hand.CLOSED[[0, 3, 6]] - 0.5)

@@ -64,9 +64,11 @@ def _fold_linear_bn(linear: nn.Linear, bn: nn.BatchNorm1d) -> tuple[torch.Tensor
 class _FoldedX0Block(nn.Module):
     """A ResBlock whose input is [X0, x_prev] with X0 = s0 ⊙ raw0 + c0 and raw0 holding BPS and per-sample columns.
 
-    Buffers (float32): `bps_weight` (H + O, bps_dim) and `constant` (H + O,) give the per-cloud part;
-    `per_sample_weight_t` (P, H + O) and `previous_weight_t` (X, H + O) the per-sample part; `fc2_weight_t`
-    (H, O), `fc2_bias` (O,) the second Linear with its BatchNorm folded in. H = hidden, O = block output.
+    The X0 part of [fc1 + bn1 | shortcut] (H + O outputs) is handed to `_FastStack` as `x0_parts`: the
+    BPS weight (H + O, bps_dim), the constant (H + O,) and the per-sample weight (P, H + O), which it
+    stacks over all blocks. Kept here as buffers (float32): `previous_weight_t` (X, H + O) for the
+    previous block's output, `fc2_weight_t` (H, O) and `fc2_bias` (O,) with bn2 folded in.
+    H = hidden width, O = block output width.
     """
 
     def __init__(self, block: networks.ResBlock, x0_scale, x0_shift, bps_columns, per_sample_columns, previous_dim):
@@ -87,9 +89,11 @@ class _FoldedX0Block(nn.Module):
         x0_weight = weight[:, :x0_dim] * x0_scale[None, :]
         constant = bias + weight[:, :x0_dim] @ x0_shift
         self.hidden_width = fc1_weight.shape[0]
-        self.register_buffer("bps_weight", x0_weight[:, bps_columns].float().contiguous())
-        self.register_buffer("constant", constant.float().contiguous())
-        self.register_buffer("per_sample_weight_t", x0_weight[:, per_sample_columns].t().float().contiguous())
+        self.x0_parts = (
+            x0_weight[:, bps_columns].float(),
+            constant.float(),
+            x0_weight[:, per_sample_columns].t().float(),
+        )
         self.register_buffer(
             "previous_weight_t", weight[:, x0_dim:].t().float().contiguous() if previous_dim else None
         )
@@ -97,17 +101,10 @@ class _FoldedX0Block(nn.Module):
         self.register_buffer("fc2_weight_t", fc2_weight.t().float().contiguous())
         self.register_buffer("fc2_bias", fc2_bias.float().contiguous())
 
-    def cloud_term(self, bps: torch.Tensor) -> torch.Tensor:
-        """(B, bps_dim) -> (B, H + O): everything the BPS and the constants contribute, once per cloud."""
-        return torch.addmm(self.constant, bps, self.bps_weight.t())
-
-    def forward(self, cloud_term, per_sample, previous=None):
-        """cloud_term (1 | M, H + O), per_sample (M, P), previous (M, X) or None -> (M, O)."""
-        if previous is None:
-            pre = torch.addmm(cloud_term, per_sample, self.per_sample_weight_t)
-        else:
-            pre = torch.addmm(cloud_term, previous, self.previous_weight_t)
-            pre.addmm_(per_sample, self.per_sample_weight_t)
+    def forward(self, pre: torch.Tensor, previous=None) -> torch.Tensor:
+        """pre (M, H + O): the X0 part (per-cloud + per-sample, a view it may overwrite); previous (M, X) -> (M, O)."""
+        if previous is not None:
+            pre.addmm_(previous, self.previous_weight_t)
         F.leaky_relu(pre, networks.LEAKY_SLOPE, inplace=True)  # branch hidden and shortcut alike
         out = torch.addmm(self.fc2_bias, pre[:, : self.hidden_width], self.fc2_weight_t)
         out += pre[:, self.hidden_width :]
@@ -130,7 +127,11 @@ def _expand_cloud_terms(term: torch.Tensor, rows: int) -> torch.Tensor:
 
 
 class _FastStack(nn.Module):
-    """Shared machinery: a chain of X0-blocks, each after the first also seeing the previous output."""
+    """Shared machinery: a chain of X0-blocks, each after the first also seeing the previous output.
+
+    All blocks' per-cloud terms come from one (B, bps_dim) x (bps_dim, sum W) product, and all blocks'
+    per-sample X0 terms from one (M, P) x (P, sum W) product with the per-cloud terms as its bias.
+    """
 
     def __init__(self, blocks, x0_scale, x0_shift, bps_columns, per_sample_columns):
         super().__init__()
@@ -141,19 +142,30 @@ class _FastStack(nn.Module):
             previous_dim = block.out_features
         self.blocks = nn.ModuleList(folded)
         self.bps_dim = len(bps_columns)
+        self.per_sample_dim = len(per_sample_columns)
+        parts = [block.x0_parts for block in folded]
+        for block in folded:
+            del block.x0_parts
+        widths = [constant.shape[0] for _, constant, _ in parts]
+        self.offsets = [sum(widths[:index]) for index in range(len(widths) + 1)]
+        self.register_buffer("all_bps_weight_t", torch.cat([p[0] for p in parts]).t().contiguous())
+        self.register_buffer("all_constant", torch.cat([p[1] for p in parts]).contiguous())
+        self.register_buffer("all_per_sample_weight_t", torch.cat([p[2] for p in parts], dim=1).contiguous())
 
     @torch.inference_mode()
-    def cloud_terms(self, bps_rows: torch.Tensor) -> list[torch.Tensor]:
-        """One (B, H + O) tensor per block; reuse them for any number of samples of these clouds."""
+    def cloud_terms(self, bps_rows: torch.Tensor) -> torch.Tensor:
+        """(B, sum W) per-cloud terms of all blocks; reuse them for any number of samples of these clouds."""
         if bps_rows.shape[-1] != self.bps_dim:
             raise ValueError(f"bps has {bps_rows.shape[-1]} features, the network expects {self.bps_dim}")
-        return [block.cloud_term(bps_rows) for block in self.blocks]
+        return torch.addmm(self.all_constant, bps_rows, self.all_bps_weight_t)
 
-    def run_blocks(self, terms, per_sample: torch.Tensor) -> torch.Tensor:
-        rows = per_sample.shape[0]
+    def run_blocks(self, terms: torch.Tensor, per_sample: torch.Tensor) -> torch.Tensor:
+        if per_sample.shape[1] != self.per_sample_dim:
+            raise ValueError(f"expected {self.per_sample_dim} per-sample features, got {per_sample.shape[1]}")
+        pre_all = torch.addmm(_expand_cloud_terms(terms, per_sample.shape[0]), per_sample, self.all_per_sample_weight_t)
         x = None
-        for block, term in zip(self.blocks, terms):
-            x = block(_expand_cloud_terms(term, rows), per_sample, x)
+        for index, block in enumerate(self.blocks):
+            x = block(pre_all[:, self.offsets[index] : self.offsets[index + 1]], x)
         return x
 
 
@@ -224,8 +236,6 @@ class FastEvaluator(_FastStack):
         self.config = config
 
     def _logits(self, bps, per_sample):
-        if self.blocks[0].per_sample_weight_t.shape[0] != per_sample.shape[1]:
-            raise ValueError(f"expected {self.blocks[0].per_sample_weight_t.shape[0]} per-sample features")
         terms = self.cloud_terms(_as_bps_rows(bps, per_sample.dtype, per_sample.device))
         x = self.run_blocks(terms, per_sample)
         return torch.addmm(self.output_bias, x, self.output_weight_t).squeeze(-1)

@@ -23,9 +23,9 @@ import numpy as np
 from dexdrake.learning import bps as bps_module
 from dexdrake.learning.dataset import ObjectRecord
 
-# Outward normals of the box faces in O that carry grasps (the bottom face, -z, is skipped).
-FACE_NORMALS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1]], dtype=np.float64)
-ALL_NORMALS = np.concatenate([FACE_NORMALS, [[0, 0, -1]]])
+# Outward normals of the box faces in O, by name; grasps never use the bottom face (-z).
+FACES = {"+x": (1, 0, 0), "-x": (-1, 0, 0), "+y": (0, 1, 0), "-y": (0, -1, 0), "+z": (0, 0, 1), "-z": (0, 0, -1)}
+ALL_NORMALS = np.array(list(FACES.values()), dtype=np.float64)
 
 
 @dc.dataclass(frozen=True)
@@ -43,6 +43,8 @@ class ToyConfig:
     cloud_points: int = 300
     # Number of BPS basis points (the paper: 4096); the basis is bps.make_basis(bps_dim).
     bps_dim: int = 512
+    # Faces that carry lifted grasps (names of FACES; the bottom "-z" rests on the table).
+    grasp_faces: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z")
     # Lifted grasps per graspable face, and their palm distance from the face (+- jitter).
     grasps_per_face: int = 6
     palm_offset: float = 0.05
@@ -65,7 +67,10 @@ def face_grasps(size: np.ndarray, config: ToyConfig, rng: np.random.Generator):
     """Lifted grasps on a box of extents `size` (3,): R_OG (G, 3, 3), p_OG (G, 3), joints (G, 12)."""
     half = np.asarray(size, dtype=np.float64) / 2.0
     rotations, translations, widths = [], [], []
-    for normal in FACE_NORMALS:
+    for face in config.grasp_faces:
+        if face not in FACES or face == "-z":
+            raise ValueError(f"unknown or bottom grasp face {face!r}; use some of {sorted(set(FACES) - {'-z'})}")
+        normal = np.array(FACES[face], dtype=np.float64)
         axis = int(np.argmax(np.abs(normal)))
         tangent_axes = [k for k in range(3) if k != axis]
         longer = max(tangent_axes, key=lambda k: half[k])

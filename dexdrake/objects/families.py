@@ -190,23 +190,23 @@ def bottle(name, split, rng) -> ObjectModel:
 
 
 def knife(name, split, rng) -> ObjectModel:
-    """A knife lying flat: a box handle along -x, a thin box blade along +x."""
+    """A knife lying flat: a box handle along -x, a thin box blade along +x, both on the table."""
     handle = (_u(rng, 0.09, 0.12), _u(rng, 0.018, 0.024), _u(rng, 0.015, 0.02))
     blade = (_u(rng, 0.1, 0.18), _u(rng, 0.02, 0.035), _u(rng, 0.002, 0.003))
     handle_part = part("handle", [box(handle, (-0.5 * handle[0], 0, 0.5 * handle[2]))], 900)
     blade_part = part("blade", [box((blade[0] + 0.005, blade[1], blade[2]),
-                                    (0.5 * blade[0] - 0.0025, 0, 0.5 * handle[2]))], 7800)
+                                    (0.5 * blade[0] - 0.0025, 0, 0.5 * blade[2]))], 7800)
     return centered(name, split, "knife", [handle_part, blade_part])
 
 
 def spatula(name, split, rng, *, mass=None) -> ObjectModel:
-    """A spatula lying flat: a capsule handle along -x, a wide thin blade along +x."""
+    """A spatula lying flat: a capsule handle along -x, a wide thin blade along +x, both on the table."""
     handle_length, handle_radius = _u(rng, 0.16, 0.24), _u(rng, 0.008, 0.012)
     blade = (_u(rng, 0.07, 0.11), _u(rng, 0.055, 0.085), _u(rng, 0.002, 0.004))
     handle = part("handle", [capsule(handle_radius, handle_length,
                                      (-0.5 * handle_length - handle_radius + 0.004, 0, handle_radius), ALONG_X)],
                   800)
-    blade_part = part("blade", [box(blade, (0.5 * blade[0], 0, handle_radius))], 1400)
+    blade_part = part("blade", [box(blade, (0.5 * blade[0], 0, 0.5 * blade[2]))], 1400)
     parts = [handle, blade_part]
     return centered(name, split, "spatula", with_mass(parts, mass) if mass else parts)
 

@@ -52,14 +52,14 @@ def load_object_file(path, *, density: float = DEFAULT_USER_DENSITY, scale: floa
                      name: str | None = None) -> ObjectModel:
     """An ObjectModel (split "user") from an OBJ, STL, URDF or SDF file; see the module docstring."""
     path = Path(path).expanduser()
+    extension = path.suffix.lower()
+    if extension not in SUPPORTED_EXTENSIONS:
+        raise DexdrakeError(f"unsupported object file type {path.suffix or '(none)'!r} ({path.name}); use "
+                            f"one of {', '.join(SUPPORTED_EXTENSIONS)} (convert other meshes to .obj)")
     if not path.exists():
         raise DexdrakeError(f"object file {str(path)!r} does not exist; check the path")
     if not path.is_file():
         raise DexdrakeError(f"{str(path)!r} is not a file; pass a mesh (OBJ/STL) or a URDF/SDF file")
-    extension = path.suffix.lower()
-    if extension not in SUPPORTED_EXTENSIONS:
-        raise DexdrakeError(f"unsupported object file type {path.suffix!r} ({path.name}); use one of "
-                            f"{', '.join(SUPPORTED_EXTENSIONS)} (convert other meshes to .obj)")
     if not (np.isfinite(density) and density > 0):
         raise DexdrakeError(f"density must be positive (kg/m³), got {density}")
     if not (np.isfinite(scale) and scale > 0):

@@ -13,6 +13,9 @@ import numpy as np
 import trimesh
 from trimesh import poses as trimesh_poses
 
+# Hulls with more vertices are thinned (farthest-point sampling) before the facet analysis: round
+# primitives are finely tessellated and every facet of a sphere would be analysed.
+MAX_HULL_VERTICES = 160
 # Poses whose up-direction (T's z seen in O) differs by less than this are the same pose up to yaw.
 _SAME_UP_TOLERANCE = 1e-3
 
@@ -24,8 +27,9 @@ def compute_stable_poses(surface_O: trimesh.Trimesh, p_OScm: np.ndarray,
     Probabilities of the kept poses are renormalised to sum to 1.
     """
     hull = surface_O.convex_hull
+    analysed = _thinned_hull(hull, MAX_HULL_VERTICES)
     transforms, probabilities = trimesh_poses.compute_stable_poses(
-        hull, center_mass=np.asarray(p_OScm, dtype=float), sigma=0.0, n_samples=1)
+        analysed, center_mass=np.asarray(p_OScm, dtype=float), sigma=0.0, n_samples=1)
     order = np.lexsort((np.arange(len(probabilities)), -np.round(np.asarray(probabilities), 12)))
     kept: list[tuple[np.ndarray, float]] = []
     ups: list[np.ndarray] = []
@@ -50,3 +54,17 @@ def compute_stable_poses(surface_O: trimesh.Trimesh, p_OScm: np.ndarray,
     if total > 0:
         kept = [(X_TO, probability / total) for X_TO, probability in kept]
     return kept
+
+
+def _thinned_hull(hull: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
+    """The hull of at most ``max_vertices`` of its vertices, chosen by farthest-point sampling."""
+    vertices = np.asarray(hull.vertices)
+    if len(vertices) <= max_vertices:
+        return hull
+    chosen = [int(np.argmin(vertices[:, 2]))]  # deterministic start: the lowest vertex
+    distance = np.linalg.norm(vertices - vertices[chosen[0]], axis=1)
+    for _ in range(max_vertices - 1):
+        index = int(np.argmax(distance))
+        chosen.append(index)
+        distance = np.minimum(distance, np.linalg.norm(vertices - vertices[index], axis=1))
+    return trimesh.Trimesh(vertices=vertices[chosen]).convex_hull

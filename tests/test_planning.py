@@ -1,0 +1,176 @@
+"""dexdrake.planning: IK for pre-grasp / grasp / lift per candidate, and the approach trajectory."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydrake.geometry import Box
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import CoulombFriction
+from pydrake.multibody.tree import SpatialInertia
+
+from dexdrake import arm, hand, planning
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.scenario import IkConfig
+
+BOX_SIZE = np.array([0.06, 0.06, 0.12])
+# The box rests on the table top (world z = 0), 0.6 m in front of the arm's base.
+X_WBox = RigidTransform([0.6, 0.0, BOX_SIZE[2] / 2])
+# Top grasp: approach (G +x) = world -z, G +y = world +x, G +z = world -y.
+R_WG_TOP = np.column_stack([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def add_box(plant, parser):
+    instance = plant.AddModelInstance("box")
+    body = plant.AddRigidBody("box_body", instance, SpatialInertia.SolidBoxWithMass(0.2, *BOX_SIZE))
+    plant.RegisterCollisionGeometry(body, RigidTransform(), Box(*BOX_SIZE), "box", CoulombFriction(1.0, 1.0))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return planning.PlanningScene.build(add_box, target_body_name="box_body")
+
+
+def top_grasp(x=0.6, y=0.0, depth=0.04, joints=None) -> GraspCandidates:
+    """A grasp from above whose fingertips reach ``depth`` (m) below the box top, opening centred on it."""
+    opening_offset_W = R_WG_TOP @ np.array([0.0, 0.0, hand.OPENING_CENTER[2]])
+    p_WG = np.array([x, y, BOX_SIZE[2] + hand.FINGERTIP_REACH - depth]) - opening_offset_W
+    joints = hand.OPEN if joints is None else joints
+    return GraspCandidates(R_WG_TOP[None], p_WG[None], np.asarray(joints)[None], np.ones(1), "world")
+
+
+def plan(scene, grasps, **options):
+    return planning.plan_approach(scene, arm.HOME, grasps, planning.PlannerOptions(**options),
+                                  object_poses={"box::box_body": X_WBox})
+
+
+def context_at(scene, joints):
+    context = scene.CreateDefaultContext()
+    scene.set_object_poses(context, {"box_body": X_WBox})
+    hand.set_joint_positions(scene.plant, scene.plant.GetMyMutableContextFromRoot(context), scene.hand, joints)
+    return context
+
+
+def assert_pose_close(X_actual: RigidTransform, p_expected, R_expected, position=0.005, angle=np.radians(3.0)):
+    assert np.linalg.norm(X_actual.translation() - p_expected) < position
+    error = RotationMatrix(R_expected).InvertAndCompose(X_actual.rotation()).ToAngleAxis().angle()
+    assert abs(error) < angle
+
+
+def test_top_grasp_is_reachable_and_satisfies_the_constraints(scene):
+    grasps = top_grasp()
+    result = plan(scene, grasps)
+    assert result.success, result.message
+    assert result.chosen_index == 0 and result.num_tried == 1 and result.failures == {}
+    assert len(result.solve_times) == 3 and all(t > 0 for t in result.solve_times)
+    context = context_at(scene, result.hand_joints)
+    p_WG, R_WG = grasps.translations[0], grasps.rotations[0]
+    options = planning.PlannerOptions()
+    # Pre-grasp: 12 cm back along the approach axis (G +x = world -z, so 12 cm higher).
+    assert_pose_close(scene.grasp_frame_pose(context, result.q_pregrasp), p_WG + [0, 0, options.pregrasp_distance], R_WG)
+    assert_pose_close(scene.grasp_frame_pose(context, result.q_grasp), p_WG, R_WG)
+    assert_pose_close(scene.grasp_frame_pose(context, result.q_lift), p_WG + [0, 0, options.lift_height], R_WG)
+    distance, pair = scene.min_robot_distance(context, result.q_pregrasp)
+    assert distance > 0.0, pair
+    for q in (result.q_pregrasp, result.q_grasp, result.q_lift):
+        assert np.all(q >= arm.POSITION_LOWER_LIMITS) and np.all(q <= arm.POSITION_UPPER_LIMITS)
+    # At the grasp the arm stays clear of the table; the open fingers straddle the box without overlap.
+    distance, pair = scene.min_robot_distance(context, result.q_grasp, exclude_target=True)
+    assert distance > -1e-4, pair
+    assert scene.hand_target_penetration(context, result.q_grasp) <= options.max_hand_penetration
+    assert result.to_json()["chosen_index"] == 0
+
+
+def test_far_candidate_is_reported_and_nothing_is_reachable(scene):
+    grasps = top_grasp(x=2.6)
+    result = plan(scene, grasps)
+    assert not result.success
+    assert result.message.startswith(planning.NO_REACHABLE_GRASP)
+    assert result.num_tried == 1 and result.chosen_index is None and result.trajectory is None
+    assert "out of reach" in result.failures[0]
+
+
+def test_unreachable_first_candidate_and_reachable_second_picks_index_1(scene):
+    grasps = GraspCandidates.concatenate([top_grasp(x=2.6), top_grasp()])
+    result = plan(scene, grasps)
+    assert result.success and result.chosen_index == 1 and result.num_tried == 2
+    assert set(result.failures) == {0}
+    np.testing.assert_allclose(result.X_WG, grasps.poses[1])
+
+
+def test_grasp_under_the_table_fails_ik_with_a_reason(scene):
+    # Approaching upward from below the table top: inside the table's reach but never collision free.
+    R_WG_up = np.column_stack([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    grasps = GraspCandidates(R_WG_up[None], np.array([[0.5, 0.3, -0.15]]), hand.OPEN[None], np.ones(1), "world")
+    result = plan(scene, grasps)
+    assert not result.success
+    assert result.failures[0] == "pregrasp IK infeasible"
+
+
+def test_palm_inside_the_object_is_a_grasp_in_collision(scene):
+    # G at the box centre; a long pre-grasp standoff keeps the pre-grasp itself collision free.
+    grasps = GraspCandidates(R_WG_TOP[None], np.array([[0.6, 0.0, BOX_SIZE[2] / 2]]), hand.OPEN[None], np.ones(1),
+                             "world")
+    result = plan(scene, grasps, pregrasp_distance=0.3)
+    assert not result.success
+    assert result.failures[0].startswith("grasp in collision")
+
+
+def test_max_candidates_caps_the_tries(scene):
+    far = GraspCandidates.concatenate([top_grasp(x=2.6 + 0.1 * i) for i in range(5)] + [top_grasp()])
+    result = plan(scene, far, max_candidates=3)
+    assert not result.success and result.num_tried == 3
+    assert "tried 3 of 6 candidates" in result.message
+
+
+def test_empty_candidates_and_bad_input(scene):
+    result = plan(scene, GraspCandidates.empty(frame="world"))
+    assert not result.success and result.message.startswith(planning.NO_REACHABLE_GRASP)
+    with pytest.raises(DexdrakeError, match="world"):
+        planning.plan_approach(scene, arm.HOME, top_grasp().transformed(np.eye(4), "camera"))
+    with pytest.raises(DexdrakeError, match="q_start"):
+        planning.plan_approach(scene, np.zeros(6), top_grasp())
+    with pytest.raises(DexdrakeError, match="not a free body"):
+        scene.set_object_poses(scene.CreateDefaultContext(), {"nothing": RigidTransform()})
+
+
+def test_options_from_the_scenario_ik_config():
+    config = IkConfig(pregrasp_distance=0.1, max_candidates=7, velocity_scale=0.25)
+    options = planning.PlannerOptions.from_config(config, hold_duration=2.0)
+    assert (options.pregrasp_distance, options.max_candidates, options.velocity_scale) == (0.1, 7, 0.25)
+    assert options.hold_duration == 2.0
+    with pytest.raises(DexdrakeError, match="solver"):
+        planning.PlannerOptions(solver="gurobi").validate()
+
+
+def test_trajectory_respects_velocity_limits_and_passes_through_the_configurations(scene):
+    result = plan(scene, top_grasp())
+    assert result.success
+    approach = result.trajectory
+    trajectory = approach.trajectory
+    assert trajectory.start_time() == 0.0 and trajectory.end_time() == pytest.approx(approach.end_time)
+    times = np.linspace(0.0, approach.end_time, 2001)
+    velocities = np.stack([trajectory.EvalDerivative(t, 1).reshape(-1) for t in times])
+    assert np.all(np.abs(velocities) <= 0.5 * arm.VELOCITY_LIMITS * (1 + 1e-9))
+    # Some joint actually moves near its allowed speed on the first segment (the durations are not padded).
+    assert np.max(np.abs(velocities) / (0.5 * arm.VELOCITY_LIMITS)) > 0.95
+    np.testing.assert_allclose(approach.value(0.0), arm.HOME, atol=1e-12)
+    np.testing.assert_allclose(approach.value(approach.pregrasp_time), result.q_pregrasp, atol=1e-12)
+    np.testing.assert_allclose(approach.value(approach.grasp_time), result.q_grasp, atol=1e-12)
+    np.testing.assert_allclose(approach.value(approach.close_end_time), result.q_grasp, atol=1e-12)
+    np.testing.assert_allclose(approach.value(approach.lift_time), result.q_lift, atol=1e-12)
+    np.testing.assert_allclose(approach.value(approach.end_time + 5.0), result.q_lift, atol=1e-12)
+    assert 0 < approach.pregrasp_time < approach.grasp_time < approach.close_end_time < approach.lift_time < approach.end_time
+    # The approach is slow: the grasp frame moves at most approach_speed (checked on the straight distance).
+    options = planning.PlannerOptions()
+    assert approach.grasp_time - approach.pregrasp_time >= 1.5 * options.pregrasp_distance / options.approach_speed - 1e-9
+
+
+def test_trajectory_durations_scale_with_the_velocity_fraction():
+    q0, q1 = np.zeros(7), np.full(7, 1.0)
+    slow = planning.make_approach_trajectory(q0, q1, q1, q1, planning.PlannerOptions(velocity_scale=0.25))
+    fast = planning.make_approach_trajectory(q0, q1, q1, q1, planning.PlannerOptions(velocity_scale=0.5))
+    # Joint 4 has the lowest limit (1.309 rad/s): T = 1.5 * 1 / (scale * 1.309).
+    assert slow.pregrasp_time == pytest.approx(1.5 / (0.25 * 1.309))
+    assert fast.pregrasp_time == pytest.approx(1.5 / (0.5 * 1.309))
