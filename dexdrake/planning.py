@@ -87,9 +87,9 @@ class PlannerOptions:
     # Fraction (0-1] of the iiwa velocity limits the planned trajectory uses.
     velocity_scale: float = 0.5
     # Speed (m/s) of the grasp frame on the approach from the pre-grasp (at most; the joints may cap it).
-    approach_speed: float = 0.05
+    approach_speed: float = 0.1
     # Speed (m/s) of the lift (at most).
-    lift_speed: float = 0.08
+    lift_speed: float = 0.15
     # Seconds the arm holds still at the grasp while the hand closes.
     close_duration: float = 1.5
     # Seconds the arm holds the lifted object at the end.

@@ -44,7 +44,7 @@ class SequencerOptions:
     # Finger speed while moving to the preshape (rSP*).
     preshape_speed: int = 128
     # Finger speed while closing on the object.
-    close_speed: int = 64
+    close_speed: int = 128
     # Grip force when closing (rFR*; 0 = 15 N, 255 = 60 N per finger).
     close_force: int = 128
     # Finger position request when closing (rPR* of A, B, C; 255 = fully closed).

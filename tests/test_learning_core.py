@@ -387,3 +387,4 @@ def test_generate_cli_prints_sorted_json(tmp_path, capsys):
     (tmp_path / "cloud.txt").write_text("1 2 3\n")
     assert cli_main(["generate", "--cloud", str(tmp_path / "cloud.txt"), "--model", str(model_dir)]) == 2
     assert "unsupported point cloud file" in capsys.readouterr().err
+

@@ -48,6 +48,8 @@ class HeuristicSamplerConfig:
     palm_clearance: float = 0.006
     # The surface point lies at most this far (m) behind the open fingertips along the approach.
     min_finger_overlap: float = 0.03
+    # The object's middle along the approach lies at most this far (m) behind the open fingertips.
+    wrap_depth: float = 0.05
     # Width margin (m): local widths above hand.SPAN minus this are skipped.
     span_margin: float = 0.03
     # Half-width (m) of the slab around the grasp axis (along G's y) whose points set the local width.
@@ -59,9 +61,9 @@ class HeuristicSamplerConfig:
     tilt_noise: float = 0.15
     # Downward approach tilts (rad) tried, in order, until the hand clears the table.
     table_tilts: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75)
-    # Hand-table clearance (m) and shrink of the hand boxes (m) for the object-point test.
+    # Hand-table clearance (m) and growth of the hand boxes (m) for the object-point test.
     table_clearance: float = 0.004
-    collision_margin: float = 0.001
+    collision_inflation: float = 0.002
     # Standoffs tried per candidate orientation (a shuffled, jittered grid between palm and fingertips).
     num_standoffs: int = 6
     # Candidates tried per requested grasp before giving up.
@@ -257,7 +259,9 @@ def _sample(points_O, normals_O, probes_O, num_grasps: int, rng: np.random.Gener
         # Standoff: the surface point between just in front of the palm and min_finger_overlap behind
         # the open fingertips; the fingers splay outward, so wide objects need deep standoffs: try a
         # shuffled grid and keep the first that clears the object and the table.
-        low = palm_front + config.palm_clearance
+        # The object's middle (half its depth behind the surface point) sits within wrap_depth of
+        # the fingertips, so the closing fingers reach past it instead of squeezing it out.
+        low = max(palm_front + config.palm_clearance, reach - 0.5 * object_depth - config.wrap_depth)
         # (thin objects: the surface point may sit closer to the fingertips, so they clear the table)
         high = max(low, reach - min(config.min_finger_overlap, 0.5 * max(object_depth, 0.0)))
         standoffs = rng.permutation(np.linspace(low, high, config.num_standoffs))
@@ -285,7 +289,7 @@ def _sample(points_O, normals_O, probes_O, num_grasps: int, rng: np.random.Gener
                     if np.min(corners_O @ table.up_O) < table.height + config.table_clearance:
                         continue
                 probes_G = (probes_O - p_OG) @ R_tilted
-                if _points_in_boxes(probes_G, centers, box_rotations, half, config.collision_margin):
+                if _points_in_boxes(probes_G, centers, box_rotations, half, -config.collision_inflation):
                     reason = "object"
                     continue
                 accepted = (R_tilted, p_OG)
@@ -376,3 +380,36 @@ def sample_grasps_on_cloud(points: np.ndarray, normals: np.ndarray | None = None
     normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     table = None if table_height is None else _Table(up_O=np.array([0.0, 0.0, 1.0]), height=float(table_height))
     return _sample(points, normals, points, num_grasps, rng, table, "cloud", config, diagnostics)
+
+
+@dc.dataclass(frozen=True)
+class PlannedTrial:
+    """One heuristic grasp and the scene it is tried in: stable pose index, yaw (rad), X_OG, joints."""
+
+    stable_pose_index: int
+    yaw: float
+    X_OG: np.ndarray
+    joints: np.ndarray
+
+
+def plan_heuristic_trials(obj, num_trials: int, seed: int = 0,
+                          config: HeuristicSamplerConfig | None = None) -> list[PlannedTrial]:
+    """``num_trials`` heuristic grasps on ``obj`` (an ObjectModel), each with a stable pose drawn by
+    its probability and a uniform yaw. Deterministic in ``seed``; fewer when the object offers none."""
+    rng = np.random.default_rng(seed)
+    poses = obj.stable_poses()
+    if not poses:
+        raise DexdrakeError(f"object {obj.name!r} has no stable pose on a table")
+    probabilities = np.array([probability for _, probability in poses], dtype=float)
+    probabilities = probabilities / probabilities.sum()
+    pose_indices = rng.choice(len(poses), size=num_trials, p=probabilities)
+    mesh = obj.surface_mesh()
+    planned = []
+    for pose_index in sorted(set(pose_indices.tolist())):
+        count = int(np.sum(pose_indices == pose_index))
+        grasps = sample_grasps_on_mesh(mesh, count, rng, X_TO=poses[pose_index][0], config=config)
+        for i in range(len(grasps)):
+            planned.append(PlannedTrial(pose_index, float(rng.uniform(0.0, 2.0 * np.pi)), grasps.poses[i],
+                                        grasps.joints[i]))
+    order = rng.permutation(len(planned))
+    return [planned[i] for i in order]

@@ -170,9 +170,7 @@ class _FastStack(nn.Module):
 
 
 class FastGenerator(_FastStack):
-    """Inference-only DexGenerator with folded BatchNorms and per-cloud BPS terms (float32).
-
-    Built from a DexGenerator (or an FFHGenerator, whose decoder is used); later changes to the source
+    """Inference-only DexGenerator with folded BatchNorms and per-cloud BPS terms (float32). Built from a DexGenerator (or an FFHGenerator, whose decoder is used); later changes to the source
     module are not seen: rebuild after training.
     """
 
@@ -202,7 +200,7 @@ class FastGenerator(_FastStack):
         if terms is None:
             terms = self.cloud_terms(_as_bps_rows(bps, z.dtype, z.device))
         x = self.run_blocks(terms, z)
-        heads = torch.addmm(self.head_bias, x, self.head_weight_t)
+        heads = torch.addmm(self.head_bias, x, self.head_weight_t).float()
         return heads[:, 0:6], heads[:, 6:9], heads[:, 9:]
 
     @torch.inference_mode()
@@ -211,7 +209,7 @@ class FastGenerator(_FastStack):
         dtype, device = self.head_bias.dtype, self.head_bias.device
         bps_rows = _as_bps_rows(bps, dtype, device)
         count = bps_rows.shape[0] * int(num_samples)
-        z = torch.randn(count, self.config.latent_dim, generator=generator, device=device, dtype=dtype)
+        z = torch.randn(count, self.config.latent_dim, generator=generator, device=device, dtype=torch.float32)
         rotation_6d, translation, joints = self.forward(bps_rows, z)
         return networks.GeneratorSample(rotation_6d, rotation_6d_to_matrix(rotation_6d), translation, joints, z)
 
@@ -238,7 +236,7 @@ class FastEvaluator(_FastStack):
     def _logits(self, bps, per_sample):
         terms = self.cloud_terms(_as_bps_rows(bps, per_sample.dtype, per_sample.device))
         x = self.run_blocks(terms, per_sample)
-        return torch.addmm(self.output_bias, x, self.output_weight_t).squeeze(-1)
+        return torch.addmm(self.output_bias, x, self.output_weight_t).squeeze(-1).float()
 
     @torch.inference_mode()
     def forward(self, bps, rotation, translation) -> torch.Tensor:
@@ -315,7 +313,14 @@ class GraspModel:
     `pull_back_distance` (m): the paper's 2.5 cm pull-back, applied before scoring (ANCHORS §1 order).
     """
 
-    def __init__(self, generator, evaluator, device="cpu", fast: bool = True, pull_back_distance: float = PULL_BACK_DISTANCE):
+    def __init__(
+        self,
+        generator,
+        evaluator,
+        device="cpu",
+        fast: bool = True,
+        pull_back_distance: float = PULL_BACK_DISTANCE,
+    ):
         self.device = torch.device(device)
         generator_module = _load_network(generator, "generator", self.device)
         if isinstance(generator_module, networks.FFHGenerator):

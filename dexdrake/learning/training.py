@@ -87,9 +87,6 @@ class TrainingConfig:
     kl_weight: float = 5e-3
     # GAN only: False trains the vanilla cGAN (adversarial loss only), the paper's ablation.
     distance_losses: bool = True
-    # GAN only: score real and fake rows in one discriminator forward pass (one set of batch-norm
-    # statistics) instead of two; the loss formula is unchanged.
-    joint_discriminator_batch: bool = False
     # Write checkpoints every this many epochs (and after the last one).
     checkpoint_every: int = 5
     # Also keep a copy of each checkpoint under snapshots/epoch_NNNN/ (the paper picked epoch 32 of 90).
@@ -186,17 +183,8 @@ class GanStrategy:
         ones, zeros = torch.ones(count, device=bps.device), torch.zeros(count, device=bps.device)
 
         optimiser_d.zero_grad(set_to_none=True)
-        if self.config.joint_discriminator_batch:
-            logits = discriminator(
-                torch.cat((bps, bps)),
-                torch.cat((batch["rotation"], rotation.detach())),
-                torch.cat((batch["translation"], translation.detach())),
-                torch.cat((batch["joints"], joints.detach())),
-            )
-            logits_real, logits_fake = logits[:count], logits[count:]
-        else:
-            logits_real = discriminator(bps, batch["rotation"], batch["translation"], batch["joints"])
-            logits_fake = discriminator(bps, rotation.detach(), translation.detach(), joints.detach())
+        logits_real = discriminator(bps, batch["rotation"], batch["translation"], batch["joints"])
+        logits_fake = discriminator(bps, rotation.detach(), translation.detach(), joints.detach())
         loss_d = 0.5 * (
             F.binary_cross_entropy_with_logits(logits_real, ones)
             + F.binary_cross_entropy_with_logits(logits_fake, zeros)

@@ -106,12 +106,14 @@ def read_mesh(path: Path, scale: float = 1.0) -> trimesh.Trimesh:
 def convex_hull_of(mesh: trimesh.Trimesh, label: str) -> trimesh.Trimesh:
     """The convex hull of ``mesh``; DexdrakeError if it is flat or too small to be an object."""
     try:
-        hull = mesh.convex_hull
+        with np.errstate(invalid="ignore", divide="ignore"):  # zero-volume hulls divide by zero
+            hull = mesh.convex_hull
+            if not hull.is_volume or hull.volume < MIN_VOLUME:
+                raise ValueError("flat hull")
     except Exception:  # qhull fails on coplanar or collinear points
         hull = None
-    if hull is None or len(hull.faces) < 4 or not hull.is_volume or hull.volume < MIN_VOLUME:
-        volume = 0.0 if hull is None else float(abs(hull.volume))
-        raise DexdrakeError(f"mesh {label} is degenerate: its convex hull has volume {volume:.3g} m³ "
+    if hull is None or len(hull.faces) < 4:
+        raise DexdrakeError(f"mesh {label} is degenerate: its convex hull has no volume "
                             f"(flat, empty, or smaller than 1 cm³); use a closed 3-D mesh in metres")
     hull.fix_normals()
     return hull

@@ -18,7 +18,7 @@ import trimesh
 from dexdrake.errors import DexdrakeError
 from dexdrake.objects.inertia import MassProperties, composite
 from dexdrake.objects.shapes import Primitive
-from dexdrake.objects.stable import compute_stable_poses
+from dexdrake.objects.stable import compute_stable_poses, smooth_primitive_stable_poses
 
 # Coulomb friction of every object unless it overrides it (dimensionless).
 DEFAULT_MU_STATIC = 0.9
@@ -253,8 +253,14 @@ class ObjectModel:
         """
         key = ("stable", int(max_count))
         if key not in self._cache:
-            self._cache[key] = compute_stable_poses(self.surface_mesh(), self.mass_properties().p_OScm,
-                                                    max_count=max_count)
+            everything = self.primitives()
+            poses = None
+            if len(everything) == 1 and self.mass_override is None:
+                poses = smooth_primitive_stable_poses(everything[0][1], max_count)
+            if poses is None:
+                poses = compute_stable_poses(self.surface_mesh(), self.mass_properties().p_OScm,
+                                             max_count=max_count)
+            self._cache[key] = poses
         return [(X_TO.copy(), probability) for X_TO, probability in self._cache[key]]
 
     # --- Drake ----------------------------------------------------------------------------------

@@ -19,9 +19,12 @@ from dexdrake.errors import DexdrakeError
 
 KINDS = ("box", "cylinder", "sphere", "capsule", "ellipsoid", "convex")
 
-# Tessellation of round primitives for surface meshes (sections around an axis; icosphere level).
+# Tessellation of round primitives for surface meshes: sections around an axis, and the latitude and
+# longitude counts of spheres/ellipsoids (UV spheres, so the poles and the equator's ±x, ±y points are
+# vertices and the mesh's bounding box is exact).
 CIRCLE_SECTIONS = 32
-SPHERE_SUBDIVISIONS = 3
+SPHERE_LATITUDES = 16  # even: the equator is a ring of vertices
+SPHERE_LONGITUDES = 32  # a multiple of 4: ±x and ±y are vertices
 
 
 def pose(xyz=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0)) -> np.ndarray:
@@ -49,6 +52,17 @@ def rpy_of(rotation: np.ndarray) -> tuple[float, float, float]:
         roll = 0.0
         yaw = math.atan2(-rotation[0, 1], rotation[1, 1])
     return roll, pitch, yaw
+
+
+def unit_sphere_mesh() -> trimesh.Trimesh:
+    """A closed unit-sphere polyhedron whose vertices include the poles and the ±x, ±y equator points."""
+    polar = np.linspace(0.0, math.pi, SPHERE_LATITUDES + 1)[1:-1]
+    azimuth = np.arange(SPHERE_LONGITUDES) * (2.0 * math.pi / SPHERE_LONGITUDES)
+    theta, phi = np.meshgrid(polar, azimuth, indexing="ij")
+    ring = np.column_stack([(np.sin(theta) * np.cos(phi)).ravel(), (np.sin(theta) * np.sin(phi)).ravel(),
+                            np.cos(theta).ravel()])
+    points = np.vstack([[0.0, 0.0, 1.0], ring, [0.0, 0.0, -1.0]])
+    return trimesh.convex.convex_hull(points)
 
 
 @dc.dataclass(frozen=True, eq=False)
@@ -139,11 +153,12 @@ class Primitive:
         elif self.kind == "cylinder":
             mesh = trimesh.creation.cylinder(radius=d[0], height=d[1], sections=CIRCLE_SECTIONS)
         elif self.kind == "sphere":
-            mesh = trimesh.creation.icosphere(subdivisions=SPHERE_SUBDIVISIONS, radius=d[0])
+            mesh = unit_sphere_mesh()
+            mesh.apply_scale(d[0])
         elif self.kind == "capsule":
             mesh = trimesh.creation.capsule(height=d[1], radius=d[0], count=[CIRCLE_SECTIONS, CIRCLE_SECTIONS])
         elif self.kind == "ellipsoid":
-            mesh = trimesh.creation.icosphere(subdivisions=SPHERE_SUBDIVISIONS, radius=1.0)
+            mesh = unit_sphere_mesh()
             mesh.apply_scale(d)
         else:
             mesh = self._convex_mesh_P().copy()

@@ -13,11 +13,41 @@ import numpy as np
 import trimesh
 from trimesh import poses as trimesh_poses
 
+from dexdrake.objects.shapes import pose
+
 # Hulls with more vertices are thinned (farthest-point sampling) before the facet analysis: round
 # primitives are finely tessellated and every facet of a sphere would be analysed.
 MAX_HULL_VERTICES = 160
 # Poses whose up-direction (T's z seen in O) differs by less than this are the same pose up to yaw.
 _SAME_UP_TOLERANCE = 1e-3
+
+
+def smooth_primitive_stable_poses(primitive, max_count: int = 8) -> list[tuple[np.ndarray, float]] | None:
+    """Exact resting poses of a lone sphere, ellipsoid or capsule (None for other shapes).
+
+    A tessellated round shape has many spurious facet poses; the smooth shape rests on the end of its
+    shortest semi-axis (ellipsoid; both ends, 1/2 each), anywhere (sphere), or on its side (capsule).
+    """
+    if primitive.kind not in ("sphere", "ellipsoid", "capsule"):
+        return None
+    d = primitive.dimensions
+    if primitive.kind == "sphere":
+        rotations, height = [np.eye(3)], d[0]
+    elif primitive.kind == "capsule":
+        rotations, height = [pose(rpy=(0.0, np.pi / 2, 0.0))[:3, :3]], d[0]  # axis (P's z) along T's x
+    else:
+        axis = int(np.argmin(d))
+        to_z = {0: pose(rpy=(0.0, -np.pi / 2, 0.0)), 1: pose(rpy=(np.pi / 2, 0.0, 0.0)), 2: np.eye(4)}[axis]
+        flip = pose(rpy=(np.pi, 0.0, 0.0))
+        rotations, height = [to_z[:3, :3], flip[:3, :3] @ to_z[:3, :3]], d[axis]
+    result = []
+    X_PO = np.linalg.inv(primitive.X_OP)
+    for R_TP in rotations[:max_count]:
+        X_TP = np.eye(4)
+        X_TP[:3, :3] = R_TP
+        X_TP[2, 3] = height
+        result.append((X_TP @ X_PO, 1.0 / min(len(rotations), max_count)))
+    return result
 
 
 def compute_stable_poses(surface_O: trimesh.Trimesh, p_OScm: np.ndarray,

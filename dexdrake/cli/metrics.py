@@ -1,0 +1,77 @@
+"""`dexdrake metrics`: MAGD and coverage of a trained generator on a dataset split (the paper's metrics)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+# Sub-directories of a training --out directory that hold a generator, in the order they are tried.
+GENERATOR_DIRECTORIES = ("generator", "ffhnet")
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "metrics", help="MAGD and coverage of a generator on a held-out split",
+        description="MAGD (nearest-translation match; translation, rotation, joint distances) and coverage.",
+    )
+    parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards)")
+    parser.add_argument("--model", required=True, help="a generator/ffhnet checkpoint, or a training --out directory")
+    parser.add_argument("--split", default="test", help="dataset split (default: test)")
+    parser.add_argument("--n", type=int, default=100, help="generated grasps per evaluation item (default 100)")
+    parser.add_argument("--items", type=int, default=None, help="evaluate this many random views (default: all)")
+    parser.add_argument("--seed", type=int, default=0, help="seed for the latents and the item choice")
+    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    parser.set_defaults(handler=run)
+
+
+def resolve_generator(model: Path) -> Path:
+    """The checkpoint directory of the generator inside `model` (or `model` itself)."""
+    from dexdrake.errors import DexdrakeError
+
+    if (model / "config.yaml").is_file():
+        return model
+    for name in GENERATOR_DIRECTORIES:
+        if (model / name / "config.yaml").is_file():
+            return model / name
+    raise DexdrakeError(f"no generator checkpoint in {model}; pass a directory with generator/ or ffhnet/ (dexdrake train)")
+
+
+def run(args) -> int:
+    import torch
+
+    from dexdrake.errors import DexdrakeError
+    from dexdrake.learning import checkpoints, dataset, metrics
+
+    if args.n < 1:
+        raise DexdrakeError("--n must be at least 1")
+    path = resolve_generator(Path(args.model))
+    kind, _, _ = checkpoints.read_config(path)
+    if kind not in ("generator", "ffhnet"):
+        raise DexdrakeError(f"{path} holds a {kind} checkpoint; metrics need a generator or an ffhnet checkpoint")
+    torch.set_grad_enabled(False)
+    network = checkpoints.load(path, kind, args.device)
+    data = dataset.open_dataset(args.data)
+    items = metrics.items_from_objects(data.split(args.split), max_items=args.items, seed=args.seed)
+    if not items:
+        raise DexdrakeError(f"split {args.split!r} of {args.data} has no view with a lifted grasp to compare against")
+    if network.config.bps_dim != data.bps_dim:
+        raise DexdrakeError(f"{path} expects BPS length {network.config.bps_dim}, the dataset has {data.bps_dim}")
+    result = metrics.evaluate_generator(network, items, num_samples=args.n, seed=args.seed)
+    document = {"model": str(path), "kind": kind, "split": args.split, "samples_per_item": args.n, **result.to_dict(),
+                "sums_note": "translation_squared_sum and joints_squared_sum sum squared distances (released code); rotation_sum sums angles in rad"}
+    if args.json:
+        print(json.dumps(document, indent=2))
+    else:
+        rows = [
+            ("items", f"{result.num_items}"), ("generated grasps", f"{result.num_generated}"),
+            ("translation mean (m)", f"{result.translation_mean:.4f}"), ("rotation mean (rad)", f"{result.rotation_mean:.4f}"),
+            ("joints mean (rad)", f"{result.joints_mean:.4f}"), ("translation sum of squares (m^2)", f"{result.translation_squared_sum:.4f}"),
+            ("rotation sum (rad)", f"{result.rotation_sum:.2f}"), ("joints sum of squares (rad^2)", f"{result.joints_squared_sum:.4f}"),
+            ("coverage", f"{100 * result.coverage:.2f} %"),
+        ]
+        width = max(len(name) for name, _ in rows)
+        for name, value in rows:
+            print(f"{name:<{width}}  {value}")
+    return 0

@@ -1,0 +1,162 @@
+"""`dexdrake run [SCENARIO]`: simulate a scenario end to end and print the result.
+
+With no SCENARIO, the shipped default (scenarios/default.yaml, scenario "Default"). The grasp pipeline
+(perception, generation, ranking, IK planning, execution, lift check) is a module ``dexdrake.pipeline``
+with ``run(scenario, *, meshcat=None) -> dict`` (the `RESULT_KEYS` dict); until it exists, `run_scenario`
+builds the station, holds the arm at its start with the hand open for the scenario's duration, and says
+so in the result. Plugging the pipeline in is that one module: nothing here changes.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+
+# The keys of the result dict (`--json` prints it).
+RESULT_KEYS = ("success", "object", "grasp", "candidates", "reachable", "timings_ms", "message")
+TIMING_KEYS = ("perception", "generation", "ranking", "planning", "execution")
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "run",
+        help="simulate a scenario end to end (default: the shipped default scenario)",
+        description="Builds the station of a scenario (iiwa + Robotiq 3F, table, objects, cameras), runs the "
+        "grasp pipeline on the target object and reports whether it was lifted.",
+    )
+    parser.add_argument("scenario", nargs="?", default=None,
+                        help="scenario YAML file (default: the shipped scenarios/default.yaml)")
+    parser.add_argument("--scenario_name", default=None,
+                        help="which named scenario of the file (default: 'Default' for the shipped file, else the first)")
+    parser.add_argument("--scenario_text", default=None,
+                        help="YAML overrides applied last, e.g. '{random_seed: 3, simulation_duration: 5}'")
+    parser.add_argument("--meshcat", action="store_true",
+                        help="serve Meshcat (the URL goes to stderr) and keep it up after the run until Ctrl-C")
+    parser.add_argument("--html", metavar="FILE", default=None, help="save a static Meshcat recording of the run")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    parser.set_defaults(handler=handle)
+
+
+def handle(args) -> int:
+    from dexdrake.errors import DexdrakeError
+    from dexdrake.scenario import DEFAULT_SCENARIO_NAME, LoadScenario, default_scenario_file
+
+    filename = args.scenario
+    scenario_name = args.scenario_name
+    if filename is None:
+        filename = default_scenario_file()
+        scenario_name = scenario_name or DEFAULT_SCENARIO_NAME
+    scenario = LoadScenario(filename=filename, scenario_name=scenario_name, scenario_text=args.scenario_text)
+
+    meshcat = None
+    if args.meshcat or args.html:
+        from pydrake.geometry import StartMeshcat
+
+        meshcat = StartMeshcat()
+        print(f"dexdrake run: Meshcat at {meshcat.web_url()}", file=sys.stderr)
+        if args.html:
+            meshcat.StartRecording()
+    result = run_scenario(scenario, meshcat=meshcat)
+    if args.html:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+        try:
+            with open(args.html, "w") as stream:
+                stream.write(meshcat.StaticHtml())
+        except OSError as error:
+            raise DexdrakeError(f"cannot write --html {args.html}: {error.strerror}") from None
+        print(f"dexdrake run: saved the Meshcat recording to {args.html}", file=sys.stderr)
+
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(format_result(result))
+    if args.meshcat:
+        print("dexdrake run: Meshcat stays up; press Ctrl-C to quit", file=sys.stderr)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+    return 0 if result["success"] or result["message"].startswith("no grasp pipeline") else 1
+
+
+def run_scenario(scenario, *, meshcat=None) -> dict:
+    """Runs ``scenario`` end to end and returns the result dict (`RESULT_KEYS`).
+
+    Uses the grasp pipeline (``dexdrake.pipeline.run``) when it is installed, else simulates the station
+    alone (`simulate_station`).
+    """
+    import importlib
+    import importlib.util
+
+    if importlib.util.find_spec("dexdrake.pipeline") is not None:
+        pipeline = importlib.import_module("dexdrake.pipeline")
+        return pipeline.run(scenario, meshcat=meshcat)
+    return simulate_station(scenario, meshcat=meshcat)
+
+
+def simulate_station(scenario, *, meshcat=None) -> dict:
+    """Builds the station and simulates ``scenario.simulation_duration`` s with the arm holding its start
+    position and the hand open; reports the target's motion (no grasp is attempted)."""
+    import numpy as np
+    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+
+    from dexdrake.station import MakeStation, station_objects
+    from dexdrake.systems.robotiq_3f_driver import COMMAND_SIZE, make_command
+
+    start = time.perf_counter()
+    station = MakeStation(scenario, meshcat=meshcat)
+    context = station.CreateDefaultContext()
+    for i in range(station.num_input_ports()):
+        port = station.get_input_port(i)
+        name = port.get_name()
+        if name.endswith(".position"):
+            prefix = name[: -len(".position")]
+            port.FixValue(context, station.GetOutputPort(f"{prefix}.position_measured").Eval(context))
+        elif name.endswith(".torque"):
+            port.FixValue(context, np.zeros(port.size()))
+        elif name.endswith(".command") and port.size() == COMMAND_SIZE:
+            port.FixValue(context, make_command(0, speed=128, force=128))
+    simulator = Simulator(station, context)
+    ApplySimulatorConfig(scenario.simulator_config, simulator)
+    simulator.Initialize()
+    simulator.AdvanceTo(scenario.simulation_duration)
+    execution_ms = 1000.0 * (time.perf_counter() - start)
+
+    objects = station_objects(station)
+    target = next((item for item in objects if item.target), None)
+    moved = None
+    if target is not None:
+        plant = station.GetSubsystemByName("plant")
+        plant_context = plant.GetMyContextFromRoot(context)
+        body = plant.GetBodyByName(target.body_name, plant.GetModelInstanceByName(target.model_name))
+        p_WO = body.EvalPoseInWorld(plant_context).translation()
+        moved = float(np.linalg.norm(p_WO - target.X_WO[:3, 3]))
+    message = (
+        "no grasp pipeline installed yet (dexdrake.pipeline): simulated the station only "
+        f"for {scenario.simulation_duration:g} s"
+    )
+    if moved is not None:
+        message += f"; the target moved {100.0 * moved:.1f} cm"
+    return {
+        "success": False,
+        "object": target.name if target else None,
+        "grasp": None,
+        "candidates": 0,
+        "reachable": None,
+        "timings_ms": {key: (round(execution_ms, 1) if key == "execution" else 0.0) for key in TIMING_KEYS},
+        "message": message,
+    }
+
+
+def format_result(result: dict) -> str:
+    """One human-readable paragraph of a result dict."""
+    lines = [f"object: {result['object']}", f"success: {result['success']}", result["message"]]
+    if result.get("grasp"):
+        lines.insert(2, f"grasp: {result['grasp']}")
+    timings = ", ".join(f"{k} {v:.0f} ms" for k, v in result["timings_ms"].items())
+    lines.append(f"timings: {timings}")
+    return "\n".join(lines)
+

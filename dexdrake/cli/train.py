@@ -1,0 +1,86 @@
+"""`dexdrake train {gan,vae,evaluator}`: train a model from a dataset directory (docs/dataset.md).
+
+Writes checkpoints under --out (generator/ + discriminator/, ffhnet/ or evaluator/), metrics.csv and
+training_state.pt for --resume. Defaults are the paper's settings (ANCHORS §1).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+
+# Per model: (epochs, batch size) defaults from the paper / FFHNet's released settings.
+DEFAULTS = {"gan": (60, 32), "vae": (40, 5000), "evaluator": (30, 1024)}
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser(
+        "train", help="train the DexGAN generator, the FFHNet cVAE or the evaluator from a dataset",
+        description="Train a model on a dataset written by `dexdrake datagen` (docs/dataset.md).",
+    )
+    parser.add_argument("model", choices=sorted(DEFAULTS), help="gan (DexGenerator + discriminator), vae (FFHNet), evaluator")
+    parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards)")
+    parser.add_argument("--out", required=True, help="output directory for checkpoints and metrics.csv")
+    parser.add_argument("--split", default="train", help="dataset split to train on (default: train)")
+    parser.add_argument("--epochs", type=int, default=None, help="epochs (default: gan 60, vae 40, evaluator 30)")
+    parser.add_argument("--batch-size", type=int, default=None, help="batch size (default: gan 32, vae 5000, evaluator 1024)")
+    parser.add_argument("--seed", type=int, default=0, help="seed for weights, data order and latents (default 0)")
+    parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
+    parser.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    parser.add_argument("--checkpoint-every", type=int, default=5, help="save checkpoints every N epochs (default 5)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    parser.add_argument("--no-distance-losses", action="store_true", help="gan only: the vanilla cGAN ablation")
+    parser.add_argument("--hidden-width", type=int, default=256, help="residual block hidden width (default 256)")
+    parser.add_argument("--block-width", type=int, default=512, help="residual block output width (default 512)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    parser.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    import torch
+
+    from dexdrake.errors import DexdrakeError
+    from dexdrake.learning import dataset, networks, training
+
+    if args.no_distance_losses and args.model != "gan":
+        raise DexdrakeError("--no-distance-losses applies to `train gan` only")
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise DexdrakeError(f"--device {args.device}: CUDA is not available here; use --device cpu")
+    default_epochs, default_batch = DEFAULTS[args.model]
+    config = training.TrainingConfig(
+        epochs=default_epochs if args.epochs is None else args.epochs,
+        batch_size=default_batch if args.batch_size is None else args.batch_size,
+        seed=args.seed, device=args.device, learning_rate=args.lr, checkpoint_every=args.checkpoint_every,
+        distance_losses=not args.no_distance_losses, progress=not args.no_progress,
+    )
+    data = dataset.open_dataset(args.data)
+    objects = data.split(args.split)
+    widths = {"hidden_width": args.hidden_width, "block_width": args.block_width}
+    metadata = {"dataset": str(args.data), "split": args.split}
+    bps_dim = data.bps_dim
+    if args.model == "gan":
+        result = training.train_gan(
+            dataset.GeneratorTrainingSet(objects, seed=args.seed), args.out, config,
+            networks.GeneratorConfig(bps_dim=bps_dim, **widths), networks.DiscriminatorConfig(bps_dim=bps_dim, **widths),
+            resume=args.resume, metadata=metadata,
+        )
+    elif args.model == "vae":
+        network_config = networks.FFHNetConfig(generator=networks.GeneratorConfig(bps_dim=bps_dim, **widths), bps_dim=bps_dim, **widths)
+        result = training.train_vae(dataset.GeneratorTrainingSet(objects, seed=args.seed), args.out, config, network_config,
+                                    resume=args.resume, metadata=metadata)
+    else:
+        result = training.train_evaluator(dataset.EvaluatorTrainingSet(objects, seed=args.seed), args.out, config,
+                                          networks.EvaluatorConfig(bps_dim=bps_dim, **widths), resume=args.resume, metadata=metadata)
+    summary = {
+        "model": args.model,
+        "out": str(args.out),
+        "epochs_completed": result.epochs_completed,
+        "checkpoints": sorted(str(result.out_dir / name) for name in result.networks if (result.out_dir / name).is_dir()),
+        "last_epoch_metrics": result.history[-1] if result.history else {},
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"trained {args.model} for {result.epochs_completed} epochs; checkpoints in {args.out}", file=sys.stderr)
+    return 0

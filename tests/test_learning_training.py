@@ -1,0 +1,303 @@
+"""Dataset format, training loops and metrics, on toy data on the CPU (one thread)."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning import checkpoints, dataset, metrics, toy, training
+from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.learning.networks import DexGenerator, DiscriminatorConfig, EvaluatorConfig, GeneratorConfig
+
+torch.set_num_threads(1)
+
+# The toy problem for the learning tests: grasps on the top face of boxes of random size seen from a
+# camera within +-0.5 rad of azimuth; a 256-point BPS and small networks, so it trains in seconds.
+TOY = toy.ToyConfig(bps_dim=256, azimuth_range=(-0.5, 0.5), grasp_faces=("+z",), grasps_per_face=20)
+SMALL = {"hidden_width": 64, "block_width": 128}
+FAST = dict(batch_size=64, learning_rate=5e-4, progress=False)
+
+
+@pytest.fixture(scope="module")
+def toy_train():
+    return toy.make_toy_objects(40, num_views=8, seed=1, config=TOY)
+
+
+@pytest.fixture(scope="module")
+def toy_test_items():
+    return metrics.items_from_objects(toy.make_toy_objects(10, num_views=2, seed=2, config=TOY, split="test"))
+
+
+def small_gan_configs():
+    return GeneratorConfig(bps_dim=TOY.bps_dim, **SMALL), DiscriminatorConfig(bps_dim=TOY.bps_dim, **SMALL)
+
+
+def tiny_objects(seed=0, count=3, views=4, bps_dim=32):
+    """Hand-made records with random content (not the toy geometry), for format tests."""
+    rng = np.random.default_rng(seed)
+    records = []
+    for index in range(count):
+        grasps = 6
+        records.append(dataset.ObjectRecord(
+            name=f"thing_{index}", split="train" if index else "test",
+            grasp_rotations=np.tile(np.eye(3), (grasps, 1, 1)), grasp_translations=rng.normal(size=(grasps, 3)) * 0.05,
+            grasp_joints=rng.normal(size=(grasps, 12)) * 0.1,
+            grasp_outcomes=["lifted", "slipped", "dropped", "collision", "lifted", "lifted"],
+            view_bps=rng.uniform(0, 0.2, (views, bps_dim)).astype(np.float16),
+            view_X_CO=np.tile(np.eye(4), (views, 1, 1)), seed=index,
+        ))
+    return records
+
+
+# ------------------------------------------------------------------------------------------------
+# (3) dataset round trip and errors
+
+
+def test_dataset_write_read_round_trip(tmp_path):
+    records = tiny_objects()
+    writer = dataset.DatasetWriter(tmp_path / "data", generator_version="test-1", seed=7)
+    writer.write_shard("shard_a", records[:2], metadata={"worker": "w0"})
+    writer.write_shard("shard_b", records[2:])
+    assert writer.finished_shards() == ["shard_a", "shard_b"]
+    assert not list((tmp_path / "data").glob(".*"))  # no temp files left behind
+    data = dataset.open_dataset(tmp_path / "data")
+    assert [r.name for r in data.objects] == ["thing_0", "thing_1", "thing_2"]
+    assert data.bps_dim == 32 and data.shards["shard_a"]["generator_version"] == "test-1"
+    assert data.shards["shard_a"]["seed"] == 7 and data.shards["shard_a"]["meta_worker"] == "w0"
+    for original, loaded in zip(records, data.objects):
+        assert loaded.split == original.split and loaded.seed == original.seed
+        np.testing.assert_array_equal(loaded.grasp_outcomes, original.grasp_outcomes)
+        np.testing.assert_array_equal(loaded.view_bps, original.view_bps)
+        assert loaded.view_bps.dtype == np.float16
+        np.testing.assert_allclose(loaded.grasp_translations, original.grasp_translations)
+        assert np.all(np.isnan(loaded.view_X_WCamera))
+    assert [r.name for r in data.split("test")] == ["thing_0"]
+    assert data.summary()["train"] == {"objects": 2, "grasps": 12, "positives": 6, "views": 8}
+
+
+def test_object_split_over_two_shards_is_merged(tmp_path):
+    first, second = tiny_objects(seed=0, count=1)[0], tiny_objects(seed=1, count=1)[0]
+    writer = dataset.DatasetWriter(tmp_path)
+    writer.write_shard("part_1", [first])
+    writer.write_shard("part_2", [second])
+    (merged,) = dataset.open_dataset(tmp_path).objects
+    assert merged.num_grasps == 12 and merged.num_views == 8
+
+
+def test_corrupt_shard_names_the_file(tmp_path):
+    writer = dataset.DatasetWriter(tmp_path)
+    writer.write_shard("good", tiny_objects()[:1])
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(b"this is not an HDF5 file")
+    with pytest.raises(DexdrakeError, match="bad.h5"):
+        dataset.open_dataset(tmp_path)
+
+
+def test_wrong_version_and_missing_directory(tmp_path):
+    path = dataset.DatasetWriter(tmp_path).write_shard("old", tiny_objects()[:1])
+    with h5py.File(path, "a") as file:
+        file.attrs["format_version"] = 99
+    with pytest.raises(DexdrakeError, match="format version 99"):
+        dataset.open_dataset(tmp_path)
+    with pytest.raises(DexdrakeError, match="does not exist"):
+        dataset.open_dataset(tmp_path / "nowhere")
+    with pytest.raises(DexdrakeError, match="unknown grasp outcome"):
+        dc.replace(tiny_objects()[0], grasp_outcomes=["lifted"] * 5 + ["exploded"])
+
+
+def test_generator_items_are_positives_in_the_centroid_frame():
+    record = toy.make_toy_objects(1, num_views=3, seed=4, config=TOY)[0]
+    training_set = dataset.GeneratorTrainingSet([record], seed=0, samples_per_view=5)
+    assert len(training_set) == 15
+    batch = training_set.batch(np.arange(15))
+    for row in range(15):
+        view = row % 3
+        truth = record.positive_grasps_in_view(view)
+        distance = np.linalg.norm(truth.translations - batch["translation"][row].numpy(), axis=1)
+        k = int(np.argmin(distance))
+        assert distance[k] < 1e-5
+        np.testing.assert_allclose(truth.rotations[k].reshape(9), batch["rotation"][row].numpy(), atol=1e-5)
+        np.testing.assert_array_equal(batch["bps"][row].numpy(), record.view_bps[view])
+    # same seed and epoch -> same items; another epoch -> other grasp choices
+    again = dataset.GeneratorTrainingSet([record], seed=0, samples_per_view=5)
+    assert torch.equal(again.batch(np.arange(15))["translation"], batch["translation"])
+    again.set_epoch(1)
+    assert not torch.equal(again.batch(np.arange(15))["translation"], batch["translation"])
+
+
+def test_evaluator_mix_and_hard_negatives():
+    record = toy.make_toy_objects(1, num_views=4, seed=5, config=dc.replace(TOY, grasps_per_face=50, failures_per_object=50))[0]
+    training_set = dataset.EvaluatorTrainingSet([record], seed=0)
+    labels = training_set.batch(np.arange(len(training_set)))["label"].numpy()
+    assert len(training_set) == 100 and labels.sum() == 30  # 30 % positives, 30 % failures, 40 % hard negatives
+    rng = np.random.default_rng(0)
+    R, p = record.grasp_rotations[:10].astype(np.float64), record.grasp_translations[:10].astype(np.float64)
+    R_hard, p_hard = dataset.hard_negatives(R, p, rng)
+    np.testing.assert_allclose(np.abs(p_hard - p), 0.03, atol=1e-6)
+    from dexdrake.learning.rotations import matrix_to_euler
+
+    np.testing.assert_allclose(np.abs(matrix_to_euler(R_hard) - matrix_to_euler(R)), 0.6, atol=1e-6)
+
+
+# ------------------------------------------------------------------------------------------------
+# (5) metrics on hand-built cases
+
+
+def grasps(translations, rotations=None, joints=None):
+    translations = np.asarray(translations, dtype=np.float64)
+    count = len(translations)
+    rotations = np.tile(np.eye(3), (count, 1, 1)) if rotations is None else rotations
+    joints = np.zeros((count, 12)) if joints is None else joints
+    return GraspCandidates.unscored(rotations, translations, joints)
+
+
+def test_magd_and_coverage_known_values():
+    ground_truth = grasps([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])
+    rotation_z90 = np.array([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]])
+    joints = np.zeros((3, 12))
+    joints[1, :4] = 0.5  # L2 distance 1.0
+    generated = grasps([[0.1, 0, 0], [0.9, 0, 0], [0.0, 0.0, 0.2]],
+                       rotations=np.stack([np.eye(3), rotation_z90, np.eye(3)]), joints=joints)
+    match = metrics.match_grasps(generated, ground_truth)
+    np.testing.assert_array_equal(match.match, [0, 1, 0])
+    np.testing.assert_allclose(match.translation, [0.1, 0.1, 0.2], atol=1e-12)
+    np.testing.assert_allclose(match.rotation, [0, np.pi / 2, 0], atol=1e-7)
+    np.testing.assert_allclose(match.joints, [0, 1, 0], atol=1e-12)
+    result = metrics.magd(generated, ground_truth)
+    assert result.coverage == pytest.approx(2 / 4)
+    assert result.translation_mean == pytest.approx(0.4 / 3)
+    assert result.translation_squared_sum == pytest.approx(0.01 + 0.01 + 0.04)
+    assert result.rotation_sum == pytest.approx(np.pi / 2)
+    assert result.joints_squared_sum == pytest.approx(1.0)
+    # over two items: means over all grasps, coverage averaged per item
+    perfect = metrics.match_grasps(ground_truth, ground_truth)
+    both = metrics.summarize([match, perfect])
+    assert both.coverage == pytest.approx((0.5 + 1.0) / 2)
+    assert both.num_generated == 7 and both.translation_mean == pytest.approx(0.4 / 7)
+
+
+def test_roc_auc_known_values():
+    assert metrics.roc_auc([0.9, 0.8, 0.1, 0.2], [1, 1, 0, 0]) == 1.0
+    assert metrics.roc_auc([0.1, 0.2, 0.9, 0.8], [1, 1, 0, 0]) == 0.0
+    assert metrics.roc_auc([0.5, 0.5], [1, 0]) == 0.5
+
+
+# ------------------------------------------------------------------------------------------------
+# (1) GAN on the toy distribution, (2) evaluator
+
+
+def test_gan_learns_toy_distribution_and_distance_losses_matter(toy_train, toy_test_items):
+    generator_config, discriminator_config = small_gan_configs()
+    torch.manual_seed(0)
+    untrained = metrics.evaluate_generator(DexGenerator(generator_config), toy_test_items, num_samples=60)
+    results = {}
+    for distance_losses in (True, False):
+        config = training.TrainingConfig(epochs=25, distance_losses=distance_losses, **FAST)
+        run = training.train_gan(dataset.GeneratorTrainingSet(toy_train, seed=0, samples_per_view=4), config=config,
+                                 generator_config=generator_config, discriminator_config=discriminator_config)
+        results[distance_losses] = metrics.evaluate_generator(run.networks["generator"], toy_test_items, num_samples=60)
+    trained, vanilla = results[True], results[False]
+    assert trained.translation_mean < 0.3 * untrained.translation_mean
+    assert trained.rotation_mean < 0.3 * untrained.rotation_mean
+    assert trained.joints_mean < 0.3 * untrained.joints_mean
+    assert trained.coverage >= untrained.coverage
+    assert vanilla.translation_mean > 5 * trained.translation_mean
+    assert vanilla.joints_mean > 5 * trained.joints_mean
+
+
+def test_evaluator_separates_positives_from_negatives():
+    config = dc.replace(TOY, failures_per_object=30)
+    train_objects = toy.make_toy_objects(40, num_views=6, seed=11, config=config)
+    held_out = dataset.EvaluatorTrainingSet(toy.make_toy_objects(10, num_views=4, seed=12, config=config), seed=3)
+    run = training.train_evaluator(
+        dataset.EvaluatorTrainingSet(train_objects, seed=0), config=training.TrainingConfig(epochs=15, **FAST),
+        network_config=EvaluatorConfig(bps_dim=TOY.bps_dim, **SMALL),
+    )
+    batch = held_out.batch(np.arange(len(held_out)))
+    with torch.no_grad():
+        scores = run.networks["evaluator"](batch["bps"], batch["rotation"], batch["translation"])
+    assert metrics.roc_auc(scores.numpy(), batch["label"].numpy()) >= 0.9
+
+
+def test_vae_trains_and_reduces_reconstruction_error(toy_train):
+    from dexdrake.learning.networks import FFHNetConfig
+
+    network_config = FFHNetConfig(generator=GeneratorConfig(bps_dim=TOY.bps_dim, **SMALL), bps_dim=TOY.bps_dim, **SMALL)
+    run = training.train_vae(dataset.GeneratorTrainingSet(toy_train, seed=0), config=training.TrainingConfig(epochs=6, **FAST),
+                             network_config=network_config)
+    assert run.history[-1]["mse_translation"] < 0.5 * run.history[0]["mse_translation"]
+    assert np.isfinite(run.history[-1]["kl"])
+
+
+# ------------------------------------------------------------------------------------------------
+# (4) determinism and resume
+
+
+def _tiny_gan_run(toy_train, out_dir=None, epochs=4, resume=False, checkpoint_every=2):
+    generator_config, discriminator_config = small_gan_configs()
+    config = training.TrainingConfig(epochs=epochs, checkpoint_every=checkpoint_every, seed=3, **FAST)
+    return training.train_gan(toy_train[:10], out_dir, config, generator_config, discriminator_config, resume=resume)
+
+
+def _weights(network):
+    return {name: value.clone() for name, value in network.state_dict().items()}
+
+
+def test_same_seed_same_weights_and_resume_matches(toy_train, tmp_path):
+    first = _weights(_tiny_gan_run(toy_train).networks["generator"])
+    second = _weights(_tiny_gan_run(toy_train).networks["generator"])
+    assert all(torch.equal(first[name], second[name]) for name in first)
+
+    # interrupted after 2 epochs (checkpoint at 2), then resumed to 4
+    _tiny_gan_run(toy_train, tmp_path / "run", epochs=2)
+    state = torch.load(tmp_path / "run" / training.STATE_FILE, weights_only=True)
+    assert state["epoch"] == 2 and state["optimisers"]["generator"]["state"]
+    resumed = _tiny_gan_run(toy_train, tmp_path / "run", epochs=4, resume=True)
+    assert [row["epoch"] for row in resumed.history] == [1, 2, 3, 4]
+    resumed_weights = _weights(resumed.networks["generator"])
+    assert all(torch.allclose(first[name], resumed_weights[name], atol=1e-6) for name in first)
+    loaded = checkpoints.load(tmp_path / "run" / "generator", "generator")
+    assert loaded.checkpoint_metadata["epoch"] == 4
+    assert (tmp_path / "run" / "snapshots" / "epoch_0002" / "discriminator" / "weights.pt").is_file()
+    assert len((tmp_path / "run" / training.METRICS_FILE).read_text().strip().splitlines()) == 5
+
+
+def test_resume_without_state_is_a_clear_error(toy_train, tmp_path):
+    with pytest.raises(DexdrakeError, match="cannot resume"):
+        _tiny_gan_run(toy_train, tmp_path / "empty", resume=True)
+
+
+# ------------------------------------------------------------------------------------------------
+# (6) the command line
+
+
+def test_cli_train_gan_and_metrics(tmp_path, capsys):
+    from dexdrake.cli.main import main
+
+    objects = toy.make_toy_objects(4, num_views=3, seed=8, config=TOY)
+    objects += toy.make_toy_objects(2, num_views=2, seed=9, config=TOY, split="test", prefix="test_box")
+    dataset.DatasetWriter(tmp_path / "tiny_dataset", generator_version="toy").write_shard("all", objects)
+    out = tmp_path / "model"
+    code = main(["train", "gan", "--data", str(tmp_path / "tiny_dataset"), "--out", str(out), "--epochs", "1",
+                 "--batch-size", "8", "--hidden-width", "32", "--block-width", "64", "--no-progress", "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["epochs_completed"] == 1
+    generator = checkpoints.load(out / "generator", "generator")
+    assert generator.config.bps_dim == TOY.bps_dim and generator.config.block_width == 64
+    checkpoints.load(out / "discriminator", "discriminator")
+
+    code = main(["metrics", "--data", str(tmp_path / "tiny_dataset"), "--model", str(out), "--split", "test",
+                 "--n", "10", "--json"])
+    assert code == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["num_items"] == 4 and result["num_generated"] == 40 and 0 < result["coverage"] <= 1
+
+    code = main(["train", "gan", "--data", str(tmp_path / "missing"), "--out", str(out)])
+    assert code == 2 and "does not exist" in capsys.readouterr().err

@@ -1,0 +1,112 @@
+"""Floating-hand lift trials: outcomes of hand-placed grasps, determinism, and the `trial` command."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dexdrake import hand
+from dexdrake.datagen.lift_trial import LiftTrialConfig, run_lift_trial
+from dexdrake.objects import ObjectModel, Part
+from dexdrake.objects.shapes import box
+
+
+def _box(name="test_box", size=(0.06, 0.06, 0.12), density=400.0, mu=(0.9, 0.8)):
+    return ObjectModel(name=name, split="user", parts=(Part("body", (box(size),), density=density),),
+                       mu_static=mu[0], mu_dynamic=mu[1])
+
+
+def _top_down_grasp(obj, standoff, lift_above=0.0):
+    """X_OG of a top-down grasp (approach -z of the table) on obj's top, the opening centred on it."""
+    X_TO = obj.stable_poses()[0][0]
+    top = 2.0 * X_TO[2, 3]  # a box rests with its centre at half its height
+    R_TG = np.column_stack([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    X_TG = np.eye(4)
+    X_TG[:3, :3] = R_TG
+    X_TG[:3, 3] = np.array([0.0, 0.0, top + lift_above]) - R_TG @ np.array([standoff, 0.0, hand.OPENING_CENTER[2]])
+    return np.linalg.inv(X_TO) @ X_TG
+
+
+def test_good_grasp_on_a_box_is_lifted():
+    obj = _box()
+    result = run_lift_trial(obj, _top_down_grasp(obj, 0.11), hand.OPEN)
+    assert result.outcome == "lifted", result
+    assert result.object_rise > 0.15
+    assert result.relative_motion_translation < 0.02
+    # The fingers closed on the box: joint_2 of some finger moved well past the open preshape.
+    assert np.max(result.final_joints[[1, 4, 7]]) > 0.3
+
+
+def test_grasp_far_above_the_object_is_dropped():
+    obj = _box()
+    result = run_lift_trial(obj, _top_down_grasp(obj, 0.11, lift_above=0.2), hand.OPEN)
+    assert result.outcome == "dropped"
+    assert abs(result.object_rise) < 0.02
+
+
+def test_palm_inside_the_object_is_a_collision_and_not_simulated():
+    obj = _box()
+    X_OG = np.eye(4)  # the grasp frame (inside the palm) at the box's centre
+    result = run_lift_trial(obj, X_OG, hand.OPEN)
+    assert result.outcome == "collision"
+    assert result.sim_time == 0.0
+    assert "test_box" in result.note
+
+
+def test_light_fingertip_pinch_on_a_heavy_slippery_box_is_not_lifted():
+    heavy = _box("heavy_box", size=(0.05, 0.05, 0.10), density=8000.0, mu=(0.15, 0.1))  # 2 kg
+    config = LiftTrialConfig(grip_force=0.0)
+    # Only the fingertips reach the top of the box.
+    result = run_lift_trial(heavy, _top_down_grasp(heavy, 0.14), hand.OPEN, config=config)
+    assert result.outcome in ("slipped", "dropped"), result
+    assert result.outcome != "lifted"
+
+
+def test_same_inputs_same_outcome():
+    obj = _box()
+    X_OG = _top_down_grasp(obj, 0.1)
+    joints = hand.preshape(0.2)
+    first = run_lift_trial(obj, X_OG, joints, yaw=0.3)
+    second = run_lift_trial(obj, X_OG, joints, yaw=0.3)
+    assert first.outcome == second.outcome
+    assert first.object_rise == second.object_rise
+    np.testing.assert_array_equal(first.final_joints, second.final_joints)
+
+
+def _trial_json(*arguments):
+    completed = subprocess.run([sys.executable, "-m", "dexdrake", "trial", *arguments, "--json"],
+                               capture_output=True, text=True, timeout=120)
+    assert completed.returncode == 0, completed.stderr
+    return json.loads(completed.stdout)
+
+
+def test_trial_command_prints_json_for_a_library_box():
+    report = _trial_json("--object", "box_06", "--n", "2", "--seed", "1")
+    assert report["object"] == "box_06"
+    assert set(report["outcomes"]) == {"lifted", "slipped", "dropped", "collision"}
+    assert sum(report["outcomes"].values()) == len(report["trials"]) == 2
+    assert 0.0 <= report["success_rate"] <= 1.0
+    for trial in report["trials"]:
+        assert trial["outcome"] in report["outcomes"]
+        assert np.asarray(trial["palm_pose"]).shape == (4, 4)
+        assert len(trial["joints"]) == 12
+        assert "object_rise" in trial
+
+
+def test_trial_command_on_an_obj_file(tmp_path):
+    import trimesh
+
+    path = tmp_path / "my_block.obj"
+    trimesh.creation.box(extents=(0.05, 0.07, 0.09)).export(path)
+    report = _trial_json("--object", str(path), "--n", "1")
+    assert len(report["trials"]) == 1
+    assert report["trials"][0]["outcome"] in ("lifted", "slipped", "dropped", "collision")
+
+
+def test_trial_command_rejects_an_unknown_object():
+    completed = subprocess.run([sys.executable, "-m", "dexdrake", "trial", "--object", "no_such_thing", "--n", "1"],
+                               capture_output=True, text=True, timeout=60)
+    assert completed.returncode == 2
+    assert "error" in completed.stderr and "Traceback" not in completed.stderr
