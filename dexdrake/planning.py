@@ -98,6 +98,12 @@ class PlannerOptions:
     min_segment_duration: float = 0.5
     # The solver: "snopt" or "ipopt".
     solver: str = "snopt"
+    # Configurations checked for collision along each joint-space move (start -> pre-grasp, approach,
+    # lift), evenly spaced; 0 checks only the IK solutions.
+    path_check_samples: int = 8
+    # When the direct move to the pre-grasp collides: the height (m, world z) of the two via points
+    # tried instead (the start's grasp frame raised, then the pre-grasp's raised).
+    via_clearance: float = 0.2
 
     @classmethod
     def from_config(cls, config, **overrides) -> "PlannerOptions":
@@ -115,6 +121,8 @@ class PlannerOptions:
                      "approach_speed", "lift_speed", "min_segment_duration"):
             if not getattr(self, name) > 0.0:
                 raise DexdrakeError(f"planner {name} must be > 0, got {getattr(self, name)}")
+        if self.path_check_samples < 0:
+            raise DexdrakeError(f"planner path_check_samples must be >= 0, got {self.path_check_samples}")
         if self.max_candidates < 1:
             raise DexdrakeError(f"planner max_candidates must be >= 1, got {self.max_candidates}")
 
@@ -333,6 +341,8 @@ class ApproachPlan:
     chosen_index: int | None = None
     X_WG: np.ndarray | None = None
     hand_joints: np.ndarray | None = None
+    # Via configurations (7,) between q_start and q_pregrasp (empty when the direct move is free).
+    q_vias: tuple[np.ndarray, ...] = ()
     q_pregrasp: np.ndarray | None = None
     q_grasp: np.ndarray | None = None
     q_lift: np.ndarray | None = None
@@ -462,7 +472,44 @@ def _plan_candidate(scene, context, X_WG, joints, q_start, options, solver):
         return f"grasp in collision (hand {1e3 * penetration:.0f} mm inside the object)", None, tuple(times)
     if q_lift is None:
         return "lift IK infeasible", None, tuple(times)
-    return None, (q_pregrasp, q_grasp, q_lift), tuple(times)
+    for name, q_from, q_to in (("approach", q_pregrasp, q_grasp), ("lift", q_grasp, q_lift)):
+        failure = _path_failure(scene, context, q_from, q_to, True, options.path_check_samples)
+        if failure is not None:
+            return f"{name} in collision ({failure})", None, tuple(times)
+    vias = []
+    failure = _path_failure(scene, context, q_start, q_pregrasp, False, options.path_check_samples)
+    if failure is not None:
+        # Up from the start, across above the pre-grasp, down to it.
+        raise_W = np.array([0.0, 0.0, options.via_clearance])
+        X_WStart = scene.grasp_frame_pose(context, q_start)
+        for X_WVia, q_seed in ((RigidTransform(X_WStart.rotation(), X_WStart.translation() + raise_W), q_start),
+                               (RigidTransform(X_WPre.rotation(), X_WPre.translation() + raise_W), q_pregrasp)):
+            q_via, elapsed = _solve_ik(scene, context, X_WVia, q_seed, options.minimum_distance, options, solver)
+            times.append(elapsed)
+            if q_via is None:
+                return f"path to pregrasp in collision ({failure}; no via point)", None, tuple(times)
+            vias.append(q_via)
+        path = [q_start, *vias, q_pregrasp]
+        for q_from, q_to in zip(path[:-1], path[1:]):
+            via_failure = _path_failure(scene, context, q_from, q_to, False, options.path_check_samples)
+            if via_failure is not None:
+                return f"path to pregrasp in collision ({via_failure}, also through via points)", None, tuple(times)
+    return None, (tuple(vias), q_pregrasp, q_grasp, q_lift), tuple(times)
+
+
+def _path_failure(scene, context, q_from, q_to, exclude_target: bool, samples: int) -> str | None:
+    """The colliding pair on the joint-space segment q_from -> q_to, or None. A configuration counts as
+    colliding when its distance is below zero and below the segment start's (a start already touching
+    something, e.g. fingertips resting on the table, is not a new collision)."""
+    if samples <= 0:
+        return None
+    start, _ = scene.min_robot_distance(context, q_from, exclude_target=exclude_target)
+    allowed = min(0.0, start) - 1e-3
+    for s in np.linspace(0.0, 1.0, samples + 1)[1:]:
+        distance, pair = scene.min_robot_distance(context, (1.0 - s) * q_from + s * q_to, exclude_target=exclude_target)
+        if distance < allowed:
+            return f"{pair} at {1e3 * distance:.0f} mm, {100 * s:.0f}% along"
+    return None
 
 
 def plan_approach(
@@ -518,14 +565,14 @@ def plan_approach(
         outcomes.append(CandidateOutcome(index=index, failure=failure, solve_times=times))
         if solution is None:
             continue
-        q_pregrasp, q_grasp, q_lift = solution
-        trajectory = make_approach_trajectory(q_start, q_pregrasp, q_grasp, q_lift, options)
+        vias, q_pregrasp, q_grasp, q_lift = solution
+        trajectory = make_approach_trajectory(q_start, q_pregrasp, q_grasp, q_lift, options, vias=vias)
         return ApproachPlan(
             success=True,
             message=f"grasp {index} reachable ({len(outcomes)} of {len(grasps)} candidates tried)",
             q_start=q_start, outcomes=tuple(outcomes), planning_time=time.perf_counter() - started,
             num_candidates=len(grasps), chosen_index=index, X_WG=grasps.poses[index],
-            hand_joints=grasps.joints[index].copy(), q_pregrasp=q_pregrasp, q_grasp=q_grasp, q_lift=q_lift,
+            hand_joints=grasps.joints[index].copy(), q_vias=vias, q_pregrasp=q_pregrasp, q_grasp=q_grasp, q_lift=q_lift,
             trajectory=trajectory,
         )
     if not len(grasps):
@@ -556,8 +603,8 @@ def rest_to_rest_duration(q_from, q_to, velocity_limits, velocity_scale: float, 
 
 
 def make_approach_trajectory(q_start, q_pregrasp, q_grasp, q_lift, options: PlannerOptions | None = None,
-                             velocity_limits=None) -> ApproachTrajectory:
-    """The iiwa trajectory start -> pre-grasp -> (slow) grasp -> pause while closing -> lift -> hold.
+                             velocity_limits=None, vias=()) -> ApproachTrajectory:
+    """The iiwa trajectory start -> [vias] -> pre-grasp -> (slow) grasp -> pause while closing -> lift -> hold.
 
     Each move is a cubic with zero velocity at both ends (CubicHermite), long enough that no joint
     exceeds ``options.velocity_scale`` times ``velocity_limits`` (default dexdrake.arm.VELOCITY_LIMITS,
@@ -568,18 +615,21 @@ def make_approach_trajectory(q_start, q_pregrasp, q_grasp, q_lift, options: Plan
     options = options or PlannerOptions()
     limits = arm.VELOCITY_LIMITS if velocity_limits is None else np.asarray(velocity_limits, dtype=float)
     scale, shortest = options.velocity_scale, options.min_segment_duration
-    knots = [np.asarray(q, dtype=float).reshape(-1) for q in (q_start, q_pregrasp, q_grasp, q_grasp, q_lift, q_lift)]
-    durations = [
-        rest_to_rest_duration(knots[0], knots[1], limits, scale, shortest),
-        rest_to_rest_duration(knots[1], knots[2], limits, scale,
+    moves = [np.asarray(q, dtype=float).reshape(-1) for q in (q_start, *vias, q_pregrasp)]
+    knots = moves + [np.asarray(q, dtype=float).reshape(-1) for q in (q_grasp, q_grasp, q_lift, q_lift)]
+    durations = [rest_to_rest_duration(a, b, limits, scale, shortest) for a, b in zip(moves[:-1], moves[1:])]
+    first = len(durations)  # index of the pre-grasp knot
+    durations += [
+        rest_to_rest_duration(knots[first], knots[first + 1], limits, scale,
                               max(shortest, 1.5 * options.pregrasp_distance / options.approach_speed)),
         max(options.close_duration, 1e-3),
-        rest_to_rest_duration(knots[3], knots[4], limits, scale,
+        rest_to_rest_duration(knots[first + 2], knots[first + 3], limits, scale,
                               max(shortest, 1.5 * options.lift_height / options.lift_speed)),
         max(options.hold_duration, 1e-3),
     ]
     breaks = np.concatenate([[0.0], np.cumsum(durations)])
     samples = np.stack(knots, axis=1)
     trajectory = PiecewisePolynomial.CubicHermite(breaks, samples, np.zeros_like(samples))
-    return ApproachTrajectory(trajectory=trajectory, pregrasp_time=breaks[1], grasp_time=breaks[2],
-                              close_end_time=breaks[3], lift_time=breaks[4], end_time=breaks[5])
+    return ApproachTrajectory(trajectory=trajectory, pregrasp_time=breaks[first], grasp_time=breaks[first + 1],
+                              close_end_time=breaks[first + 2], lift_time=breaks[first + 3],
+                              end_time=breaks[first + 4])

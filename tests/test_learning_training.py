@@ -137,12 +137,16 @@ def test_evaluator_mix_and_hard_negatives():
     labels = training_set.batch(np.arange(len(training_set)))["label"].numpy()
     assert len(training_set) == 100 and labels.sum() == 30  # 30 % positives, 30 % failures, 40 % hard negatives
     rng = np.random.default_rng(0)
-    R, p = record.grasp_rotations[:10].astype(np.float64), record.grasp_translations[:10].astype(np.float64)
+    R, p = toy._random_rotations(10, rng), rng.normal(size=(10, 3)) * 0.05
     R_hard, p_hard = dataset.hard_negatives(R, p, rng)
-    np.testing.assert_allclose(np.abs(p_hard - p), 0.03, atol=1e-6)
-    from dexdrake.learning.rotations import matrix_to_euler
+    np.testing.assert_allclose(np.abs(p_hard - p), 0.03, atol=1e-9)
+    from itertools import product
 
-    np.testing.assert_allclose(np.abs(matrix_to_euler(R_hard) - matrix_to_euler(R)), 0.6, atol=1e-6)
+    from dexdrake.learning.rotations import euler_to_matrix, geodesic_angle, matrix_to_euler
+
+    candidates = np.stack([euler_to_matrix(matrix_to_euler(R) + 0.6 * np.array(signs)) for signs in product((-1, 1), repeat=3)])
+    assert np.all(np.min(geodesic_angle(candidates, R_hard[None]), axis=0) < 1e-6)  # one of the 8 sign choices
+    assert np.all(geodesic_angle(R, R_hard) > 0.5)
 
 
 # ------------------------------------------------------------------------------------------------

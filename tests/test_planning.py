@@ -63,7 +63,8 @@ def test_top_grasp_is_reachable_and_satisfies_the_constraints(scene):
     result = plan(scene, grasps)
     assert result.success, result.message
     assert result.chosen_index == 0 and result.num_tried == 1 and result.failures == {}
-    assert len(result.solve_times) == 3 and all(t > 0 for t in result.solve_times)
+    # Pre-grasp, grasp, lift and the two via points around the box.
+    assert len(result.solve_times) == 5 and all(t > 0 for t in result.solve_times)
     context = context_at(scene, result.hand_joints)
     p_WG, R_WG = grasps.translations[0], grasps.rotations[0]
     options = planning.PlannerOptions()
@@ -156,6 +157,7 @@ def test_trajectory_respects_velocity_limits_and_passes_through_the_configuratio
     # Some joint actually moves near its allowed speed on the first segment (the durations are not padded).
     assert np.max(np.abs(velocities) / (0.5 * arm.VELOCITY_LIMITS)) > 0.95
     np.testing.assert_allclose(approach.value(0.0), arm.HOME, atol=1e-12)
+    assert len(result.q_vias) == 2  # HOME's hand hangs right above the box: the direct move would hit it
     np.testing.assert_allclose(approach.value(approach.pregrasp_time), result.q_pregrasp, atol=1e-12)
     np.testing.assert_allclose(approach.value(approach.grasp_time), result.q_grasp, atol=1e-12)
     np.testing.assert_allclose(approach.value(approach.close_end_time), result.q_grasp, atol=1e-12)
@@ -174,3 +176,18 @@ def test_trajectory_durations_scale_with_the_velocity_fraction():
     # Joint 4 has the lowest limit (1.309 rad/s): T = 1.5 * 1 / (scale * 1.309).
     assert slow.pregrasp_time == pytest.approx(1.5 / (0.25 * 1.309))
     assert fast.pregrasp_time == pytest.approx(1.5 / (0.5 * 1.309))
+
+
+def test_the_move_to_the_pregrasp_goes_around_the_box(scene):
+    result = plan(scene, top_grasp())
+    assert result.success
+    context = context_at(scene, result.hand_joints)
+    start, _ = scene.min_robot_distance(context, arm.HOME)
+    # The direct joint-space move sweeps the fingers through the box: the planner says so ...
+    direct = plan(scene, top_grasp(), via_clearance=0.0)
+    assert not direct.success and "path to pregrasp in collision" in direct.failures[0]
+    # ... and the planned trajectory, sampled densely, stays clear of everything but what the start touches.
+    approach = result.trajectory
+    for t in np.linspace(0.0, approach.pregrasp_time, 80):
+        distance, pair = scene.min_robot_distance(context, approach.value(t))
+        assert distance >= min(0.0, start) - 2e-3, (t, pair)

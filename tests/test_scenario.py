@@ -80,15 +80,14 @@ def test_every_scenario_field_has_a_comment():
     import inspect
 
     from dexdrake import scenario as module
+    from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
 
-    source = inspect.getsource(module)
     for cls in (module.Scenario, module.GraspingConfig, module.SceneObject, module.IkConfig,
-                module.EvaluatorConfig, module.AffordanceConfig, module.DexGan, module.FFHNet):
+                module.EvaluatorConfig, module.AffordanceConfig, module.DexGan, module.FFHNet, Robotiq3FDriver):
         lines = inspect.getsource(cls).splitlines()
         for field in cls.__dataclass_fields__:
             index = next(i for i, line in enumerate(lines) if re.match(rf"\s+{field}:", line))
             assert lines[index - 1].strip().startswith("#"), f"{cls.__name__}.{field} has no comment"
-    assert source
 
 
 def test_layers_file_then_name_then_text():

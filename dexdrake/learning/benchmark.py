@@ -8,6 +8,7 @@ the weights) and a synthetic 2,000-point partial cloud of a 6 x 8 x 12 cm box, a
     generate_ms     FastGenerator: N latents -> N grasps (6-D -> matrix, 2.5 cm pull-back)
     evaluate_ms     FastEvaluator: N scores (sigmoid)
     total_ms        GraspModel.generate end to end (encode + generate + evaluate + numpy conversion)
+    total_min_ms    the fastest of those runs (a shared machine's noise shows as median >> min)
     naive_total_ms  the same with the plain modules in eval mode (every sample through the full network)
     threads         torch intra-op threads used
 """
@@ -37,15 +38,19 @@ def synthetic_cloud(num_points: int = 2000, seed: int = 0) -> np.ndarray:
     return points + np.array([0.05, -0.02, 0.6])
 
 
-def _median_ms(function, repeats: int, warmup: int) -> float:
+def _times_ms(function, repeats: int, warmup: int) -> list[float]:
     for _ in range(warmup):
         function()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         function()
-        times.append(time.perf_counter() - start)
-    return 1e3 * statistics.median(times)
+        times.append(1e3 * (time.perf_counter() - start))
+    return times
+
+
+def _median_ms(function, repeats: int, warmup: int) -> float:
+    return statistics.median(_times_ms(function, repeats, warmup))
 
 
 def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int = 3, threads: int | None = None, seed: int = 0) -> dict:
@@ -75,11 +80,13 @@ def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int 
         def evaluate():
             torch.sigmoid(fast_evaluator(bps_tensor, rotations, translations))
 
+        total_times = _times_ms(lambda: fast_model.generate(cloud_C, num_samples, seed=seed), repeats, warmup)
         result = {
             "encode_ms": _median_ms(lambda: bps_module.encode_cloud(cloud_C), repeats, warmup),
             "generate_ms": _median_ms(generate, repeats, warmup),
             "evaluate_ms": _median_ms(evaluate, repeats, warmup),
-            "total_ms": _median_ms(lambda: fast_model.generate(cloud_C, num_samples, seed=seed), repeats, warmup),
+            "total_ms": statistics.median(total_times),
+            "total_min_ms": min(total_times),
             "naive_total_ms": _median_ms(
                 lambda: naive_model.generate(cloud_C, num_samples, seed=seed), max(3, repeats // 4), 1
             ),
