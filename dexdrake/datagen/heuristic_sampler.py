@@ -50,6 +50,8 @@ class HeuristicSamplerConfig:
     min_finger_overlap: float = 0.03
     # The object's middle along the approach lies at most this far (m) behind the open fingertips.
     wrap_depth: float = 0.05
+    # Half-width (m) of the band (along G's y) whose object points must all fit between the fingers.
+    hand_half_width: float = 0.1
     # Width margin (m): local widths above hand.SPAN minus this are skipped.
     span_margin: float = 0.03
     # Half-width (m) of the slab around the grasp axis (along G's y) whose points set the local width.
@@ -236,11 +238,16 @@ def _sample(points_O, normals_O, probes_O, num_grasps: int, rng: np.random.Gener
         for angle in angles:
             z_axis = np.cos(angle) * u + np.sin(angle) * v
             y_axis = np.cross(z_axis, x_axis)
-            slab = near[np.abs(near @ y_axis) < config.slab_half_width]
+            across = np.abs(near @ y_axis)
+            slab = near[across < config.slab_half_width]
             if len(slab) == 0:
                 continue
             along = slab @ z_axis
             width = along.max() - along.min()
+            # The hand's whole width must fit too (a corner of a big box is narrow only locally).
+            wide = near[across < config.hand_half_width] @ z_axis
+            if wide.max() - wide.min() > max_width:
+                continue
             if best is None or width < best[0]:
                 best = (width, z_axis, 0.5 * (along.max() + along.min()), float((slab @ x_axis).max()))
         if best is None or best[0] > max_width:
