@@ -35,7 +35,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-from pydrake.solvers import IpoptSolver, SnoptSolver
+from pydrake.solvers import IpoptSolver, SnoptSolver, SolverOptions
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.trajectories import PiecewisePolynomial
 
@@ -98,6 +98,9 @@ class PlannerOptions:
     min_segment_duration: float = 0.5
     # The solver: "snopt" or "ipopt".
     solver: str = "snopt"
+    # Iteration cap of each IK solve (SNOPT major iterations / IPOPT iterations): an infeasible goal
+    # fails fast instead of grinding (hundreds of ms) on it.
+    max_solver_iterations: int = 100
     # Configurations checked for collision along each joint-space move (start -> pre-grasp, approach,
     # lift), evenly spaced; 0 checks only the IK solutions.
     path_check_samples: int = 8
@@ -123,6 +126,8 @@ class PlannerOptions:
                 raise DexdrakeError(f"planner {name} must be > 0, got {getattr(self, name)}")
         if self.path_check_samples < 0:
             raise DexdrakeError(f"planner path_check_samples must be >= 0, got {self.path_check_samples}")
+        if self.max_solver_iterations < 1:
+            raise DexdrakeError(f"planner max_solver_iterations must be >= 1, got {self.max_solver_iterations}")
         if self.max_candidates < 1:
             raise DexdrakeError(f"planner max_candidates must be >= 1, got {self.max_candidates}")
 
@@ -379,11 +384,18 @@ class ApproachPlan:
 # IK.
 
 
-def _make_solver(name: str):
+def _make_solver(options: PlannerOptions):
+    """(solver, SolverOptions) for ``options.solver`` with the iteration cap."""
+    name = options.solver
     solver = SnoptSolver() if name == "snopt" else IpoptSolver()
     if not solver.available() or not solver.enabled():
         raise DexdrakeError(f"the IK solver '{name}' is not available in this Drake build; use 'snopt' or 'ipopt'")
-    return solver
+    solver_options = SolverOptions()
+    if name == "snopt":
+        solver_options.SetOption(solver.solver_id(), "Major iterations limit", int(options.max_solver_iterations))
+    else:
+        solver_options.SetOption(solver.solver_id(), "max_iter", int(options.max_solver_iterations))
+    return solver, solver_options
 
 
 def _solve_ik(scene: PlanningScene, context, X_WG: RigidTransform, q_seed: np.ndarray, minimum_distance: float,
@@ -409,7 +421,8 @@ def _solve_ik(scene: PlanningScene, context, X_WG: RigidTransform, q_seed: np.nd
     iiwa_variables = q[scene.iiwa_position_indices]
     prog = ik.get_mutable_prog()
     prog.AddQuadraticErrorCost(options.seed_cost_weight * np.eye(len(q_seed)), q_seed, iiwa_variables)
-    result = solver.Solve(prog, q_guess, None)
+    solver, solver_options = solver
+    result = solver.Solve(prog, q_guess, solver_options)
     elapsed = time.perf_counter() - started
     if not result.is_success():
         return None, elapsed
@@ -544,7 +557,7 @@ def plan_approach(
         raise DexdrakeError(f"plan_approach: grasps must be in the 'world' frame, got '{grasps.frame}'; "
                             "transform them with GraspCandidates.transformed(X_WF, 'world')")
     started = time.perf_counter()
-    solver = _make_solver(options.solver)
+    solver = _make_solver(options)
     context = scene.CreateDefaultContext() if context is None else context
     scene.set_object_poses(context, object_poses)
     plant = scene.plant

@@ -7,7 +7,7 @@ import enum
 
 import numpy as np
 from pydrake.common.value import AbstractValue, Value
-from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.framework import EventStatus, LeafSystem
 
 from dexdrake import arm, hand
 from dexdrake.systems.robotiq_3f_driver import COMMAND_SIZE, make_command

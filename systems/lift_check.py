@@ -15,6 +15,8 @@ from dexdrake.errors import DexdrakeError
 # Phase value (dexdrake.systems.grasp_sequencer.Phase.LIFT) from which the palm->object pose is the
 # reference for "stayed in the hand"; kept as a number so this module does not need the sequencer.
 LIFT_PHASE = 4
+# Phase.FAILED: a failed sequence never sets the reference.
+FAILED_PHASE = 7
 
 
 @dc.dataclass
@@ -115,7 +117,7 @@ class LiftCheck(LeafSystem):
             new = _LiftState(X_WO_initial=X_WO.GetAsMatrix4())
         elif current.X_PO_reference is None:
             if self._phase_port.HasValue(context):
-                ready = self._phase_port.Eval(context)[0] >= LIFT_PHASE
+                ready = LIFT_PHASE <= self._phase_port.Eval(context)[0] < FAILED_PHASE
             else:
                 ready = X_WO.translation()[2] - current.X_WO_initial[2, 3] >= self._options.reference_rise
             if not ready:

@@ -6,10 +6,9 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.perception import BaseField, Fields, PointCloud
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I
 
-from dexdrake.errors import DexdrakeError
 from dexdrake.perception import (
     CameraIntrinsics,
     PerceptionConfig,
@@ -68,8 +67,8 @@ class ObjectCloud(LeafSystem):
         self._pose_port = self.DeclareAbstractInputPort("camera_pose", AbstractValue.Make(RigidTransform()))
         self._cache = self.DeclareCacheEntry(
             "segmented_cloud",
-            AbstractValue.Make(SegmentedCloud.empty("not computed")),
-            self._calc_segmented,
+            ValueProducer(allocate=lambda: AbstractValue.Make(SegmentedCloud.empty("not computed")),
+                          calc=self._calc_segmented),
             prerequisites_of_calc={
                 self._depth_port.ticket(), self._label_port.ticket(), self._pose_port.ticket()},
         )
@@ -96,15 +95,17 @@ class ObjectCloud(LeafSystem):
             lambda context, output: output.set_value(self._cache.Eval(context).status),
             prerequisites_of_calc=prerequisites)
 
-    def _camera_pose(self, context) -> np.ndarray:
+    def _camera_pose(self, context) -> np.ndarray | None:
         if self._pose_port.HasValue(context):
             return as_pose(self._pose_port.Eval(context)) @ self._X_BC
-        if self._fixed_X_WC is not None:
-            return self._fixed_X_WC
-        raise DexdrakeError("ObjectCloud: connect 'camera_pose' or give X_WC at construction")
+        return self._fixed_X_WC
 
     def _calc_segmented(self, context, value) -> None:
         X_WC = self._camera_pose(context)
+        if X_WC is None:
+            value.set_value(SegmentedCloud.empty(
+                "no camera pose: connect ObjectCloud's 'camera_pose' input or give X_WC at construction"))
+            return
         if not self._depth_port.HasValue(context):
             value.set_value(SegmentedCloud.empty("no depth image: connect ObjectCloud's 'depth_image' input", X_WC))
             return

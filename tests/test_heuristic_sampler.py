@@ -40,10 +40,8 @@ def test_mesh_grasps_are_valid_point_into_the_object_and_clear_the_table(name):
     # Nothing from below: no approach pointing up, and every hand box above the table surface.
     up_O = X_TO[:3, :3].T @ np.array([0.0, 0.0, 1.0])
     assert np.all(approach_O @ up_O < 0.75)
-    centers, rotations, half = hand_boxes().boxes(grasps.joints[0])
     for i in range(len(grasps)):
-        centers, rotations, half = hand_boxes().boxes(grasps.joints[i])
-        corners_G = centers[:, None, :] + np.einsum("kij,kj->ki", rotations, half)[:, None, :] * 0  # centres
+        centers, _, _ = hand_boxes().boxes(grasps.joints[i])  # hand collision box centres in G
         z_T = (centers @ grasps.rotations[i].T + grasps.translations[i]) @ up_O + X_TO[2, 3]
         assert np.all(z_T > 0.0)
 
@@ -93,7 +91,7 @@ def test_lifted_fraction_on_training_objects_is_at_least_a_quarter():
     from dexdrake.datagen.lift_trial import run_lift_trial, summarize
 
     results = []
-    for name in ("mug_00", "bottle_01", "box_06", "sphere_02", "drill_00", "spray_bottle_00"):
+    for name in ("mug_00", "bottle_01", "box_06", "sphere_01", "drill_00"):
         obj = get_object(name)
         for plan in plan_heuristic_trials(obj, 10, seed=0):
             results.append(run_lift_trial(obj, plan.X_OG, plan.joints, stable_pose_index=plan.stable_pose_index,

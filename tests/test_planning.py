@@ -69,7 +69,8 @@ def test_top_grasp_is_reachable_and_satisfies_the_constraints(scene):
     p_WG, R_WG = grasps.translations[0], grasps.rotations[0]
     options = planning.PlannerOptions()
     # Pre-grasp: 12 cm back along the approach axis (G +x = world -z, so 12 cm higher).
-    assert_pose_close(scene.grasp_frame_pose(context, result.q_pregrasp), p_WG + [0, 0, options.pregrasp_distance], R_WG)
+    p_WPregrasp = p_WG + [0, 0, options.pregrasp_distance]
+    assert_pose_close(scene.grasp_frame_pose(context, result.q_pregrasp), p_WPregrasp, R_WG)
     assert_pose_close(scene.grasp_frame_pose(context, result.q_grasp), p_WG, R_WG)
     assert_pose_close(scene.grasp_frame_pose(context, result.q_lift), p_WG + [0, 0, options.lift_height], R_WG)
     distance, pair = scene.min_robot_distance(context, result.q_pregrasp)
@@ -163,10 +164,13 @@ def test_trajectory_respects_velocity_limits_and_passes_through_the_configuratio
     np.testing.assert_allclose(approach.value(approach.close_end_time), result.q_grasp, atol=1e-12)
     np.testing.assert_allclose(approach.value(approach.lift_time), result.q_lift, atol=1e-12)
     np.testing.assert_allclose(approach.value(approach.end_time + 5.0), result.q_lift, atol=1e-12)
-    assert 0 < approach.pregrasp_time < approach.grasp_time < approach.close_end_time < approach.lift_time < approach.end_time
+    knot_times = [approach.pregrasp_time, approach.grasp_time, approach.close_end_time, approach.lift_time,
+                  approach.end_time]
+    assert 0 < knot_times[0] and np.all(np.diff(knot_times) > 0)
     # The approach is slow: the grasp frame moves at most approach_speed (checked on the straight distance).
     options = planning.PlannerOptions()
-    assert approach.grasp_time - approach.pregrasp_time >= 1.5 * options.pregrasp_distance / options.approach_speed - 1e-9
+    slowest = 1.5 * options.pregrasp_distance / options.approach_speed
+    assert approach.grasp_time - approach.pregrasp_time >= slowest - 1e-9
 
 
 def test_trajectory_durations_scale_with_the_velocity_fraction():

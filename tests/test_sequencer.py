@@ -287,3 +287,9 @@ def test_station_planner_sequencer_and_lift_check_lift_the_default_object():
     assert Phase(sequencer.GetOutputPort("phase").Eval(sequencer.GetMyContextFromRoot(context))[0]) == Phase.DONE
     status = check.GetOutputPort("status").Eval(check.GetMyContextFromRoot(context))
     assert status.success, status
+
+
+def test_lift_check_phase_numbers_match_the_sequencer():
+    from dexdrake.systems import lift_check
+
+    assert (lift_check.LIFT_PHASE, lift_check.FAILED_PHASE) == (Phase.LIFT, Phase.FAILED)

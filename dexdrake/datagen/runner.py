@@ -1,0 +1,254 @@
+"""`dexdrake datagen` orchestration on Dask: plan, skip finished shards, run the rest, write a summary.
+
+Work runs on a Dask `LocalCluster` on this machine (``workers`` processes, one thread each) or on an
+existing cluster (``scheduler`` address; its workers need dexdrake installed). Each shard is one task,
+submitted with retries; a worker that dies (killed, out of memory) loses only the shard it was running,
+which the scheduler gives to another worker. Results come back to this process, which writes each
+shard atomically through `DatasetWriter` as soon as it arrives, so the output directory needs no shared
+file system and an interrupted run loses only unfinished shards; the same command resumes it.
+
+Dask's scratch files go under ``<out>/.dask-scratch`` (DASK_TEMPORARY_DIRECTORY), removed at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+import logging
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from dexdrake.datagen import shards as shard_lib
+from dexdrake.errors import DexdrakeError
+
+SUMMARY_JSON = "summary.json"
+SUMMARY_MD = "summary.md"
+SCRATCH_DIR = ".dask-scratch"
+
+
+@dc.dataclass
+class DatagenOptions:
+    """One `dexdrake datagen` run. Only `settings` determines the data; the rest is how it runs."""
+
+    out: Path
+    settings: shard_lib.PlanSettings
+    # Local worker processes (ignored with `scheduler`).
+    workers: int = 2
+    # Address of an existing Dask scheduler (tcp://host:8786), or None for a LocalCluster.
+    scheduler: str | None = None
+    # Task retries after an exception in a shard (worker deaths are retried by the scheduler too).
+    retries: int = 2
+    # Show the tqdm progress bar on stderr.
+    progress: bool = True
+
+
+def _log(message: str) -> None:
+    print(f"dexdrake datagen: {message}", file=sys.stderr, flush=True)
+
+
+def resolve_objects(names, split: str | None):
+    """ObjectModels for `names` (library names or files), or the whole split when names is empty."""
+    from dexdrake.objects import get_object, list_objects
+
+    if names:
+        objects = [get_object(name) for name in names]
+        if split is not None:
+            wrong = [obj.name for obj in objects if obj.split not in (split, "user")]
+            if wrong:
+                raise DexdrakeError(f"objects {', '.join(wrong)} are not in split {split!r}; drop --split or those names")
+        return objects
+    objects = list_objects(split or "train")
+    if not objects:
+        raise DexdrakeError(f"the object library has no {split!r} objects")
+    return objects
+
+
+def _start_client(options: DatagenOptions, scratch: Path):
+    import dask
+    from distributed import Client, LocalCluster
+
+    os.environ["DASK_TEMPORARY_DIRECTORY"] = str(scratch)
+    dask.config.set({"temporary-directory": str(scratch), "distributed.worker.daemon": False})
+    if options.scheduler:
+        try:
+            return Client(options.scheduler, timeout="20s"), None
+        except (OSError, TimeoutError) as error:
+            raise DexdrakeError(f"cannot reach the Dask scheduler at {options.scheduler} ({error}); "
+                                "check the address or drop --scheduler to run locally") from None
+    if options.workers < 1:
+        raise DexdrakeError(f"--workers must be at least 1 (got {options.workers})")
+    cluster = LocalCluster(n_workers=options.workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.ERROR, local_directory=str(scratch),
+                           host="127.0.0.1")
+    return Client(cluster), cluster
+
+
+def _worker_count(client) -> int:
+    try:
+        return max(1, len(client.scheduler_info().get("workers", {})))
+    except Exception:  # noqa: BLE001 - informational only
+        return 1
+
+
+def run_datagen(options: DatagenOptions) -> dict:
+    """Generate (or resume) the dataset in `options.out`; -> the summary dict (also written to disk).
+
+    The summary's ``failed_shards`` lists shards that failed after all retries (rerun to retry them).
+    """
+    from dexdrake.learning.dataset import DatasetWriter
+
+    start = time.perf_counter()
+    out = Path(options.out)
+    settings = options.settings
+    objects = resolve_objects(settings.objects, None)
+    plan = shard_lib.plan_run(objects, settings)
+    out.mkdir(parents=True, exist_ok=True)
+    resumed = shard_lib.load_or_write_plan(out, plan)
+    finished, pending, corrupt = shard_lib.check_shards(out, plan)
+    for name, reason in corrupt.items():
+        _log(f"shard {name} is corrupt or stale ({reason}); regenerating it")
+    if resumed:
+        _log(f"resuming: {len(finished)} of {len(plan.shards)} shards already done")
+    writer = DatasetWriter(out, generator_version=shard_lib.GENERATOR_VERSION, seed=settings.seed)
+    run = {"trials": 0, "lifted": 0, "simulated": 0, "shards": 0, "workers": 0, "failed": {}}
+    if pending:
+        _run_pending(options, out, pending, settings, writer, run)
+    wall_time = time.perf_counter() - start
+    summary = build_summary(out, plan, run, wall_time, corrupt=sorted(corrupt), resumed=resumed)
+    write_summary(out, summary)
+    return summary
+
+
+def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> None:
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    scratch = out / SCRATCH_DIR
+    scratch.mkdir(parents=True, exist_ok=True)
+    client, cluster = _start_client(options, scratch)
+    try:
+        run["workers"] = _worker_count(client)
+        futures = {}
+        for spec in pending:
+            future = client.submit(shard_lib.generate_shard, spec, settings.view_config, key=f"shard-{spec.name}-{spec.seed}",
+                                   retries=options.retries, pure=False)
+            futures[future] = spec
+        run_start = time.perf_counter()
+        bar = tqdm(total=len(pending), unit="shard", file=sys.stderr, disable=not options.progress,
+                   desc="datagen", dynamic_ncols=True)
+        try:
+            for future in as_completed(list(futures)):
+                spec = futures[future]
+                try:
+                    record, stats = future.result()
+                except Exception as error:  # noqa: BLE001 - a failed shard is reported, the rest continue
+                    run["failed"][spec.name] = f"{type(error).__name__}: {error}"
+                    bar.write(f"dexdrake datagen: shard {spec.name} failed after retries: {error}", file=sys.stderr)
+                    bar.update(1)
+                    continue
+                writer.write_shard(spec.name, [record], metadata=stats)
+                positives = int(record.positive_mask.sum())
+                collisions = int((record.grasp_outcomes == 3).sum())
+                run["trials"] += record.num_grasps
+                run["lifted"] += positives
+                run["simulated"] += record.num_grasps - collisions
+                run["shards"] += 1
+                elapsed = max(time.perf_counter() - run_start, 1e-9)
+                rate = run["lifted"] / run["simulated"] if run["simulated"] else 0.0
+                bar.set_postfix_str(f"{run['trials'] / elapsed:.2f} trials/s, positive {rate:.1%}")
+                bar.update(1)
+        finally:
+            bar.close()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resumed=False) -> dict:
+    """Per-object trials, outcome counts, positive rate and views of everything on disk, plus this run's
+    timing. positive_rate = lifted / simulated trials (collisions are not simulated and kept apart);
+    collision_rate = collisions / all trials."""
+    from dexdrake.learning.dataset import OUTCOMES
+
+    per_object: dict[str, dict] = {}
+    skipped_views: dict[str, int] = {}
+    compute_time = 0.0
+    done = 0
+    for spec in plan.shards:
+        if shard_lib.validate_shard(out, spec) is not None:
+            continue
+        attributes, records = shard_lib._read_shard_file(out / f"{spec.name}.h5")
+        record = records[0]
+        done += 1
+        entry = per_object.setdefault(record.name, {"split": record.split, "trials": 0, "views": 0, "shards": 0,
+                                                    "outcomes": {name: 0 for name in OUTCOMES}})
+        entry["trials"] += record.num_grasps
+        entry["views"] += record.num_views
+        entry["shards"] += 1
+        for code, name in enumerate(OUTCOMES):
+            entry["outcomes"][name] += int((record.grasp_outcomes == code).sum())
+        compute_time += float(attributes.get("meta_wall_time", 0.0))
+        for key, value in attributes.items():
+            if key.startswith("meta_views_skipped_"):
+                reason = key[len("meta_views_skipped_"):]
+                skipped_views[reason] = skipped_views.get(reason, 0) + int(value)
+    for entry in per_object.values():
+        simulated = entry["trials"] - entry["outcomes"]["collision"]
+        entry["positive_rate"] = round(entry["outcomes"]["lifted"] / simulated, 4) if simulated else 0.0
+        entry["collision_rate"] = round(entry["outcomes"]["collision"] / entry["trials"], 4) if entry["trials"] else 0.0
+    totals = {name: sum(e["outcomes"][name] for e in per_object.values()) for name in OUTCOMES}
+    trials = sum(e["trials"] for e in per_object.values())
+    simulated = trials - totals["collision"]
+    workers = run.get("workers", 0)
+    trials_per_second = run["trials"] / wall_time if wall_time > 0 else 0.0
+    return {
+        "out": str(out),
+        "settings": plan.settings.to_json(),
+        "shards": {"planned": len(plan.shards), "done": done, "generated_this_run": run["shards"],
+                   "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed)},
+        "totals": {"objects": len(per_object), "trials": trials, "outcomes": totals, "views": sum(e["views"] for e in per_object.values()),
+                   "positive_rate": round(totals["lifted"] / simulated, 4) if simulated else 0.0,
+                   "collision_rate": round(totals["collision"] / trials, 4) if trials else 0.0,
+                   "views_skipped": skipped_views},
+        "timing": {"wall_time_s": round(wall_time, 3), "trials_this_run": run["trials"], "workers": workers,
+                   "trials_per_s": round(trials_per_second, 4),
+                   "trials_per_s_per_worker": round(trials_per_second / workers, 4) if workers else 0.0,
+                   "shard_compute_time_s_all": round(compute_time, 3)},
+        "per_object": per_object,
+        "complete": done == len(plan.shards),
+    }
+
+
+def write_summary(out: Path, summary: dict) -> None:
+    """summary.json and a human-readable summary.md in `out` (both replaced atomically)."""
+    out = Path(out)
+    for name, text in ((SUMMARY_JSON, json.dumps(summary, indent=1) + "\n"), (SUMMARY_MD, summary_markdown(summary))):
+        temporary = out / f".{name}.{os.getpid()}.tmp"
+        temporary.write_text(text)
+        os.replace(temporary, out / name)
+
+
+def summary_markdown(summary: dict) -> str:
+    totals, timing, shards = summary["totals"], summary["timing"], summary["shards"]
+    lines = [
+        "# dexdrake datagen summary", "",
+        f"- seed {summary['settings']['seed']}, {totals['objects']} objects, {shards['done']}/{shards['planned']} shards"
+        + ("" if summary["complete"] else " (incomplete: rerun the same command)"),
+        f"- {totals['trials']} trials: " + ", ".join(f"{k} {v}" for k, v in totals["outcomes"].items()),
+        f"- positive rate (lifted / simulated) {totals['positive_rate']:.1%}, collision rate {totals['collision_rate']:.1%}",
+        f"- {totals['views']} views" + (f" (skipped: {totals['views_skipped']})" if any(totals["views_skipped"].values()) else ""),
+        f"- this run: {timing['wall_time_s']:.1f} s wall, {timing['trials_this_run']} trials, {timing['workers']} workers, "
+        f"{timing['trials_per_s']:.2f} trials/s ({timing['trials_per_s_per_worker']:.2f} per worker)",
+        "", "| object | split | trials | lifted | slipped | dropped | collision | positive rate | views |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for name, entry in summary["per_object"].items():
+        o = entry["outcomes"]
+        lines.append(f"| {name} | {entry['split']} | {entry['trials']} | {o['lifted']} | {o['slipped']} | {o['dropped']} | "
+                     f"{o['collision']} | {entry['positive_rate']:.1%} | {entry['views']} |")
+    return "\n".join(lines) + "\n"
