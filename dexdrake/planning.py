@@ -14,7 +14,11 @@ InverseKinematics problems per candidate until one has all three:
 The hand's joints are held at the candidate's preshape (locked joints) and every free body (the
 objects) at its observed pose; only the 7 iiwa joints are decision variables. Each stage is seeded from
 the previous stage's solution (pre-grasp from the current configuration) and pays a small cost for
-moving away from its seed. The winner's configurations become a rest-to-rest cubic trajectory
+moving away from its seed. The joint-space moves (start -> pre-grasp, approach, lift) are sampled for
+collisions; when the direct move to the pre-grasp collides, two via points (the start's grasp frame and
+the pre-grasp raised ``via_clearance``) are solved and checked instead. Each solve is capped at
+``max_solver_iterations`` so an infeasible goal fails in tens of ms. The winner's configurations
+become a rest-to-rest cubic trajectory
 (`make_approach_trajectory`) whose segment durations keep every joint below ``velocity_scale`` times its
 velocity limit (dexdrake.arm.VELOCITY_LIMITS).
 
