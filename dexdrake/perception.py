@@ -168,8 +168,11 @@ def as_pose(X) -> np.ndarray:
 
 
 def transform_points(X_AB: np.ndarray, points_B: np.ndarray) -> np.ndarray:
-    """(N, 3) points_B expressed in frame A."""
-    return points_B @ X_AB[:3, :3].T + X_AB[:3, 3]
+    """(N, 3) points_B expressed in frame A.
+
+    (einsum, not ``@``: a BLAS matmul with an inner size of 3 was 10x slower on the 2-core machines.)
+    """
+    return np.einsum("ij,nj->ni", X_AB[:3, :3], points_B) + X_AB[:3, 3]
 
 
 def depth_to_points_C(depth, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
@@ -216,7 +219,7 @@ class TablePlane:
     offset: float
 
     def signed_distance(self, points_W: np.ndarray) -> np.ndarray:
-        return points_W @ self.normal + self.offset
+        return np.einsum("nj,j->n", points_W, self.normal) + self.offset
 
     def height_at(self, x: float, y: float) -> float:
         """World z of the plane above (x, y)."""
@@ -347,7 +350,7 @@ def segment_object_cloud(depth, intrinsics: CameraIntrinsics, X_WC, config: Perc
         points_C, points_W = points_C[subset], points_W[subset]
 
     normals_C = estimate_normals_toward(points_C, np.zeros(3), config.normal_radius, config.normal_max_neighbours)
-    normals_W = normals_C @ X_WC[:3, :3].T
+    normals_W = np.einsum("ij,nj->ni", X_WC[:3, :3], normals_C)
     X_C_Centroid = np.eye(4)
     X_C_Centroid[:3, 3] = points_C.mean(axis=0)
     return SegmentedCloud(points_C, points_W, normals_C, normals_W, X_WC, X_WC @ X_C_Centroid, table_height,

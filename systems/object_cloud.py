@@ -161,3 +161,18 @@ class ObjectCloud(LeafSystem):
             if use_labels and target_label is not None and station.HasOutputPort(f"{camera_name}.label_image"):
                 builder.Connect(station.GetOutputPort(f"{camera_name}.label_image"), system.GetInputPort("label_image"))
         return system
+
+
+def target_render_label(station) -> int | None:
+    """The render label of the station's grasp target (its plant body index), or None without a target.
+
+    ``station``: a diagram from `dexdrake.station.MakeStation` (its subsystem "plant").
+    """
+    from dexdrake.station import station_objects
+
+    plant = station.GetSubsystemByName("plant")
+    for item in station_objects(station):
+        if item.target:
+            body = plant.GetBodyByName(item.body_name, plant.GetModelInstanceByName(item.model_name))
+            return int(body.index())
+    return None

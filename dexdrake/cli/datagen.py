@@ -18,8 +18,8 @@ def register(subparsers) -> None:
                         help="the library split to generate (default: train, when --objects is not given)")
     parser.add_argument("--objects", nargs="+", default=None, metavar="NAME",
                         help="library object names or object files (default: every object of --split)")
-    parser.add_argument("--grasps-per-object", type=int, default=400, metavar="N",
-                        help="grasps sampled and executed per object (default 400)")
+    parser.add_argument("--grasps-per-object", type=int, default=600, metavar="N",
+                        help="grasps sampled and executed per object (default 600; the sampler may find fewer)")
     parser.add_argument("--views-per-object", type=int, default=50, metavar="N",
                         help="rendered views kept per object (default 50, as the paper's 5,750 scenes / 115 objects)")
     parser.add_argument("--poses-per-object", type=int, default=5, metavar="N",

@@ -45,3 +45,43 @@ def trials_benchmark(object_name: str = "bottle_01", num_trials: int = 8, seed: 
         "outcomes": summary["outcomes"],
         "success_rate": summary["success_rate"],
     }
+
+
+def heuristic_yield(split: str = "train", trials_per_object: int = 4, seed: int = 0, config=None,
+                    sampler_config=None, names: list[str] | None = None, progress: bool = False) -> dict:
+    """Outcome fractions of heuristic grasps tried in lift trials, per object and in total.
+
+    Every object of ``split`` (or the library objects ``names``) gets ``trials_per_object`` planned
+    heuristic grasps (`plan_heuristic_trials` with ``seed``); an object that offers fewer grasps is
+    charged the missing ones as collisions (the sampler found no collision-free grasp), so the total
+    ``lifted`` fraction is lifted / requested grasps with collisions counted. Returns a JSON-ready
+    dict {"objects": {name: {"trials", "fractions": {outcome: fraction}}}, "total": {...},
+    "seconds"}.
+    """
+    from dexdrake.datagen.heuristic_sampler import plan_heuristic_trials
+    from dexdrake.datagen.lift_trial import OUTCOMES, LiftTrialConfig, run_lift_trial
+    from dexdrake.objects import get_object, object_names
+
+    config = config or LiftTrialConfig()
+    names = list(names) if names is not None else object_names(split)
+    start = time.perf_counter()
+    per_object, total = {}, {name: 0 for name in OUTCOMES}
+    for name in names:
+        obj = get_object(name)
+        counts = {outcome: 0 for outcome in OUTCOMES}
+        planned = plan_heuristic_trials(obj, trials_per_object, seed, config=sampler_config)
+        counts["collision"] += trials_per_object - len(planned)
+        for plan in planned:
+            result = run_lift_trial(obj, plan.X_OG, plan.joints, stable_pose_index=plan.stable_pose_index,
+                                    yaw=plan.yaw, config=config)
+            counts[result.outcome] += 1
+        for outcome in OUTCOMES:
+            total[outcome] += counts[outcome]
+        per_object[name] = {"trials": trials_per_object,
+                            "fractions": {k: round(v / trials_per_object, 4) for k, v in counts.items()}}
+        if progress:
+            print(name, counts, flush=True)
+    count = trials_per_object * len(names)
+    return {"objects": per_object, "total": {"trials": count, "counts": total,
+                                             "fractions": {k: round(v / max(count, 1), 4) for k, v in total.items()}},
+            "seconds": round(time.perf_counter() - start, 2), "time_step": config.time_step}

@@ -67,11 +67,8 @@ def resolve_objects(names, split: str | None):
 
 
 def _start_client(options: DatagenOptions, scratch: Path):
-    import dask
     from distributed import Client, LocalCluster
 
-    os.environ["DASK_TEMPORARY_DIRECTORY"] = str(scratch)
-    dask.config.set({"temporary-directory": str(scratch), "distributed.worker.daemon": False})
     if options.scheduler:
         try:
             return Client(options.scheduler, timeout="20s"), None
@@ -96,7 +93,7 @@ def _worker_count(client) -> int:
 def run_datagen(options: DatagenOptions) -> dict:
     """Generate (or resume) the dataset in `options.out`; -> the summary dict (also written to disk).
 
-    The summary's ``failed_shards`` lists shards that failed after all retries (rerun to retry them).
+    The summary's ``shards.failed`` maps the shards that failed after all retries to their errors (rerun to retry them).
     """
     from dexdrake.learning.dataset import DatasetWriter
 
@@ -123,11 +120,29 @@ def run_datagen(options: DatagenOptions) -> dict:
 
 
 def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> None:
-    from distributed import as_completed
-    from tqdm import tqdm
+    import dask
 
     scratch = out / SCRATCH_DIR
     scratch.mkdir(parents=True, exist_ok=True)
+    previous = os.environ.get("DASK_TEMPORARY_DIRECTORY")
+    os.environ["DASK_TEMPORARY_DIRECTORY"] = str(scratch)  # inherited by the local worker processes
+    try:
+        with dask.config.set({"temporary-directory": str(scratch)}):
+            _run_on_cluster(options, scratch, pending, settings, writer, run)
+    finally:
+        if previous is None:
+            os.environ.pop("DASK_TEMPORARY_DIRECTORY", None)
+        else:
+            os.environ["DASK_TEMPORARY_DIRECTORY"] = previous
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _run_on_cluster(options, scratch: Path, pending, settings, writer, run: dict) -> None:
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    from dexdrake.learning.dataset import OUTCOMES
+
     client, cluster = _start_client(options, scratch)
     try:
         run["workers"] = _worker_count(client)
@@ -151,7 +166,7 @@ def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> No
                     continue
                 writer.write_shard(spec.name, [record], metadata=stats)
                 positives = int(record.positive_mask.sum())
-                collisions = int((record.grasp_outcomes == 3).sum())
+                collisions = int((record.grasp_outcomes == OUTCOMES.index("collision")).sum())
                 run["trials"] += record.num_grasps
                 run["lifted"] += positives
                 run["simulated"] += record.num_grasps - collisions
@@ -166,7 +181,6 @@ def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> No
         client.close()
         if cluster is not None:
             cluster.close()
-        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resumed=False) -> dict:
@@ -180,10 +194,9 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
     compute_time = 0.0
     done = 0
     for spec in plan.shards:
-        if shard_lib.validate_shard(out, spec) is not None:
+        reason, attributes, record = shard_lib.load_shard(out, spec)
+        if reason is not None:
             continue
-        attributes, records = shard_lib._read_shard_file(out / f"{spec.name}.h5")
-        record = records[0]
         done += 1
         entry = per_object.setdefault(record.name, {"split": record.split, "trials": 0, "views": 0, "shards": 0,
                                                     "outcomes": {name: 0 for name in OUTCOMES}})
@@ -197,6 +210,10 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
             if key.startswith("meta_views_skipped_"):
                 reason = key[len("meta_views_skipped_"):]
                 skipped_views[reason] = skipped_views.get(reason, 0) + int(value)
+    for spec in plan.shards:
+        if spec.object_name in per_object:
+            entry = per_object[spec.object_name]
+            entry["grasps_requested"] = entry.get("grasps_requested", 0) + spec.num_grasps
     for entry in per_object.values():
         simulated = entry["trials"] - entry["outcomes"]["collision"]
         entry["positive_rate"] = round(entry["outcomes"]["lifted"] / simulated, 4) if simulated else 0.0

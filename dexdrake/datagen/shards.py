@@ -213,25 +213,31 @@ def _read_shard_file(path: Path):
     return reader(path)
 
 
-def validate_shard(directory, spec: ShardSpec) -> str | None:
-    """None when shard `spec` exists on disk, opens and matches the plan; else the reason, in words."""
+def load_shard(directory, spec: ShardSpec):
+    """-> (reason, attributes, record): reason is None when shard `spec` exists, opens and matches the
+    plan (then attributes and its ObjectRecord are returned), else the problem in words ("missing", ...)."""
     from dexdrake.learning.dataset import SHARD_SUFFIX
 
     path = Path(directory) / f"{spec.name}{SHARD_SUFFIX}"
     if not path.exists():
-        return "missing"
+        return "missing", None, None
     try:
         attributes, records = _read_shard_file(path)
     except DexdrakeError as error:
-        return f"unreadable: {error}"
+        return f"unreadable: {error}", None, None
     if len(records) != 1 or records[0].name != spec.object_name:
-        return f"holds objects {[r.name for r in records]}, the plan says {spec.object_name!r}"
+        return f"holds objects {[r.name for r in records]}, the plan says {spec.object_name!r}", None, None
     if int(attributes.get("meta_shard_seed", -1)) != spec.seed:
-        return "was written by a different plan (seed mismatch)"
+        return "was written by a different plan (seed mismatch)", None, None
     record = records[0]
     if record.num_grasps > spec.num_grasps or record.num_views > spec.num_views:
-        return "holds more grasps or views than planned"
-    return None
+        return "holds more grasps or views than planned", None, None
+    return None, attributes, record
+
+
+def validate_shard(directory, spec: ShardSpec) -> str | None:
+    """None when shard `spec` exists on disk, opens and matches the plan; else the reason, in words."""
+    return load_shard(directory, spec)[0]
 
 
 def check_shards(directory, plan: RunPlan) -> tuple[list[ShardSpec], list[ShardSpec], dict[str, str]]:

@@ -382,7 +382,7 @@ class _TrainingSet(torch.utils.data.Dataset):
         views = self._columns["view"][indices]
         out = {"bps": torch.from_numpy(self.bps[views])}
         for key, value in self._columns.items():
-            if key != "view":
+            if key != "view" and not key.startswith("_"):  # "_..." columns are index bookkeeping
                 out[key] = torch.from_numpy(np.ascontiguousarray(value[indices], dtype=np.float32))
         return out
 
@@ -392,14 +392,33 @@ class _TrainingSet(torch.utils.data.Dataset):
 
 class GeneratorTrainingSet(_TrainingSet):
     """GAN / cVAE items: each view `samples_per_view` times, with one random positive grasp of its object
-    in that view's centroid frame. Objects without a positive grasp are skipped."""
+    in that view's centroid frame. Objects without a positive grasp are skipped.
 
-    def __init__(self, objects: list[ObjectRecord], seed: int = 0, samples_per_view: int = 1):
+    With `positives_per_item` K > 0 every item also carries K positives of its object in the same view's
+    centroid frame (the set the "nearest" / "chamfer" distance targets of training.TrainingConfig compare
+    against): "positives_rotation" (K, 9), "positives_translation" (K, 3), "positives_joints" (K, 12) and
+    "positives_mask" (K,) (1 = a real positive, 0 = padding). An object with at least K positives gets K
+    distinct ones, drawn anew each epoch; one with fewer gets all of them, padded (mask 0).
+    """
+
+    def __init__(self, objects: list[ObjectRecord], seed: int = 0, samples_per_view: int = 1,
+                 positives_per_item: int = 0):
         usable = [record for record in objects if record.positive_mask.any() and record.num_views > 0]
         if not usable:
             raise DexdrakeError("no object has both a lifted grasp and a view; the generator cannot be trained")
+        if samples_per_view < 1 or positives_per_item < 0:
+            raise DexdrakeError(
+                f"GeneratorTrainingSet needs samples_per_view >= 1 and positives_per_item >= 0, got "
+                f"{samples_per_view}, {positives_per_item}"
+            )
         self.samples_per_view = int(samples_per_view)
+        self.positives_per_item = int(positives_per_item)
         self._positives = [record.grasps(record.positive_mask) for record in usable]
+        # All positives of all objects stacked (P, ...), object k's at rows offsets[k]:offsets[k + 1].
+        self._offsets = np.concatenate([[0], np.cumsum([len(p) for p in self._positives])])
+        self._all_R_OG = np.concatenate([p.rotations for p in self._positives])
+        self._all_p_OG = np.concatenate([p.translations for p in self._positives])
+        self._all_joints = np.concatenate([p.joints for p in self._positives]).astype(np.float32)
         super().__init__(usable, seed)
 
     def _draw(self, rng: np.random.Generator) -> dict:
@@ -407,16 +426,41 @@ class GeneratorTrainingSet(_TrainingSet):
         objects = self.view_object[views]
         counts = np.array([len(p) for p in self._positives])
         choice = np.floor(rng.random(len(views)) * counts[objects]).astype(np.int64)
-        R_OG = np.empty((len(views), 3, 3))
-        p_OG = np.empty((len(views), 3))
-        joints = np.empty((len(views), NUM_JOINTS))
-        for k, positives in enumerate(self._positives):
-            rows = objects == k
-            R_OG[rows] = positives.rotations[choice[rows]]
-            p_OG[rows] = positives.translations[choice[rows]]
-            joints[rows] = positives.joints[choice[rows]]
-        R_CG, p_CG = _centroid_frame(self.view_X_CO[views], R_OG, p_OG)
-        return {"view": views, "rotation": R_CG.reshape(-1, 9), "translation": p_CG, "joints": joints}
+        global_choice = self._offsets[objects] + choice
+        R_CG, p_CG = _centroid_frame(self.view_X_CO[views], self._all_R_OG[global_choice], self._all_p_OG[global_choice])
+        columns = {"view": views, "rotation": R_CG.reshape(-1, 9), "translation": p_CG,
+                   "joints": self._all_joints[global_choice]}
+        K = self.positives_per_item
+        if K:
+            # Drawn after the paired choice, from the same stream, so K does not change the paired items.
+            index = np.zeros((len(views), K), dtype=np.int64)
+            mask = np.zeros((len(views), K), dtype=np.float32)
+            for k, count in enumerate(counts):
+                rows = np.flatnonzero(objects == k)
+                if count >= K:
+                    local = np.argsort(rng.random((len(rows), count)), axis=1)[:, :K]
+                    mask[rows] = 1.0
+                else:
+                    local = np.tile(np.concatenate([np.arange(count), np.zeros(K - count, np.int64)]), (len(rows), 1))
+                    mask[rows, :count] = 1.0
+                index[rows] = self._offsets[k] + local
+            columns["_positive_index"] = index
+            columns["positives_mask"] = mask
+        return columns
+
+    def batch(self, indices) -> dict:
+        """As `_TrainingSet.batch`, plus the K positives per item in its view's centroid frame (class docstring)."""
+        out = super().batch(indices)
+        if self.positives_per_item:
+            indices = np.asarray(indices, dtype=np.int64)
+            index = self._columns["_positive_index"][indices]  # (B, K)
+            B, K = index.shape
+            X_CO = np.repeat(self.view_X_CO[self._columns["view"][indices]], K, axis=0)
+            R_CG, p_CG = _centroid_frame(X_CO, self._all_R_OG[index.reshape(-1)], self._all_p_OG[index.reshape(-1)])
+            out["positives_rotation"] = torch.from_numpy(R_CG.reshape(B, K, 9).astype(np.float32))
+            out["positives_translation"] = torch.from_numpy(p_CG.reshape(B, K, 3).astype(np.float32))
+            out["positives_joints"] = torch.from_numpy(self._all_joints[index])
+        return out
 
 
 @dc.dataclass(frozen=True)

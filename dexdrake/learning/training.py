@@ -61,6 +61,7 @@ from dexdrake.learning.networks import (
 from dexdrake.learning.rotations import rotation_6d_to_matrix
 
 STATE_FILE = "training_state.pt"
+DISTANCE_TARGETS = ("paired", "nearest", "chamfer")
 METRICS_FILE = "metrics.csv"
 
 
@@ -87,6 +88,17 @@ class TrainingConfig:
     kl_weight: float = 5e-3
     # GAN only: False trains the vanilla cGAN (adversarial loss only), the paper's ablation.
     distance_losses: bool = True
+    # GAN only: what the generator's distance terms compare a generated grasp with (docs/training.md).
+    #   "paired":  the positive paired with the same BPS row (the paper's objective);
+    #   "nearest": the nearest of the item's K positives (same object, same view), per generated grasp;
+    #   "chamfer": both directions between the row's `latent_samples` generated grasps and its K
+    #              positives: each grasp to its nearest positive and each positive to its nearest grasp.
+    # Distances use the same weights and per-component means as the paired MSE terms.
+    distance_target: str = "paired"
+    # GAN only: latents z drawn per BPS row in each generator step (the batch becomes batch_size * this).
+    latent_samples: int = 1
+    # GAN only: positives per item (K) when the data is built from ObjectRecords and the target needs them.
+    positives_per_item: int = 16
     # Write checkpoints every this many epochs (and after the last one).
     checkpoint_every: int = 5
     # Also keep a copy of each checkpoint under snapshots/epoch_NNNN/ (the paper picked epoch 32 of 90).
@@ -101,6 +113,19 @@ class TrainingConfig:
                 f"{self.epochs}, {self.batch_size}, {self.checkpoint_every}"
             )
         self.betas = tuple(float(b) for b in self.betas)
+        if self.distance_target not in DISTANCE_TARGETS:
+            raise DexdrakeError(
+                f"unknown distance_target {self.distance_target!r}; use one of {', '.join(DISTANCE_TARGETS)}"
+            )
+        if self.latent_samples < 1 or self.positives_per_item < 1:
+            raise DexdrakeError(
+                f"latent_samples and positives_per_item must be >= 1, got {self.latent_samples}, {self.positives_per_item}"
+            )
+        if self.distance_target == "chamfer" and self.latent_samples < 2:
+            raise DexdrakeError(
+                "distance_target 'chamfer' needs latent_samples >= 2 (with one grasp per row every positive "
+                "pulls it and it collapses to their mean); raise latent_samples or use 'nearest'"
+            )
 
 
 @dc.dataclass
@@ -161,6 +186,31 @@ def _weighted_distance(config: TrainingConfig, terms: dict[str, torch.Tensor]) -
     )
 
 
+def _pairwise_distance(config: TrainingConfig, rotation, translation, joints, batch) -> torch.Tensor:
+    """Weighted squared distances (B, M, K) between the M generated grasps of each row ((B, M, 9), (B, M, 3),
+    (B, M, J)) and its K positives, scaled like the MSE terms: w_t |Δt|²/3 + w_R |ΔR9|²/9 + w_q |Δq|²/J."""
+    def squared(generated, positives):
+        return (generated.unsqueeze(2) - positives.unsqueeze(1)).pow(2).mean(dim=-1)
+
+    return (
+        config.translation_weight * squared(translation, batch["positives_translation"])
+        + config.rotation_weight * squared(rotation, batch["positives_rotation"])
+        + config.joints_weight * squared(joints, batch["positives_joints"])
+    )
+
+
+def _set_distance(config: TrainingConfig, rotation, translation, joints, batch) -> torch.Tensor:
+    """The "nearest" or "chamfer" distance loss (TrainingConfig.distance_target) for (B, M, ...) grasps."""
+    distance = _pairwise_distance(config, rotation, translation, joints, batch)  # (B, M, K)
+    valid = batch["positives_mask"].unsqueeze(1) > 0.5  # (B, 1, K)
+    to_positive = distance.masked_fill(~valid, float("inf")).min(dim=2).values.mean()
+    if config.distance_target == "nearest":
+        return to_positive
+    to_sample = distance.min(dim=1).values  # (B, K): each positive's nearest generated grasp
+    mask = batch["positives_mask"]
+    return 0.5 * (to_positive + (to_sample * mask).sum() / mask.sum())
+
+
 class GanStrategy:
     """DexGAN: generator + discriminator, the paper's update order (module docstring)."""
 
@@ -175,36 +225,52 @@ class GanStrategy:
     def step(self, batch: dict, noise: torch.Generator) -> dict[str, float]:
         generator, discriminator = self.networks["generator"], self.networks["discriminator"]
         optimiser_g, optimiser_d = self.optimisers["generator"], self.optimisers["discriminator"]
+        config = self.config
         bps = batch["bps"]
-        count = bps.shape[0]
-        z = torch.randn(count, generator.config.latent_dim, generator=noise).to(bps.device)
-        rotation_6d, translation, joints = generator(bps, z)
-        rotation = rotation_6d_to_matrix(rotation_6d).reshape(count, 9)
-        ones, zeros = torch.ones(count, device=bps.device), torch.zeros(count, device=bps.device)
+        count, samples = bps.shape[0], config.latent_samples
+        # M = latent_samples grasps per BPS row, row-major: generated row b * M + m belongs to item b.
+        bps_fake = bps if samples == 1 else bps.repeat_interleave(samples, dim=0)
+        z = torch.randn(count * samples, generator.config.latent_dim, generator=noise).to(bps.device)
+        rotation_6d, translation, joints = generator(bps_fake, z)
+        rotation = rotation_6d_to_matrix(rotation_6d).reshape(count * samples, 9)
+        ones_real = torch.ones(count, device=bps.device)
+        ones_fake = torch.ones(count * samples, device=bps.device)
+        zeros_fake = torch.zeros(count * samples, device=bps.device)
 
         optimiser_d.zero_grad(set_to_none=True)
         logits_real = discriminator(bps, batch["rotation"], batch["translation"], batch["joints"])
-        logits_fake = discriminator(bps, rotation.detach(), translation.detach(), joints.detach())
+        logits_fake = discriminator(bps_fake, rotation.detach(), translation.detach(), joints.detach())
         loss_d = 0.5 * (
-            F.binary_cross_entropy_with_logits(logits_real, ones)
-            + F.binary_cross_entropy_with_logits(logits_fake, zeros)
+            F.binary_cross_entropy_with_logits(logits_real, ones_real)
+            + F.binary_cross_entropy_with_logits(logits_fake, zeros_fake)
         )
         loss_d.backward()
         optimiser_d.step()
 
         optimiser_g.zero_grad(set_to_none=True)
-        logits_rescored = discriminator(bps, rotation, translation, joints)
-        loss_adversarial = F.binary_cross_entropy_with_logits(logits_rescored, ones)
-        terms = _distance_terms(self.config, rotation, translation, joints, batch)
+        logits_rescored = discriminator(bps_fake, rotation, translation, joints)
+        loss_adversarial = F.binary_cross_entropy_with_logits(logits_rescored, ones_fake)
+        paired = batch if samples == 1 else {
+            key: batch[key].repeat_interleave(samples, dim=0) for key in ("rotation", "translation", "joints")
+        }
+        terms = _distance_terms(config, rotation, translation, joints, paired)
+        if config.distance_target == "paired":
+            loss_distance = _weighted_distance(config, terms)
+        else:
+            loss_distance = _set_distance(
+                config, rotation.reshape(count, samples, 9), translation.reshape(count, samples, 3),
+                joints.reshape(count, samples, -1), batch,
+            )
         loss_g = loss_adversarial
-        if self.config.distance_losses:
-            loss_g = loss_g + _weighted_distance(self.config, terms)
+        if config.distance_losses:
+            loss_g = loss_g + loss_distance
         loss_g.backward()
         optimiser_g.step()
         return {
             "loss_d": loss_d.item(),
             "loss_g": loss_g.item(),
             "loss_adversarial": loss_adversarial.item(),
+            "loss_distance": loss_distance.item(),
             "d_real": torch.sigmoid(logits_real).mean().item(),
             "d_fake": torch.sigmoid(logits_fake).mean().item(),
             **{name: value.item() for name, value in terms.items()},
@@ -422,11 +488,13 @@ def fit(strategy, training_set, config: TrainingConfig, out_dir=None, resume: bo
     return TrainingResult(strategy.networks, history, max(config.epochs, start_epoch), out_dir)
 
 
-def _training_set(data, kind: str, seed: int):
+def _training_set(data, kind: str, seed: int, positives_per_item: int = 0):
     if isinstance(data, dict):
         return TensorTrainingSet(data)
     if isinstance(data, (list, tuple)) and (not data or isinstance(data[0], ObjectRecord)):
-        return EvaluatorTrainingSet(list(data), seed=seed) if kind == "evaluator" else GeneratorTrainingSet(list(data), seed=seed)
+        if kind == "evaluator":
+            return EvaluatorTrainingSet(list(data), seed=seed)
+        return GeneratorTrainingSet(list(data), seed=seed, positives_per_item=positives_per_item)
     if kind == "evaluator" and isinstance(data, GeneratorTrainingSet):
         raise DexdrakeError("the evaluator trains on an EvaluatorTrainingSet (with labels), not a GeneratorTrainingSet")
     return data
@@ -450,7 +518,13 @@ def train_gan(data, out_dir=None, config: TrainingConfig | None = None,
 
     Config widths default to the paper's with bps_dim taken from the data."""
     config = config or TrainingConfig()
-    training_set = _training_set(data, "gan", config.seed)
+    needs_positives = config.distance_losses and config.distance_target != "paired"
+    training_set = _training_set(data, "gan", config.seed, config.positives_per_item if needs_positives else 0)
+    if needs_positives and "positives_mask" not in training_set.batch([0, 1]):
+        raise DexdrakeError(
+            f"distance_target {config.distance_target!r} needs K positives per item: build the data with "
+            "GeneratorTrainingSet(..., positives_per_item=K) or pass the ObjectRecords"
+        )
     bps_dim = _bps_dim(training_set)
     generator_config = generator_config or GeneratorConfig(bps_dim=bps_dim)
     discriminator_config = discriminator_config or DiscriminatorConfig(bps_dim=bps_dim)
@@ -460,7 +534,8 @@ def train_gan(data, out_dir=None, config: TrainingConfig | None = None,
     generator = DexGenerator(generator_config).to(config.device)
     discriminator = DexDiscriminator(discriminator_config).to(config.device)
     strategy = GanStrategy(generator, discriminator, config)
-    meta = {"distance_losses": config.distance_losses, **(metadata or {})}
+    meta = {"distance_losses": config.distance_losses, "distance_target": config.distance_target,
+            "latent_samples": config.latent_samples, **(metadata or {})}
     return fit(strategy, training_set, config, out_dir, resume, epoch_callback, meta)
 
 

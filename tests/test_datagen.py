@@ -1,0 +1,168 @@
+"""`dexdrake datagen`: rendered views, shard planning, and Dask runs with a killed worker, a failed shard
+and a corrupted shard (tiny counts and 320x240 images so the default run stays short)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dexdrake.datagen import shards as shard_lib
+from dexdrake.errors import DexdrakeError
+
+SMALL_VIEWS = {"width": 320, "height": 240}
+
+
+def _settings(**overrides) -> shard_lib.PlanSettings:
+    values = dict(seed=3, objects=("cylinder_00", "mug_00"), grasps_per_object=4, views_per_object=4,
+                  poses_per_object=1, grasps_per_shard=2, view_config=SMALL_VIEWS)
+    values.update(overrides)
+    return shard_lib.PlanSettings(**values)
+
+
+def test_views_have_finite_bps_and_a_centroid_frame_on_the_object():
+    from scipy.spatial import cKDTree
+
+    from dexdrake.datagen.heuristic_sampler import sample_surface
+    from dexdrake.datagen.views import SKIP_TOO_FEW_POINTS, ViewConfig, ViewRenderer, look_at, object_pose_on_table
+    from dexdrake.learning import bps
+    from dexdrake.objects import get_object
+
+    obj = get_object("cylinder_00")
+    X_WO = object_pose_on_table(obj.stable_poses()[0][0], yaw=0.7)
+    config = ViewConfig(**SMALL_VIEWS)
+    renderer = ViewRenderer(obj, X_WO, config)
+    views, skipped = renderer.sample_views(5, np.random.default_rng(0))
+    assert len(views) == 5 and sum(skipped.values()) == 0
+    surface_O, _ = sample_surface(obj.surface_mesh(), 20000, np.random.default_rng(1))
+    for view in views:
+        assert view.bps.shape == (bps.NUM_BASIS_POINTS,) and view.bps.dtype == np.float32
+        assert np.all(np.isfinite(view.bps)) and view.bps.min() >= 0 and view.bps.max() < 0.5
+        assert view.num_points >= config.min_points
+        # The camera is where the sampler puts it: 0.5-0.9 m from the object, 25-65 deg up.
+        offset = view.X_WCamera[:3, 3] - renderer.p_WCenter
+        assert 0.5 - 0.06 < np.linalg.norm(offset) < 0.9 + 0.06
+        elevation = math.degrees(math.asin(offset[2] / np.linalg.norm(offset)))
+        assert 20 < elevation < 70
+        # X_CO maps the object into the centroid frame: its points lie around the origin, and the
+        # rendered cloud (re-derived here) lies on the transformed surface.
+        surface_C = surface_O @ view.X_CO[:3, :3].T + view.X_CO[:3, 3]
+        assert np.linalg.norm(surface_C.mean(axis=0)) < 0.5 * np.linalg.norm(obj.size)
+        points_Camera = renderer.object_cloud(view.X_WCamera)
+        points_C = points_Camera - view.X_CameraCentroid[:3, 3]
+        assert np.linalg.norm(points_C.mean(axis=0)) < 1e-9
+        gap, _ = cKDTree(surface_C).query(points_C)
+        assert np.percentile(gap, 95) < 0.006
+        np.testing.assert_allclose(bps.encode(points_C), view.bps, atol=1e-6)
+    # A camera that looks away from the object sees no object: the view is skipped with its reason.
+    X_away = look_at(renderer.p_WCenter + [0.6, 0.0, 0.4], renderer.p_WCenter + [1.5, 0.0, 0.4])
+    view, reason = renderer.view(X_away)
+    assert view is None and reason == SKIP_TOO_FEW_POINTS
+
+
+def test_plan_is_deterministic_and_a_different_plan_is_refused(tmp_path):
+    from dexdrake.objects import get_object
+
+    objects = [get_object(name) for name in ("cylinder_00", "mug_00")]
+    plan = shard_lib.plan_run(objects, _settings(grasps_per_object=7, views_per_object=5, poses_per_object=2))
+    again = shard_lib.plan_run(objects, _settings(grasps_per_object=7, views_per_object=5, poses_per_object=2))
+    assert plan == again
+    # Budgets are split over poses and blocks without loss.
+    for obj in objects:
+        mine = [s for s in plan.shards if s.object_name == obj.name]
+        assert sum(s.num_grasps for s in mine) == 7 and sum(s.num_views for s in mine) == 5
+        assert max(s.num_grasps for s in mine) <= 2 and {s.pose_slot for s in mine} == {0, 1}
+    assert len({s.seed for s in plan.shards}) == len(plan.shards)
+    other = shard_lib.plan_run(objects, _settings(seed=4, grasps_per_object=7, views_per_object=5, poses_per_object=2))
+    assert {s.seed for s in other.shards}.isdisjoint({s.seed for s in plan.shards})
+
+    assert shard_lib.load_or_write_plan(tmp_path, plan) is False
+    assert shard_lib.load_or_write_plan(tmp_path, plan) is True
+    with pytest.raises(DexdrakeError, match="grasps_per_object"):
+        shard_lib.load_or_write_plan(tmp_path, shard_lib.plan_run(objects, _settings(grasps_per_object=9)))
+    finished, pending, corrupt = shard_lib.check_shards(tmp_path, plan)
+    assert finished == [] and len(pending) == len(plan.shards) and corrupt == {}
+
+
+def _run_cli(capsys, out, *extra) -> tuple[int, dict, str]:
+    from dexdrake.cli.main import main
+
+    code = main(["datagen", "--out", str(out), "--objects", "cylinder_00", "mug_00", "--grasps-per-object", "4",
+                 "--views-per-object", "4", "--poses-per-object", "1", "--grasps-per-shard", "2",
+                 "--image-size", "320", "240", "--workers", "2", "--seed", "3", "--json", *extra])
+    captured = capsys.readouterr()
+    return code, json.loads(captured.out), captured.err
+
+
+def _shard_fingerprint(path):
+    import h5py
+
+    with h5py.File(path, "r") as file:
+        group = next(iter(file["objects"].values()))
+        return (group["grasps/translations"][()].tobytes(), group["grasps/outcomes"][()].tobytes(),
+                group["views/bps"][()].tobytes())
+
+
+def test_two_worker_run_survives_a_killed_worker_resumes_and_regenerates_a_corrupt_shard(tmp_path, monkeypatch, capsys):
+    from dexdrake.learning.dataset import open_dataset
+
+    out = tmp_path / "data"
+    marker = tmp_path / "crashed.txt"
+    # Run 1: the worker running mug_00-p00-b000 dies (os._exit) mid-shard on its first attempt, and
+    # cylinder_00-p00-b001 fails on every attempt (as a crash of the whole run would leave it).
+    monkeypatch.setenv(shard_lib.CRASH_ONCE_ENV, f"mug_00-p00-b000:{marker}")
+    monkeypatch.setenv(shard_lib.FAIL_ENV, "cylinder_00-p00-b001")
+    code, summary, err = _run_cli(capsys, out)
+    assert marker.exists(), "the crash hook did not fire"
+    assert code == 1 and list(summary["shards"]["failed"]) == ["cylinder_00-p00-b001"]
+    done = sorted(p.name for p in out.glob("*.h5"))
+    assert done == ["cylinder_00-p00-b000.h5", "mug_00-p00-b000.h5", "mug_00-p00-b001.h5"]
+    assert not summary["complete"] and summary["shards"]["done"] == 3
+    before = {name: (out / name).stat().st_mtime_ns for name in done}
+    fingerprint = _shard_fingerprint(out / "mug_00-p00-b001.h5")
+
+    # Corrupt one finished shard (truncate it), then resume with the same command and no hooks.
+    monkeypatch.delenv(shard_lib.CRASH_ONCE_ENV)
+    monkeypatch.delenv(shard_lib.FAIL_ENV)
+    corrupt = out / "mug_00-p00-b001.h5"
+    corrupt.write_bytes(corrupt.read_bytes()[:500])
+    code, summary, err = _run_cli(capsys, out)
+    assert code == 0 and summary["complete"] and summary["shards"]["resumed"]
+    assert "mug_00-p00-b001" in err and "corrupt" in err
+    assert summary["shards"]["corrupt_regenerated"] == ["mug_00-p00-b001"]
+    assert summary["shards"]["generated_this_run"] == 2
+    # Nothing finished was redone: the two intact shards are untouched; the regenerated one is identical.
+    for name in ("cylinder_00-p00-b000.h5", "mug_00-p00-b000.h5"):
+        assert (out / name).stat().st_mtime_ns == before[name]
+    assert _shard_fingerprint(corrupt) == fingerprint
+
+    dataset = open_dataset(out)
+    assert [record.name for record in dataset.objects] == ["cylinder_00", "mug_00"]
+    for record in dataset.objects:
+        assert record.num_views == 4 and 1 <= record.num_grasps <= 4
+        assert np.all(np.isfinite(record.view_X_WCamera)) and np.all(np.isfinite(record.view_bps))
+        assert summary["per_object"][record.name]["trials"] == record.num_grasps
+        assert sum(summary["per_object"][record.name]["outcomes"].values()) == record.num_grasps
+    assert summary["totals"]["trials"] == sum(r.num_grasps for r in dataset.objects)
+    assert summary["timing"]["workers"] == 2 and summary["timing"]["trials_per_s"] > 0
+    written = json.loads((out / "summary.json").read_text())
+    assert written["totals"] == summary["totals"]
+    assert (out / "summary.md").read_text().startswith("# dexdrake datagen summary")
+    assert not (out / ".dask-scratch").exists()
+
+
+def test_scheduler_address_uses_an_existing_cluster(tmp_path):
+    from distributed import LocalCluster
+
+    from dexdrake.datagen.runner import DatagenOptions, run_datagen
+    from dexdrake.learning.dataset import open_dataset
+
+    settings = _settings(objects=("mug_00",), grasps_per_object=1, views_per_object=1)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        summary = run_datagen(DatagenOptions(out=tmp_path, settings=settings, scheduler=cluster.scheduler_address,
+                                             progress=False))
+    assert summary["complete"] and summary["timing"]["workers"] == 1
+    record = open_dataset(tmp_path).objects[0]
+    assert record.name == "mug_00" and record.num_grasps == 1 and record.num_views == 1
