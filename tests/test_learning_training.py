@@ -197,22 +197,78 @@ def test_roc_auc_known_values():
 
 
 def test_gan_learns_toy_distribution_and_distance_losses_matter(toy_train, toy_test_items):
+    """The issue's requirement: trained MAGD << untrained, coverage >> untrained, vanilla much worse.
+    Also pins the diagnosis of docs/training.md: the paper's paired target learns the mean (low MAGD)
+    but collapses (coverage near 1/|GT|); the chamfer target spreads the samples over the positives."""
     generator_config, discriminator_config = small_gan_configs()
     torch.manual_seed(0)
     untrained = metrics.evaluate_generator(DexGenerator(generator_config), toy_test_items, num_samples=60)
+    variants = {
+        "paired": dict(distance_target="paired"),  # the paper's objective, latent_samples 1
+        "chamfer": dict(),  # the default: chamfer, 4 latents per row, 16 positives per item
+        "vanilla": dict(distance_losses=False),
+    }
     results = {}
-    for distance_losses in (True, False):
-        config = training.TrainingConfig(epochs=25, distance_losses=distance_losses, **FAST)
-        run = training.train_gan(dataset.GeneratorTrainingSet(toy_train, seed=0, samples_per_view=4), config=config,
-                                 generator_config=generator_config, discriminator_config=discriminator_config)
-        results[distance_losses] = metrics.evaluate_generator(run.networks["generator"], toy_test_items, num_samples=60)
-    trained, vanilla = results[True], results[False]
+    for name, options in variants.items():
+        config = training.TrainingConfig(epochs=25, **options, **FAST)
+        data = dataset.GeneratorTrainingSet(toy_train, seed=0, samples_per_view=4, positives_per_item=16)
+        run = training.train_gan(data, config=config, generator_config=generator_config,
+                                 discriminator_config=discriminator_config)
+        results[name] = metrics.evaluate_generator(run.networks["generator"], toy_test_items, num_samples=60)
+    trained, paired, vanilla = results["chamfer"], results["paired"], results["vanilla"]
     assert trained.translation_mean < 0.3 * untrained.translation_mean
     assert trained.rotation_mean < 0.3 * untrained.rotation_mean
     assert trained.joints_mean < 0.3 * untrained.joints_mean
-    assert trained.coverage >= untrained.coverage
+    assert trained.coverage >= max(3.0 * untrained.coverage, 0.3)  # measured 0.47; untrained 0.05
     assert vanilla.translation_mean > 5 * trained.translation_mean
     assert vanilla.joints_mean > 5 * trained.joints_mean
+    assert vanilla.coverage < 0.5 * trained.coverage
+    # the paper's paired objective: accurate on average, but (nearly) one grasp per view
+    assert paired.translation_mean < 0.3 * untrained.translation_mean
+    assert trained.coverage >= 3.0 * paired.coverage  # measured 0.47 vs 0.07
+
+
+def test_set_distances_on_a_hand_built_case():
+    """One row, two generated grasps, three positives (one padding): only translations differ."""
+    config = training.TrainingConfig(translation_weight=3.0, rotation_weight=1.0, joints_weight=1.0)
+    eye = torch.eye(3).reshape(1, 1, 9)
+    batch = {
+        "positives_translation": torch.tensor([[[0.0, 0, 0], [1.0, 0, 0], [5.0, 0, 0]]]),
+        "positives_rotation": eye.expand(1, 3, 9), "positives_joints": torch.zeros(1, 3, 12),
+        "positives_mask": torch.tensor([[1.0, 1.0, 0.0]]),
+    }
+    generated_t = torch.tensor([[[0.0, 0, 0], [0.0, 0, 0]]])  # both grasps on positive 0
+    args = (eye.expand(1, 2, 9), generated_t, torch.zeros(1, 2, 12), batch)
+    # weighted squared distance = 3 * |dt|^2 / 3 = |dt|^2; padding (at 5 m) is ignored
+    assert training._set_distance(dc.replace(config, distance_target="nearest"), *args).item() == pytest.approx(0.0)
+    # chamfer adds positive 1's distance to its nearest grasp: 0.5 * (0 + (0 + 1) / 2)
+    assert training._set_distance(config, *args).item() == pytest.approx(0.25)
+    with pytest.raises(DexdrakeError, match="latent_samples >= 2"):
+        training.TrainingConfig(latent_samples=1)
+    with pytest.raises(DexdrakeError, match="unknown distance_target"):
+        training.TrainingConfig(distance_target="mean")
+    assert training.TrainingConfig(distance_target="paired").latent_samples == 1
+    assert training.TrainingConfig().latent_samples == 4
+
+
+def test_generator_items_carry_k_positives_of_the_same_view():
+    record = toy.make_toy_objects(1, num_views=3, seed=4, config=TOY)[0]  # 20 positives
+    plain = dataset.GeneratorTrainingSet([record], seed=0, samples_per_view=2)
+    many = dataset.GeneratorTrainingSet([record], seed=0, samples_per_view=2, positives_per_item=8)
+    batch, batch_k = plain.batch(np.arange(6)), many.batch(np.arange(6))
+    assert torch.equal(batch["translation"], batch_k["translation"])  # K does not change the paired items
+    assert batch_k["positives_translation"].shape == (6, 8, 3) and batch_k["positives_mask"].all()
+    for row in range(6):
+        truth = record.positive_grasps_in_view(row % 3)
+        distance = np.linalg.norm(truth.translations[None] - batch_k["positives_translation"][row].numpy()[:, None], axis=2)
+        nearest = distance.argmin(axis=1)
+        assert distance.min(axis=1).max() < 1e-5 and len(set(nearest)) == 8  # 8 distinct positives of this view
+        np.testing.assert_allclose(truth.rotations[nearest].reshape(8, 9), batch_k["positives_rotation"][row].numpy(), atol=1e-5)
+        np.testing.assert_allclose(truth.joints[nearest], batch_k["positives_joints"][row].numpy(), atol=1e-6)
+    padded = dataset.GeneratorTrainingSet([record], seed=0, positives_per_item=25).batch([0, 1])
+    assert padded["positives_mask"].sum(dim=1).tolist() == [20.0, 20.0]
+    with pytest.raises(DexdrakeError, match="positives_per_item"):
+        training.train_gan(plain, config=training.TrainingConfig(epochs=1, **FAST))
 
 
 def test_evaluator_separates_positives_from_negatives():
@@ -305,3 +361,14 @@ def test_cli_train_gan_and_metrics(tmp_path, capsys):
 
     code = main(["train", "gan", "--data", str(tmp_path / "missing"), "--out", str(out)])
     assert code == 2 and "does not exist" in capsys.readouterr().err
+
+    code = main(["train", "gan", "--data", str(tmp_path / "tiny_dataset"), "--out", str(tmp_path / "paper"),
+                 "--epochs", "1", "--batch-size", "8", "--hidden-width", "32", "--block-width", "64",
+                 "--distance-target", "paired", "--no-progress", "--json"])
+    assert code == 0 and "loss_distance" in json.loads(capsys.readouterr().out)["last_epoch_metrics"]
+    saved = json.loads((tmp_path / "paper" / "training_config.json").read_text())
+    assert saved["distance_target"] == "paired" and saved["latent_samples"] == 1
+    assert checkpoints.load(tmp_path / "paper" / "generator", "generator").checkpoint_metadata["distance_target"] == "paired"
+    code = main(["train", "vae", "--data", str(tmp_path / "tiny_dataset"), "--out", str(tmp_path / "vae"),
+                 "--distance-target", "paired"])
+    assert code == 2 and "--distance-target applies to `train gan` only" in capsys.readouterr().err

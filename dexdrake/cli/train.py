@@ -1,7 +1,8 @@
 """`dexdrake train {gan,vae,evaluator}`: train a model from a dataset directory (docs/dataset.md).
 
 Writes checkpoints under --out (generator/ + discriminator/, ffhnet/ or evaluator/), metrics.csv and
-training_state.pt for --resume. Defaults are the paper's settings (ANCHORS §1).
+training_state.pt for --resume. Defaults are the paper's settings (ANCHORS §1) except the GAN's
+distance target: chamfer by default, `--distance-target paired` for the paper's (docs/training.md).
 """
 
 from __future__ import annotations
@@ -30,6 +31,15 @@ def register(subparsers) -> None:
     parser.add_argument("--checkpoint-every", type=int, default=5, help="save checkpoints every N epochs (default 5)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
     parser.add_argument("--no-distance-losses", action="store_true", help="gan only: the vanilla cGAN ablation")
+    parser.add_argument(
+        "--distance-target", choices=("paired", "nearest", "chamfer"), default=None,
+        help="gan only: what the distance losses compare generated grasps with (default chamfer; "
+             "paired = the paper's objective, see docs/training.md)",
+    )
+    parser.add_argument("--latent-samples", type=int, default=None,
+                        help="gan only: latents per BPS row per step (default 4 for chamfer, else 1)")
+    parser.add_argument("--positives-per-item", type=int, default=16,
+                        help="gan only: positives per item for the nearest/chamfer targets (default 16)")
     parser.add_argument("--hidden-width", type=int, default=256, help="residual block hidden width (default 256)")
     parser.add_argument("--block-width", type=int, default=512, help="residual block output width (default 512)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -43,8 +53,12 @@ def run(args) -> int:
     from dexdrake.errors import DexdrakeError
     from dexdrake.learning import dataset, networks, training
 
-    if args.no_distance_losses and args.model != "gan":
-        raise DexdrakeError("--no-distance-losses applies to `train gan` only")
+    if args.model != "gan":
+        for flag, given in (("--no-distance-losses", args.no_distance_losses),
+                            ("--distance-target", args.distance_target is not None),
+                            ("--latent-samples", args.latent_samples is not None)):
+            if given:
+                raise DexdrakeError(f"{flag} applies to `train gan` only")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise DexdrakeError(f"--device {args.device}: CUDA is not available here; use --device cpu")
     default_epochs, default_batch = DEFAULTS[args.model]
@@ -53,6 +67,8 @@ def run(args) -> int:
         batch_size=default_batch if args.batch_size is None else args.batch_size,
         seed=args.seed, device=args.device, learning_rate=args.lr, checkpoint_every=args.checkpoint_every,
         distance_losses=not args.no_distance_losses, progress=not args.no_progress,
+        distance_target=args.distance_target or "chamfer", latent_samples=args.latent_samples,
+        positives_per_item=args.positives_per_item,
     )
     data = dataset.open_dataset(args.data)
     objects = data.split(args.split)
@@ -61,7 +77,7 @@ def run(args) -> int:
     bps_dim = data.bps_dim
     if args.model == "gan":
         result = training.train_gan(
-            dataset.GeneratorTrainingSet(objects, seed=args.seed), args.out, config,
+            dataset.GeneratorTrainingSet(objects, seed=args.seed, positives_per_item=config.positives_per_item), args.out, config,
             networks.GeneratorConfig(bps_dim=bps_dim, **widths), networks.DiscriminatorConfig(bps_dim=bps_dim, **widths),
             resume=args.resume, metadata=metadata,
         )

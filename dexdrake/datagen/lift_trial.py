@@ -36,14 +36,20 @@ class LiftTrialConfig:
 
     # Discrete time step of the MultibodyPlant (s); 2e-3 agrees with 1e-3 on ~90 % of outcomes.
     time_step: float = 2e-3
-    # Seconds the fingers get to close before the lift starts.
-    close_duration: float = 0.7
+    # Longest time (s) the fingers get to close before the lift starts. The lift starts earlier, at
+    # the first check after ``min_close_duration`` at which every finger joint moves slower than
+    # ``settled_speed`` (the real hand reports "all fingers stopped"), so no trial lifts a grasp that
+    # is still closing; ``settle_check_period`` is the spacing of those checks.
+    close_duration: float = 1.2
+    min_close_duration: float = 0.3
+    settled_speed: float = 0.05
+    settle_check_period: float = 0.05
     # Height (m) the palm rises.
     lift_height: float = 0.2
     # Seconds the lift takes (a smooth cubic, zero speed at both ends).
     lift_duration: float = 0.6
     # Seconds the hand holds still at the top before the outcome is read.
-    hold_duration: float = 0.4
+    hold_duration: float = 0.3
     # The object must rise at least this much (m) to count as lifted.
     min_rise: float = 0.15
     # A rise of at least this much (m) that is not a clean lift is `slipped`; less is `dropped`.
@@ -71,7 +77,7 @@ class LiftTrialConfig:
 
     @property
     def duration(self) -> float:
-        """Total simulated seconds of a non-colliding trial."""
+        """Longest simulated seconds of a non-colliding trial (closing may end earlier)."""
         return self.close_duration + self.lift_duration + self.hold_duration
 
 
@@ -149,8 +155,7 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
         UnitInertia,
     )
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
-    from pydrake.trajectories import PiecewisePolynomial
+    from pydrake.systems.primitives import ConstantVectorSource
 
     from dexdrake import hand
     from dexdrake.paths import register_package
@@ -220,22 +225,44 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
     command_source = builder.AddSystem(ConstantVectorSource(command))
     builder.Connect(command_source.get_output_port(), controller.GetInputPort("command"))
 
-    # Gantry: hold during closing, lift along W's z with a smooth cubic, hold at the top.
-    t_lift = config.close_duration
-    t_top = t_lift + config.lift_duration
-    t_end = t_top + config.hold_duration
-    breaks = [0.0, t_lift, t_top, max(t_end, t_top + 1e-3)]
-    samples = np.zeros((6, 4))
-    samples[2, 2:] = config.lift_height
-    profile = PiecewisePolynomial.CubicHermite(breaks, samples, np.zeros((6, 4)))
-    gantry_source = builder.AddSystem(TrajectorySource(profile, output_derivative_order=1))
+    # Gantry: hold during closing, lift along W's z with a smooth cubic, hold at the top. The lift's
+    # start time is a parameter of the source, set when the fingers have settled.
+    gantry_source = builder.AddSystem(_GantryLift(config.lift_height, config.lift_duration, config.close_duration))
     builder.Connect(gantry_source.get_output_port(), plant.get_desired_state_input_port(gantry))
 
     diagram = builder.Build()
     return _TrialScene(diagram=diagram, plant=plant, scene_graph=scene_graph, controller=controller,
+                       gantry_source=gantry_source,
                        hand_instance=hand_instance, object_instance=object_instance, object_body=object_body,
                        palm=palm, X_PG=X_PG, hand_geometries=hand_geometries, X_WP=X_WP,
                        RotationMatrix=RotationMatrix, RigidTransform=RigidTransform)
+
+
+def _GantryLift(lift_height: float, lift_duration: float, default_start: float):
+    """A LeafSystem whose output is the gantry's desired state [q (6), v (6)]: zero until the lift
+    start (numeric parameter 0, s), then z rises by ``lift_height`` (m) along a cubic with zero speed
+    at both ends over ``lift_duration`` (s), then holds."""
+    from pydrake.systems.framework import BasicVector, LeafSystem
+
+    class GantryLift(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.start_index = self.DeclareNumericParameter(BasicVector([default_start]))
+            self.DeclareVectorOutputPort("desired_state", 12, self._calc, {self.time_ticket()})
+
+        def _calc(self, context, output):
+            start = context.get_numeric_parameter(self.start_index).GetAtIndex(0)
+            s = min(max((context.get_time() - start) / lift_duration, 0.0), 1.0)
+            values = np.zeros(12)
+            values[2] = lift_height * (3.0 * s * s - 2.0 * s ** 3)
+            if 0.0 < s < 1.0:
+                values[8] = lift_height * (6.0 * s - 6.0 * s * s) / lift_duration
+            output.SetFromVector(values)
+
+        def set_start(self, context, start: float) -> None:
+            context.get_mutable_numeric_parameter(self.start_index).SetAtIndex(0, float(start))
+
+    return GantryLift()
 
 
 def _fixed_frame(parent, X_PF, name):
@@ -345,10 +372,25 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
         X_WG_now = plant.EvalBodyPoseInWorld(plant_context, scene.palm) @ scene.X_PG
         return X_WG_now.inverse() @ X_WO_now
 
-    simulator.AdvanceTo(config.close_duration)
+    # Close until every finger joint has settled (or close_duration), then lift and hold.
+    finger_v = np.array([plant.GetJointByName(name, scene.hand_instance).velocity_start()
+                         for name in hand.JOINT_NAMES[:9]])
+    t = 0.0
+    while not state["left"]:
+        t = min(t + config.settle_check_period, config.close_duration)
+        simulator.AdvanceTo(t)
+        if t >= config.close_duration - 1e-9:
+            break
+        if t >= config.min_close_duration - 1e-9:
+            v = plant.GetVelocities(plant_context)[finger_v]
+            if np.max(np.abs(v)) < config.settled_speed:
+                break
+    t_lift = context.get_time()
+    gantry_context = scene.gantry_source.GetMyMutableContextFromRoot(context)
+    scene.gantry_source.set_start(gantry_context, t_lift)
     X_GO_closed = X_GO_now() if not state["left"] else None
     if not state["left"]:
-        simulator.AdvanceTo(config.duration)
+        simulator.AdvanceTo(t_lift + config.lift_duration + config.hold_duration)
     sim_time = context.get_time()
     final_joints = _hand_joint_vector(plant, plant_context, scene.hand_instance)
     p_WO_end = plant.EvalBodyPoseInWorld(plant_context, scene.object_body).translation()

@@ -13,9 +13,12 @@ joints (B, 12) radians, label (B,) for the evaluator.
 Per batch:
 - GAN: one generator forward (z ~ N(0, I)); a discriminator step on the real and the detached fake
   grasps, L_D = (BCE(D(real), 1) + BCE(D(fake), 0)) / 2; then a generator step re-scored by the
-  updated discriminator, L_G = BCE(D(fake), 1) + 100 MSE(t) + 1 MSE(R9) + 10 MSE(joints) (the distance
-  terms against the positive grasp paired with the same BPS row; `distance_losses=False` drops them: the
-  vanilla cGAN of the paper's ablation).
+  updated discriminator, L_G = BCE(D(fake), 1) + 100 MSE(t) + 1 MSE(R9) + 10 MSE(joints). The paper
+  takes the distance terms against the positive paired with the same BPS row (`distance_target=
+  "paired"`); that objective's optimum ignores z (the conditional mean), so the default is "chamfer":
+  `latent_samples` M grasps per BPS row and a two-sided nearest-neighbour distance between them and K
+  positives of the same object in the same view (docs/training.md). `distance_losses=False` drops the
+  distance terms: the vanilla cGAN of the paper's ablation.
 - cVAE: L = 5e-3 KL + 100 MSE(t) + 1 MSE(R9) + 10 MSE(joints), KL = mean over the batch of
   -1/2 sum(1 + logvar - mu² - exp(logvar)).
 - Evaluator: BCE(logit, label).
@@ -67,7 +70,8 @@ METRICS_FILE = "metrics.csv"
 
 @dc.dataclass
 class TrainingConfig:
-    """Optimisation settings shared by the three trainers (defaults: the paper's, ANCHORS §1)."""
+    """Optimisation settings shared by the three trainers (defaults: the paper's, ANCHORS §1, except the
+    GAN's distance target, see `distance_target` and docs/training.md)."""
 
     # Passes over the training set.
     epochs: int = 60
@@ -93,10 +97,13 @@ class TrainingConfig:
     #   "nearest": the nearest of the item's K positives (same object, same view), per generated grasp;
     #   "chamfer": both directions between the row's `latent_samples` generated grasps and its K
     #              positives: each grasp to its nearest positive and each positive to its nearest grasp.
-    # Distances use the same weights and per-component means as the paired MSE terms.
-    distance_target: str = "paired"
-    # GAN only: latents z drawn per BPS row in each generator step (the batch becomes batch_size * this).
-    latent_samples: int = 1
+    # Distances use the same weights and per-component means as the paired MSE terms. Our default is
+    # "chamfer": the paper's "paired" objective makes the generator ignore z and output the conditional
+    # mean (docs/training.md has the measurements). distance_target="paired", latent_samples=1 is the paper.
+    distance_target: str = "chamfer"
+    # GAN only: latents z drawn per BPS row in each generator step (the batch becomes batch_size * this);
+    # None: 4 for "chamfer" with distance losses, else 1.
+    latent_samples: int | None = None
     # GAN only: positives per item (K) when the data is built from ObjectRecords and the target needs them.
     positives_per_item: int = 16
     # Write checkpoints every this many epochs (and after the last one).
@@ -117,11 +124,14 @@ class TrainingConfig:
             raise DexdrakeError(
                 f"unknown distance_target {self.distance_target!r}; use one of {', '.join(DISTANCE_TARGETS)}"
             )
+        if self.latent_samples is None:
+            self.latent_samples = 4 if self.distance_target == "chamfer" and self.distance_losses else 1
+        self.latent_samples = int(self.latent_samples)
         if self.latent_samples < 1 or self.positives_per_item < 1:
             raise DexdrakeError(
                 f"latent_samples and positives_per_item must be >= 1, got {self.latent_samples}, {self.positives_per_item}"
             )
-        if self.distance_target == "chamfer" and self.latent_samples < 2:
+        if self.distance_losses and self.distance_target == "chamfer" and self.latent_samples < 2:
             raise DexdrakeError(
                 "distance_target 'chamfer' needs latent_samples >= 2 (with one grasp per row every positive "
                 "pulls it and it collapses to their mean); raise latent_samples or use 'nearest'"
