@@ -35,6 +35,7 @@ from pydrake.systems.sensors import CameraConfig
 from pydrake.visualization import VisualizationConfig
 
 from dexdrake.errors import DexdrakeError
+from dexdrake.perception import PerceptionConfig
 from dexdrake.paths import PACKAGE_NAME, resolve_package_uri, scenarios_dir
 from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
 
@@ -135,6 +136,8 @@ class GraspingConfig:
     ik: IkConfig = dc.field(default_factory=IkConfig)
     # The name of the camera (a key of Scenario.cameras) the perception reads.
     camera: str = "camera0"
+    # Segmentation of the target's cloud from that camera's depth image (workspace box, table RANSAC, ...).
+    perception: PerceptionConfig = dc.field(default_factory=PerceptionConfig)
     # Torch device for the networks ("cpu", "cuda", "cuda:1", ...).
     device: str = "cpu"
     # Success: the target rose at least this high (m) above its resting pose and stayed in the hand.
@@ -395,9 +398,16 @@ def _check_model_file(url: str) -> None:
 
 
 def _resolve_object_files(scenario: Scenario, base_dir: Path | None) -> None:
-    """Object entries that are relative file paths are taken relative to the scenario file."""
+    """Object entries and checkpoint folders that are relative paths are taken relative to the scenario
+    file (when they exist there; else they stay relative to the working directory)."""
     if base_dir is None:
         return
+    grasping = scenario.grasping
+    for holder in (grasping.generator, grasping.evaluator):
+        checkpoint = getattr(holder, "checkpoint", None)
+        if checkpoint and "://" not in checkpoint and not Path(checkpoint).is_absolute() \
+                and (base_dir / checkpoint).exists():
+            holder.checkpoint = str(base_dir / checkpoint)
     for item in scenario.objects:
         if "://" in item.name or Path(item.name).suffix == "":
             continue  # a library name or a URI

@@ -108,18 +108,22 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")
 
+    visualization_lcm = None
     if meshcat is not None:
         from pydrake.lcm import DrakeLcm
         from pydrake.visualization import ApplyVisualizationConfig
 
         # In-process LCM: the Meshcat visualizer needs no network; nothing listens to the messages.
-        ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat, lcm=DrakeLcm("memq://"))
+        # The station must keep it alive (the LCM publisher systems only refer to it).
+        visualization_lcm = DrakeLcm("memq://")
+        ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat, lcm=visualization_lcm)
 
     station = builder.Build()
     station.set_name("station")
     station.dexdrake_objects = placed
     # The iiwa drivers refer to their controller plants; the station keeps them alive.
     station.dexdrake_controller_plants = controller_plants
+    station.dexdrake_visualization_lcm = visualization_lcm
     return station
 
 

@@ -50,7 +50,6 @@ def run(args) -> int:
     kind, _, _ = checkpoints.read_config(path)
     if kind not in ("generator", "ffhnet"):
         raise DexdrakeError(f"{path} holds a {kind} checkpoint; metrics need a generator or an ffhnet checkpoint")
-    torch.set_grad_enabled(False)
     network = checkpoints.load(path, kind, args.device)
     data = dataset.open_dataset(args.data)
     items = metrics.items_from_objects(data.split(args.split), max_items=args.items, seed=args.seed)
@@ -58,7 +57,8 @@ def run(args) -> int:
         raise DexdrakeError(f"split {args.split!r} of {args.data} has no view with a lifted grasp to compare against")
     if network.config.bps_dim != data.bps_dim:
         raise DexdrakeError(f"{path} expects BPS length {network.config.bps_dim}, the dataset has {data.bps_dim}")
-    result = metrics.evaluate_generator(network, items, num_samples=args.n, seed=args.seed)
+    with torch.no_grad():
+        result = metrics.evaluate_generator(network, items, num_samples=args.n, seed=args.seed)
     document = {"model": str(path), "kind": kind, "split": args.split, "samples_per_item": args.n, **result.to_dict(),
                 "sums_note": "translation_squared_sum and joints_squared_sum sum squared distances (released code); rotation_sum sums angles in rad"}
     if args.json:

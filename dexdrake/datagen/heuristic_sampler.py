@@ -66,6 +66,10 @@ class HeuristicSamplerConfig:
     # Hand-table clearance (m) and growth of the hand boxes (m) for the object-point test.
     table_clearance: float = 0.004
     collision_inflation: float = 0.002
+    # Thin objects (depth along the approach below 2 * min_finger_overlap): the surface point lies at
+    # most this fraction of the depth behind the open fingertips (low flat objects lying on the table
+    # need the fingertips near the table, so beside the object's lower part).
+    thin_overlap_fraction: float = 0.25
     # Standoffs tried per candidate orientation (a shuffled, jittered grid between palm and fingertips).
     num_standoffs: int = 6
     # Candidates tried per requested grasp before giving up.
@@ -270,12 +274,15 @@ def _sample(points_O, normals_O, probes_O, num_grasps: int, rng: np.random.Gener
         # the fingertips, so the closing fingers reach past it instead of squeezing it out.
         low = max(palm_front + config.palm_clearance, reach - 0.5 * object_depth - config.wrap_depth)
         # (thin objects: the surface point may sit closer to the fingertips, so they clear the table)
-        high = max(low, reach - min(config.min_finger_overlap, 0.5 * max(object_depth, 0.0)))
+        high = max(low, reach - min(config.min_finger_overlap, config.thin_overlap_fraction * max(object_depth, 0.0)))
         standoffs = rng.permutation(np.linspace(low, high, config.num_standoffs))
         standoffs = np.clip(standoffs + rng.uniform(-0.5, 0.5, size=len(standoffs)) * (high - low)
                             / max(config.num_standoffs - 1, 1), low, high)
         target = p + mid * R[:, 2]  # the object's mid-line along the closing direction
         noise = rng.uniform(-config.position_noise, config.position_noise, size=3)
+        # The standoff grid already varies the position along the approach; keep the noise in the
+        # tangent plane so that it cannot push a fitting standoff into the table or the object.
+        noise = noise - (noise @ R[:, 0]) * R[:, 0]
         q = np.asarray(hand.random_preshape(rng), dtype=float)
         centers, box_rotations, half = boxes.boxes(q)
         corners_G = _box_corners(centers, box_rotations, half).reshape(-1, 3)

@@ -475,7 +475,8 @@ def fit(strategy, training_set, config: TrainingConfig, out_dir=None, resume: bo
             batches = _batches(len(training_set), config.batch_size, config.seed, epoch)
             for indices in batches:
                 batch = {key: value.to(device) for key, value in training_set.batch(indices).items()}
-                values = strategy.step(batch, noise)
+                with torch.enable_grad():  # even when a caller switched gradients off globally
+                    values = strategy.step(batch, noise)
                 for key, value in values.items():
                     sums[key] = sums.get(key, 0.0) + value
                 bar.update(1)

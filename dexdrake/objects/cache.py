@@ -28,7 +28,7 @@ def cache_dir() -> Path:
 
 def write_obj(mesh: trimesh.Trimesh, stem: str) -> Path:
     """Write ``mesh`` as a Wavefront .obj named ``<stem>_<content hash>.obj`` in the cache; returns it."""
-    text = trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_texture=False)
+    text = trimesh.exchange.obj.export_obj(mesh, include_normals=True, include_texture=False)  # VTK rendering needs normals
     digest = hashlib.sha1(text.encode()).hexdigest()[:16]
     path = cache_dir() / f"{stem}_{digest}.obj"
     if not path.exists():

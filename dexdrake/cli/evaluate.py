@@ -1,0 +1,103 @@
+"""`dexdrake evaluate`: the paper's simulated success protocol (dexdrake/evaluation.py).
+
+Per object, --trials trials; each draws an object pose and a camera view, renders the partial cloud,
+asks each method for a grasp and executes it in the floating-hand lift trial. Prints the per-object
+success table (or --json the results document) and writes --report DIR files.
+"""
+
+from __future__ import annotations
+
+import sys
+
+
+def register(subparsers) -> None:
+    from dexdrake.evaluation import METHODS
+
+    parser = subparsers.add_parser(
+        "evaluate", help="the paper's simulated grasp success protocol (per-object success, MAGD, coverage)",
+        description="For each object and trial: a random stable pose and yaw, a rendered partial view, the "
+                    "method's grasp in the camera frame, mapped to the object frame and executed in a lift "
+                    "trial. Methods: " + ", ".join(METHODS) + ".",
+    )
+    parser.add_argument("--objects", nargs="+", default=None, metavar="NAME_OR_FILE",
+                        help="library object names or OBJ/STL/URDF/SDF files (default: the test split)")
+    parser.add_argument("--methods", "--method", nargs="+", default=None, metavar="METHOD", dest="methods",
+                        help="methods to evaluate (default: every method whose checkpoints are found)")
+    parser.add_argument("--trials", type=int, default=20, help="trials per object and seed (default 20)")
+    parser.add_argument("--seed", type=int, default=None, help="one seed (default 0)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+                        help="several seeds: each is run and the report gives the mean and spread")
+    parser.add_argument("--batch", type=int, default=200,
+                        help="grasps generated per trial for the ranked (+evaluator/+discriminator) methods (default 200)")
+    parser.add_argument("--model", default=None, metavar="DIR",
+                        help="model directory with generator/, discriminator/, evaluator/, ffhnet/ (and cgan/generator/ "
+                             "for --metrics) checkpoints as `dexdrake train --out DIR` writes them "
+                             "(default: the shipped dexdrake/learning/pretrained/)")
+    parser.add_argument("--metrics", action="store_true",
+                        help="also report MAGD and coverage of the learned generators on a dataset split (needs --data)")
+    parser.add_argument("--data", default=None, metavar="DIR", help="dataset directory for --metrics")
+    parser.add_argument("--metrics-split", default="test", help="dataset split for --metrics (default test)")
+    parser.add_argument("--metrics-samples", type=int, default=100, help="grasps generated per view for --metrics (default 100)")
+    parser.add_argument("--metrics-items", type=int, default=None, help="views used for --metrics (default: all)")
+    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--device", default="cpu", help="torch device of the learned models (default cpu)")
+    parser.add_argument("--time-step", type=float, default=None, help="lift-trial plant time step in s (default 0.002)")
+    parser.add_argument("--report", default=None, metavar="DIR",
+                        help="write sim_benchmark.json, per_object.md, per_object.csv, trials.csv and success.png here")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    parser.add_argument("--json", action="store_true", help="print the results document as JSON on stdout")
+    parser.set_defaults(handler=run)
+
+
+def run(args) -> int:
+    import dataclasses as dc
+
+    from dexdrake import evaluation, report
+    from dexdrake.datagen.lift_trial import LiftTrialConfig
+    from dexdrake.errors import DexdrakeError
+
+    if args.seed is not None and args.seeds is not None:
+        raise DexdrakeError("pass either --seed S or --seeds S1 S2 ..., not both")
+    seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
+    if args.workers < 1:
+        raise DexdrakeError(f"--workers must be at least 1, got {args.workers}")
+    if args.metrics and args.data is None:
+        raise DexdrakeError("--metrics compares against a dataset's lifted grasps; pass --data DIR")
+    if args.metrics_samples < 1:
+        raise DexdrakeError(f"--metrics-samples must be at least 1, got {args.metrics_samples}")
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise DexdrakeError(f"--device {args.device}: CUDA is not available here; use --device cpu")
+    lift = LiftTrialConfig()
+    if args.time_step is not None:
+        if not 0 < args.time_step <= 0.01:
+            raise DexdrakeError(f"--time-step must be in (0, 0.01] s, got {args.time_step}")
+        lift = dc.replace(lift, time_step=args.time_step)
+    if args.methods is None:
+        methods = evaluation.available_methods(args.model)
+        skipped = [m for m in evaluation.METHODS if m not in methods]
+        if skipped:
+            print(f"dexdrake evaluate: no checkpoints for {', '.join(skipped)}; evaluating {', '.join(methods)} "
+                  "(pass --model DIR to add them)", file=sys.stderr)
+    else:
+        methods = evaluation.check_methods(args.methods, args.model)
+    config = evaluation.EvaluationConfig(trials=args.trials, batch=args.batch, device=args.device, lift=lift)
+    objects = evaluation.resolve_objects(args.objects)
+    results, records = evaluation.run_protocol(
+        objects, methods, seeds=seeds, model_dir=args.model, config=config, workers=args.workers,
+        progress=not args.no_progress, object_specs=args.objects or [obj.name for obj in objects],
+    )
+    if args.metrics:
+        results["metrics"] = evaluation.generator_metrics(
+            args.data, args.model, split=args.metrics_split, num_samples=args.metrics_samples,
+            max_items=args.metrics_items, seed=seeds[0], device=args.device)
+    if args.report is not None:
+        paths = report.write_report(results, args.report, records)
+        print(f"dexdrake evaluate: wrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
+    if args.json:
+        sys.stdout.write(report.to_json_text(results))
+    else:
+        sys.stdout.write(report.markdown_table(results))
+    return 0

@@ -1,0 +1,560 @@
+"""The paper's simulated success protocol (`dexdrake evaluate`): per test object, T trials of
+pose -> rendered partial view -> method's grasp -> floating-hand lift trial.
+
+Frames (as dexdrake.datagen.views): W world = table top (z up, surface z = 0), O object, Camera the
+optical frame of the rendering camera (+z out of the lens), Centroid the view's centroid frame (camera
+axes, origin at the segmented cloud's centroid), G the grasp frame ``palm_link_robotiq``. Metres, rad.
+
+One trial of object o, trial index k, seed s:
+1. a scene drawn from ``trial_rng(s, o, k)`` (so every method sees the same scene): a stable resting
+   pose chosen with its probability, a yaw uniform in [0, 2π) (X_WO = Rz(yaw) · X_TO) and a camera pose
+   (`sample_camera_pose`), re-drawn until the segmented cloud has enough points;
+2. the segmented cloud ``points_Camera`` goes to each method, which returns grasps in the Camera frame:
+   - ``dexgan`` / ``ffhnet``: one generated grasp (the first latent sample), pulled back 2.5 cm;
+   - ``dexgan+evaluator`` / ``ffhnet+evaluator``: ``batch`` generated grasps, the evaluator's best;
+   - ``dexgan+discriminator``: ``batch`` generated grasps, the discriminator's best;
+   - ``heuristic``: one grasp of the heuristic sampler on the observed cloud (expressed in W, normals
+     estimated and turned toward the camera, table at z = 0);
+   - ``heuristic+evaluator``: ``batch`` heuristic grasps, the evaluator's best;
+3. the grasp goes to the object frame, X_OG = X_OCamera · X_CameraG with X_OCamera = X_WO⁻¹ · X_WCamera
+   (equivalently X_OG = X_CO⁻¹ · X_CentroidG, `grasps_centroid_to_object`), and is executed by
+   `run_lift_trial` at the same stable pose and yaw. Success = outcome ``lifted``.
+A trial where no grasp comes out (no usable view, no heuristic grasp) counts as a failure with outcome
+``no_view`` or ``no_grasp``.
+
+Randomness: the scene from SeedSequence([seed, crc32(object name), trial]); the latents of all learned
+methods from one torch seed derived from the same numbers, the heuristic sampler from another. Results
+do not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import dataclasses as dc
+import math
+import sys
+import time
+import warnings
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from dexdrake.errors import DexdrakeError
+
+# Every method the protocol knows, in the order tables list them.
+METHODS = (
+    "dexgan",
+    "dexgan+evaluator",
+    "dexgan+discriminator",
+    "ffhnet",
+    "ffhnet+evaluator",
+    "heuristic",
+    "heuristic+evaluator",
+)
+# Checkpoint sub-directories of a model directory (the layout `dexdrake train --out DIR` writes).
+GENERATOR_SUBDIR = "generator"
+DISCRIMINATOR_SUBDIR = "discriminator"
+EVALUATOR_SUBDIR = "evaluator"
+FFHNET_SUBDIR = "ffhnet"
+# The vanilla cGAN of the paper's ablation: `dexdrake train gan --no-distance-losses --out DIR/cgan`.
+CGAN_SUBDIR = "cgan/generator"
+# Checkpoints each method needs: (sub-directory, checkpoint kind, how to make it).
+_REQUIREMENTS = {
+    "generator": (GENERATOR_SUBDIR, "generator", "dexdrake train gan --out DIR"),
+    "discriminator": (DISCRIMINATOR_SUBDIR, "discriminator", "dexdrake train gan --out DIR"),
+    "evaluator": (EVALUATOR_SUBDIR, "evaluator", "dexdrake train evaluator --out DIR"),
+    "ffhnet": (FFHNET_SUBDIR, "ffhnet", "dexdrake train vae --out DIR"),
+}
+METHOD_NEEDS = {
+    "dexgan": ("generator",),
+    "dexgan+evaluator": ("generator", "evaluator"),
+    "dexgan+discriminator": ("generator", "discriminator"),
+    "ffhnet": ("ffhnet",),
+    "ffhnet+evaluator": ("ffhnet", "evaluator"),
+    "heuristic": (),
+    "heuristic+evaluator": ("evaluator",),
+}
+# Trial outcomes beyond the lift trial's own (dexdrake.datagen.lift_trial.OUTCOMES).
+NO_VIEW = "no_view"
+NO_GRASP = "no_grasp"
+
+
+@dc.dataclass
+class EvaluationConfig:
+    """Protocol settings. Lengths in metres."""
+
+    # Trials per object (the paper: 20).
+    trials: int = 20
+    # Grasps generated (or sampled) per trial for the methods that rank with a scorer (paper: 100-400).
+    batch: int = 200
+    # Camera views drawn per trial until one shows at least `view.min_points` object points.
+    max_view_attempts: int = 8
+    # Most observed points handed to the heuristic sampler (a random subset; the cloud keeps its shape).
+    heuristic_max_points: int = 3000
+    # Heuristic draws (each `max_attempts_per_grasp` candidates) before a trial is `no_grasp`.
+    heuristic_retries: int = 3
+    # Torch device of the learned models.
+    device: str = "cpu"
+    # The camera model and view sampling (dexdrake.datagen.views.ViewConfig); None: its defaults.
+    view: object = None
+    # The lift trial (dexdrake.datagen.lift_trial.LiftTrialConfig); None: its defaults.
+    lift: object = None
+
+
+# --- seeds and frames ----------------------------------------------------------------------------
+
+
+def object_key(name: str) -> int:
+    """A stable 32-bit number for an object name (crc32), part of every per-trial seed."""
+    return zlib.crc32(name.encode("utf-8"))
+
+
+def trial_seed_sequence(seed: int, object_name: str, trial: int, stream: int = 0) -> np.random.SeedSequence:
+    """The seed of one (seed, object, trial); `stream` 0 = scene, 1 = heuristic sampler, 2 = latents."""
+    return np.random.SeedSequence([int(seed), object_key(object_name), int(trial), int(stream)])
+
+
+def trial_rng(seed: int, object_name: str, trial: int, stream: int = 0) -> np.random.Generator:
+    return np.random.default_rng(trial_seed_sequence(seed, object_name, trial, stream))
+
+
+def camera_to_object(X_WO: np.ndarray, X_WCamera: np.ndarray) -> np.ndarray:
+    """X_OCamera (4, 4) = X_WO⁻¹ · X_WCamera."""
+    return np.linalg.inv(np.asarray(X_WO, dtype=float)) @ np.asarray(X_WCamera, dtype=float)
+
+
+def grasps_camera_to_object(grasps_Camera, X_WO: np.ndarray, X_WCamera: np.ndarray):
+    """GraspCandidates in the Camera frame -> the object frame O (frame "object")."""
+    return grasps_Camera.transformed(camera_to_object(X_WO, X_WCamera), "object")
+
+
+def grasps_centroid_to_object(grasps_Centroid, X_CO: np.ndarray):
+    """GraspCandidates in a view's centroid frame -> O, given the view's X_CO (object in centroid frame)."""
+    return grasps_Centroid.transformed(np.linalg.inv(np.asarray(X_CO, dtype=float)), "object")
+
+
+# --- scenes --------------------------------------------------------------------------------------
+
+
+@dc.dataclass(frozen=True)
+class TrialScene:
+    """One trial's scene: the stable pose index and yaw (rad) given to the lift trial, X_WO (4, 4),
+    the camera X_WCamera (4, 4) and the segmented object cloud points_Camera (P, 3), metres."""
+
+    object_name: str
+    trial: int
+    stable_pose_index: int
+    yaw: float
+    X_WO: np.ndarray
+    X_WCamera: np.ndarray | None
+    points_Camera: np.ndarray
+
+
+def sample_scene(obj, seed: int, trial: int, config: EvaluationConfig) -> TrialScene:
+    """The scene of trial `trial` of `obj` under `seed` (module docstring, step 1).
+
+    points_Camera is empty (and X_WCamera None) when no drawn view shows enough of the object."""
+    from dexdrake.datagen.views import ViewConfig, ViewRenderer, object_pose_on_table, sample_camera_pose
+
+    view_config = config.view or ViewConfig()
+    rng = trial_rng(seed, obj.name, trial, 0)
+    poses = obj.stable_poses()
+    probabilities = np.array([max(float(p), 0.0) for _, p in poses])
+    probabilities = probabilities / probabilities.sum() if probabilities.sum() > 0 else None
+    index = int(rng.choice(len(poses), p=probabilities))
+    yaw = float(rng.uniform(0.0, 2.0 * math.pi))
+    X_WO = object_pose_on_table(poses[index][0], yaw)
+    renderer = ViewRenderer(obj, X_WO, view_config)
+    for _ in range(max(int(config.max_view_attempts), 1)):
+        X_WCamera = sample_camera_pose(rng, renderer.p_WCenter, view_config)
+        points_Camera = renderer.object_cloud(X_WCamera)
+        if len(points_Camera) >= view_config.min_points:
+            return TrialScene(obj.name, trial, index, yaw, X_WO, X_WCamera, points_Camera)
+    return TrialScene(obj.name, trial, index, yaw, X_WO, None, np.zeros((0, 3)))
+
+
+# --- methods -------------------------------------------------------------------------------------
+
+
+def _missing_message(method: str, need: str, directory: Path, default: bool) -> str:
+    subdir, kind, command = _REQUIREMENTS[need]
+    where = "the shipped default model (dexdrake/learning/pretrained/)" if default else f"model directory {directory}"
+    return (f"method {method!r} needs a {kind} checkpoint at {directory / subdir}, which {where} lacks; "
+            f"train it with `{command}` and pass --model DIR, or leave {method!r} out of --methods")
+
+
+def model_directory(model_dir=None) -> tuple[Path, bool]:
+    """(directory, is_default): `model_dir`, or the shipped dexdrake/learning/pretrained/."""
+    if model_dir is None:
+        from dexdrake.learning.inference import PRETRAINED_DIR
+
+        return Path(PRETRAINED_DIR), True
+    directory = Path(model_dir)
+    if not directory.is_dir():
+        raise DexdrakeError(f"model directory {directory} does not exist; pass the --out directory of `dexdrake train`")
+    return directory, False
+
+
+def available_methods(model_dir=None) -> list[str]:
+    """The methods whose checkpoints exist in `model_dir` (default: the shipped model), in METHODS order."""
+    directory, _ = model_directory(model_dir)
+    return [m for m in METHODS
+            if all((directory / _REQUIREMENTS[need][0] / "config.yaml").is_file() for need in METHOD_NEEDS[m])]
+
+
+def check_methods(methods, model_dir=None) -> list[str]:
+    """Validate method names and that their checkpoints exist; DexdrakeError naming what is missing."""
+    methods = list(dict.fromkeys(methods))
+    if not methods:
+        raise DexdrakeError("no method to evaluate; pass --methods with one or more of " + ", ".join(METHODS))
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise DexdrakeError(f"unknown method(s) {unknown}; choose from {', '.join(METHODS)}")
+    directory, default = model_directory(model_dir)
+    for method in methods:
+        for need in METHOD_NEEDS[method]:
+            if not (directory / _REQUIREMENTS[need][0] / "config.yaml").is_file():
+                raise DexdrakeError(_missing_message(method, need, directory, default))
+    return methods
+
+
+class MethodSuite:
+    """The networks the chosen methods need, loaded once; `propose` runs one method on one scene."""
+
+    def __init__(self, methods, model_dir=None, config: EvaluationConfig | None = None):
+        self.config = config or EvaluationConfig()
+        self.methods = check_methods(methods, model_dir)
+        self.directory, _ = model_directory(model_dir)
+        needs = sorted({need for m in self.methods for need in METHOD_NEEDS[m]})
+        self.networks = {}
+        self.bps_dim = None
+        if needs:
+            import torch
+
+            from dexdrake.learning import checkpoints, inference
+
+            torch.set_grad_enabled(False)
+            fast = {"generator": inference.FastGenerator, "ffhnet": inference.FastGenerator,
+                    "evaluator": inference.FastEvaluator, "discriminator": inference.FastDiscriminator}
+            for need in needs:
+                subdir, kind, _ = _REQUIREMENTS[need]
+                module = checkpoints.load(self.directory / subdir, expected_kind=kind, device=self.config.device)
+                self.networks[need] = fast[need](module)
+                bps_dim = module.config.bps_dim
+                if self.bps_dim is not None and bps_dim != self.bps_dim:
+                    raise DexdrakeError(f"the checkpoints in {self.directory} expect different BPS sizes "
+                                        f"({self.bps_dim} and {bps_dim}); train them on the same dataset")
+                self.bps_dim = bps_dim
+        self._basis = None
+
+    @property
+    def basis(self) -> np.ndarray:
+        from dexdrake.learning import bps
+
+        if self._basis is None:
+            dim = self.bps_dim or bps.NUM_BASIS_POINTS
+            self._basis = bps.default_basis() if dim == bps.NUM_BASIS_POINTS else bps.make_basis(dim)
+        return self._basis
+
+    def encode(self, points_Camera) -> tuple[np.ndarray, np.ndarray]:
+        """(bps (D,) float32, X_CameraCentroid (4, 4)) of the observed cloud."""
+        from dexdrake.learning import bps
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", bps.PointCloudWarning)
+            return bps.encode_cloud(points_Camera, basis=self.basis)
+
+    def _generate(self, need: str, bps_vector, count: int, latent_seed: int):
+        """`count` pulled-back grasps of generator `need` in the centroid frame (GraspCandidates)."""
+        import torch
+
+        from dexdrake.learning.grasps import GraspCandidates
+        from dexdrake.learning.inference import pull_back
+
+        network = self.networks[need]
+        generator = torch.Generator(device=self.config.device).manual_seed(int(latent_seed))
+        bps_tensor = torch.as_tensor(bps_vector, dtype=torch.float32, device=self.config.device).unsqueeze(0)
+        sample = network.sample(bps_tensor, count, generator)
+        translations = pull_back(sample.rotation, sample.translation)
+        return GraspCandidates.unscored(sample.rotation.cpu().numpy(), translations.cpu().numpy(),
+                                        sample.joints.cpu().numpy(), frame="centroid")
+
+    def _score(self, need: str, bps_vector, grasps_Centroid) -> np.ndarray:
+        """Scores in [0, 1] of centroid-frame grasps by the evaluator or the discriminator."""
+        import torch
+
+        network = self.networks[need]
+        device = self.config.device
+        bps_tensor = torch.as_tensor(bps_vector, dtype=torch.float32, device=device).unsqueeze(0)
+        rotations = torch.as_tensor(grasps_Centroid.rotations, dtype=torch.float32, device=device)
+        translations = torch.as_tensor(grasps_Centroid.translations, dtype=torch.float32, device=device)
+        if need == "discriminator":
+            joints = torch.as_tensor(grasps_Centroid.joints, dtype=torch.float32, device=device)
+            logits = network(bps_tensor, rotations, translations, joints)
+        else:
+            logits = network(bps_tensor, rotations, translations)
+        return torch.sigmoid(logits).cpu().numpy()
+
+    def _heuristic(self, scene: TrialScene, count: int, rng: np.random.Generator):
+        """Up to `count` heuristic grasps on the observed cloud, in the Camera frame."""
+        from dexdrake.datagen.heuristic_sampler import estimate_normals, sample_grasps_on_cloud
+
+        X_WCamera = scene.X_WCamera
+        points_W = scene.points_Camera @ X_WCamera[:3, :3].T + X_WCamera[:3, 3]
+        if len(points_W) > self.config.heuristic_max_points:
+            points_W = points_W[np.sort(rng.choice(len(points_W), self.config.heuristic_max_points, replace=False))]
+        normals_W = estimate_normals(points_W)
+        # Every visible surface faces the camera: orient the normals toward it.
+        away = np.einsum("ij,ij->i", normals_W, X_WCamera[:3, 3] - points_W) < 0
+        normals_W[away] *= -1
+        for _ in range(max(int(self.config.heuristic_retries), 1)):
+            grasps_W = sample_grasps_on_cloud(points_W, normals_W, count, rng, table_height=0.0)
+            if len(grasps_W):
+                return grasps_W.transformed(np.linalg.inv(X_WCamera), "camera")
+        return None
+
+    def propose(self, method: str, scene: TrialScene, seed: int):
+        """The one grasp `method` executes in `scene`, in the Camera frame (GraspCandidates of length 1,
+        with its score where a scorer ranked it), or None when the method produced none."""
+        if method not in self.methods:
+            raise ValueError(f"method {method!r} was not loaded; loaded: {self.methods}")
+        latent_seed = int(trial_seed_sequence(seed, scene.object_name, scene.trial, 2).generate_state(1)[0])
+        batch = max(int(self.config.batch), 1)
+        if method.startswith("heuristic"):
+            rng = trial_rng(seed, scene.object_name, scene.trial, 1)
+            grasps_Camera = self._heuristic(scene, 1 if method == "heuristic" else batch, rng)
+            if grasps_Camera is None:
+                return None
+            if method == "heuristic":
+                return grasps_Camera[:1]
+            bps_vector, X_CameraCentroid = self.encode(scene.points_Camera)
+            grasps_Centroid = grasps_Camera.transformed(np.linalg.inv(X_CameraCentroid), "centroid")
+            scores = self._score("evaluator", bps_vector, grasps_Centroid)
+            return grasps_Camera.with_scores(scores).sorted_by_score()[:1]
+        generator_need = "ffhnet" if method.startswith("ffhnet") else "generator"
+        bps_vector, X_CameraCentroid = self.encode(scene.points_Camera)
+        if "+" not in method:
+            grasps_Centroid = self._generate(generator_need, bps_vector, 1, latent_seed)
+        else:
+            scorer = method.split("+", 1)[1]
+            grasps_Centroid = self._generate(generator_need, bps_vector, batch, latent_seed)
+            grasps_Centroid = grasps_Centroid.with_scores(self._score(scorer, bps_vector, grasps_Centroid))
+            grasps_Centroid = grasps_Centroid.sorted_by_score()[:1]
+        return grasps_Centroid.transformed(X_CameraCentroid, "camera")
+
+
+# --- trials --------------------------------------------------------------------------------------
+
+
+def run_trial(obj, suite: MethodSuite, seed: int, trial: int) -> list[dict]:
+    """All of the suite's methods on one scene of `obj`: one record per method (JSON-ready dict)."""
+    from dexdrake.datagen.lift_trial import LiftTrialConfig, run_lift_trial
+
+    from dexdrake.learning.bps import PointCloudError
+
+    config = suite.config
+    lift_config = config.lift or LiftTrialConfig()
+    scene = sample_scene(obj, seed, trial, config)
+    records = []
+    for method in suite.methods:
+        start = time.perf_counter()
+        record = {"seed": int(seed), "object": obj.name, "trial": int(trial), "method": method,
+                  "stable_pose_index": scene.stable_pose_index, "yaw": round(scene.yaw, 6),
+                  "num_points": int(len(scene.points_Camera)), "score": None, "outcome": NO_VIEW,
+                  "success": False, "object_rise": 0.0, "palm_pose": None, "joints": None, "note": ""}
+        if scene.X_WCamera is not None:
+            try:
+                grasp_Camera = suite.propose(method, scene, seed)
+            except PointCloudError as error:
+                grasp_Camera, record["note"] = None, str(error)
+            if grasp_Camera is None or len(grasp_Camera) == 0:
+                record["outcome"] = NO_GRASP
+            else:
+                grasp_O = grasps_camera_to_object(grasp_Camera, scene.X_WO, scene.X_WCamera)
+                result = run_lift_trial(obj, grasp_O.poses[0], grasp_O.joints[0],
+                                        stable_pose_index=scene.stable_pose_index, yaw=scene.yaw,
+                                        config=lift_config)
+                score = grasp_O.scores[0]
+                record.update(outcome=result.outcome, success=bool(result.success),
+                              object_rise=round(float(result.object_rise), 6),
+                              score=None if np.isnan(score) else round(float(score), 6),
+                              palm_pose=np.asarray(result.X_OG).round(6).tolist(),
+                              joints=np.asarray(result.joints).round(6).tolist(), note=result.note)
+        record["wall_time"] = round(time.perf_counter() - start, 4)
+        records.append(record)
+    return records
+
+
+# Per-process state of pool workers: (suite, {object spec: ObjectModel}).
+_WORKER: dict = {}
+
+
+def _worker_init(methods, model_dir, config, torch_threads):
+    import torch
+
+    torch.set_num_threads(max(int(torch_threads), 1))
+    _WORKER["suite"] = MethodSuite(methods, model_dir, config)
+    _WORKER["objects"] = {}
+
+
+def _worker_task(spec: str, seed: int, trial: int) -> list[dict]:
+    from dexdrake.objects import get_object
+
+    objects = _WORKER["objects"]
+    if spec not in objects:
+        objects[spec] = get_object(spec)
+    return run_trial(objects[spec], _WORKER["suite"], seed, trial)
+
+
+def resolve_objects(specs) -> list:
+    """ObjectModels for library names or OBJ/STL/URDF/SDF files (default: the library's test split)."""
+    from dexdrake.objects import get_object, list_objects
+
+    if not specs:
+        return list_objects("test")
+    objects = [get_object(str(spec)) for spec in specs]
+    names = [obj.name for obj in objects]
+    duplicates = sorted({name for name in names if names.count(name) > 1})
+    if duplicates:
+        raise DexdrakeError(f"objects {duplicates} are given more than once; pass each object once")
+    return objects
+
+
+def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: EvaluationConfig | None = None,
+                 workers: int = 1, progress: bool = True, object_specs=None) -> tuple[dict, list[dict]]:
+    """Run the protocol; -> (results document, per-trial records).
+
+    objects: ObjectModels; object_specs: the names/files they came from (needed when workers > 1, so
+    each worker can load them; default: the object names). The results document is described in
+    `summarize`.
+    """
+    from tqdm import tqdm
+
+    config = config or EvaluationConfig()
+    if config.trials < 1:
+        raise DexdrakeError(f"--trials must be at least 1, got {config.trials}")
+    if config.batch < 1:
+        raise DexdrakeError(f"--batch must be at least 1, got {config.batch}")
+    if not objects:
+        raise DexdrakeError("no object to evaluate; pass --objects NAME_OR_FILE ...")
+    seeds = [int(s) for s in seeds]
+    if len(set(seeds)) != len(seeds):
+        raise DexdrakeError(f"--seeds {seeds} repeats a seed; pass distinct seeds")
+    methods = check_methods(methods, model_dir)
+    specs = list(object_specs) if object_specs is not None else [obj.name for obj in objects]
+    tasks = [(index, seed, trial) for seed in seeds for index in range(len(objects)) for trial in range(config.trials)]
+    start = time.perf_counter()
+    records: list[dict] = []
+    successes = {m: 0 for m in methods}
+    done = [0]
+    bar = tqdm(total=len(tasks), desc="evaluate", unit="trial", file=sys.stderr, disable=not progress)
+
+    def account(batch):
+        records.extend(batch)
+        for record in batch:
+            successes[record["method"]] += record["success"]
+        done[0] += 1
+        bar.set_postfix_str(" ".join(f"{m} {successes[m] / done[0]:.0%}" for m in methods), refresh=False)
+        bar.update(1)
+
+    try:
+        if workers <= 1:
+            suite = MethodSuite(methods, model_dir, config)
+            for index, seed, trial in tasks:
+                account(run_trial(objects[index], suite, seed, trial))
+        else:
+            import multiprocessing
+
+            context = multiprocessing.get_context("spawn")
+            with concurrent.futures.ProcessPoolExecutor(
+                max_workers=int(workers), mp_context=context, initializer=_worker_init,
+                initargs=(methods, None if model_dir is None else str(model_dir), config, 1),
+            ) as pool:
+                futures = [pool.submit(_worker_task, specs[index], seed, trial) for index, seed, trial in tasks]
+                for future in concurrent.futures.as_completed(futures):
+                    account(future.result())
+    finally:
+        bar.close()
+    order = {(seed, obj.name, trial): k for k, (i, seed, trial) in enumerate(tasks) for obj in [objects[i]]}
+    records.sort(key=lambda r: (order[(r["seed"], r["object"], r["trial"])], methods.index(r["method"])))
+    results = summarize(records, [obj.name for obj in objects], methods, seeds)
+    results["trials_per_object"] = config.trials
+    results["batch"] = config.batch
+    results["model"] = str(model_directory(model_dir)[0])
+    results["wall_time_s"] = round(time.perf_counter() - start, 2)
+    return results, records
+
+
+def summarize(records: list[dict], object_names, methods, seeds) -> dict:
+    """The results document from per-trial records.
+
+    ``average_success[method]``: the mean over seeds of that seed's success fraction over all trials
+    of all objects; ``std[method]``: the standard deviation of those per-seed fractions (ddof = 1; 0
+    with one seed); ``per_object[object][method]``: success fraction over all seeds' trials;
+    ``per_seed[seed][method]``: each seed's fraction; ``outcomes[method][outcome]``: counts.
+    """
+    per_seed = {str(s): {} for s in seeds}
+    per_object = {name: {} for name in object_names}
+    outcomes = {m: {} for m in methods}
+    for method in methods:
+        mine = [r for r in records if r["method"] == method]
+        for seed in seeds:
+            rows = [r for r in mine if r["seed"] == seed]
+            per_seed[str(seed)][method] = float(np.mean([r["success"] for r in rows])) if rows else float("nan")
+        for name in object_names:
+            rows = [r for r in mine if r["object"] == name]
+            per_object[name][method] = float(np.mean([r["success"] for r in rows])) if rows else float("nan")
+        for r in mine:
+            outcomes[method][r["outcome"]] = outcomes[method].get(r["outcome"], 0) + 1
+    average, spread = {}, {}
+    for method in methods:
+        values = np.array([per_seed[str(s)][method] for s in seeds])
+        average[method] = float(values.mean())
+        spread[method] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
+    return {"average_success": average, "per_object": per_object, "seeds": list(seeds), "std": spread,
+            "std_ddof": 1, "per_seed": per_seed, "outcomes": outcomes, "methods": list(methods),
+            "objects": list(object_names)}
+
+
+# --- MAGD and coverage (the paper's ablation table) -----------------------------------------------
+
+# Generators compared in the ablation: name -> checkpoint sub-directory and kind.
+METRIC_GENERATORS = {
+    "dexgan": (GENERATOR_SUBDIR, "generator"),
+    "ffhnet": (FFHNET_SUBDIR, "ffhnet"),
+    "cgan": (CGAN_SUBDIR, "generator"),
+}
+
+
+def generator_metrics(data_dir, model_dir=None, split: str = "test", num_samples: int = 100,
+                      max_items: int | None = None, seed: int = 0, device: str = "cpu") -> dict:
+    """MAGD and coverage (dexdrake.learning.metrics) of each generator present in the model directory
+    (dexgan: generator/, ffhnet: ffhnet/, the vanilla cGAN: cgan/generator/) against the lifted grasps
+    of `split` of the dataset at `data_dir`; -> {name: MagdResult.to_dict() + "checkpoint"}.
+    Generators not present are left out; none present is an error."""
+    from dexdrake.learning import checkpoints, dataset, metrics
+
+    directory, default = model_directory(model_dir)
+    present = {name: directory / subdir for name, (subdir, _) in METRIC_GENERATORS.items()
+               if (directory / subdir / "config.yaml").is_file()}
+    if not present:
+        where = "the shipped default model" if default else str(directory)
+        raise DexdrakeError(f"--metrics needs a generator checkpoint ({', '.join(s for s, _ in METRIC_GENERATORS.values())}) "
+                            f"in {where}; pass --model DIR from `dexdrake train`")
+    data = dataset.open_dataset(data_dir)
+    items = metrics.items_from_objects(data.split(split), max_items=max_items, seed=seed)
+    if not items:
+        raise DexdrakeError(f"split {split!r} of {data_dir} has no view with a lifted grasp to compare against; "
+                            "pass a dataset with that split (--data) or another --metrics-split")
+    results = {}
+    for name, path in present.items():
+        network = checkpoints.load(path, expected_kind=METRIC_GENERATORS[name][1], device=device)
+        if network.config.bps_dim != data.bps_dim:
+            raise DexdrakeError(f"{path} expects BPS length {network.config.bps_dim}, the dataset has {data.bps_dim}")
+        summary = metrics.evaluate_generator(network, items, num_samples=num_samples, seed=seed).to_dict()
+        summary["checkpoint"] = str(path)
+        summary["split"] = split
+        summary["samples_per_item"] = int(num_samples)
+        results[name] = summary
+    return results

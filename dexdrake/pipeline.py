@@ -1,0 +1,223 @@
+"""The whole grasp diagram in one place, and `run`: a scenario end to end (what `dexdrake run` calls).
+
+`BuildPipeline` wires, via each system's ``AddToBuilder``::
+
+    station.<camera>.depth_image / label_image / X_WC -> ObjectCloud -> GraspGenerator
+        -> AffordanceFilter -> GraspRanker -> ApproachPlanner -> GraspSequencer -> station inputs
+    station.body_poses -> ApproachPlanner (object poses), LiftCheck (rise and slip of the target)
+
+`run` builds it, evaluates the stages once at t = 0 in the simulator's context (so each stage's wall
+time is measured on its own: the cache entries keep the results and the planner's first event reuses
+them), then simulates until the sequencer is DONE or FAILED (or the plan's end + a margin, whichever
+the scenario's ``simulation_duration`` does not cover) and returns the result dict of
+`dexdrake.cli.run.RESULT_KEYS`. Units: metres, radians, seconds (``timings_ms`` in milliseconds).
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import time
+
+import numpy as np
+
+# Simulated seconds after the plan's trajectory ends (the hold included) before the run stops anyway.
+END_MARGIN = 0.5
+# Simulated seconds per simulator call while waiting for DONE / FAILED.
+ADVANCE_CHUNK = 0.25
+
+
+@dc.dataclass
+class Pipeline:
+    """The built diagram and its named parts (systems of the diagram, and the planning scene)."""
+
+    diagram: object
+    station: object
+    object_cloud: object
+    generator: object
+    affordance: object
+    ranker: object
+    planner: object
+    sequencer: object
+    lift_check: object
+    scene: object
+    # The station's target object (a dexdrake.station.PlacedObject).
+    target: object
+
+
+def BuildPipeline(scenario, *, meshcat=None) -> Pipeline:
+    """The station of ``scenario`` plus every grasp system, wired (see the module docstring).
+
+    Args:
+        scenario: a loaded `dexdrake.scenario.Scenario` (its objects need a target).
+        meshcat: a pydrake Meshcat; when given the station draws the scene in it
+            (ApplyVisualizationConfig with ``scenario.visualization``).
+    """
+    from pydrake.systems.framework import DiagramBuilder
+
+    from dexdrake.errors import DexdrakeError
+    from dexdrake.planning import PlannerOptions
+    from dexdrake.station import MakeStation, station_objects
+    from dexdrake.systems.affordance_filter import AffordanceFilter
+    from dexdrake.systems.approach_planner import ApproachPlanner, planning_scene_for_station
+    from dexdrake.systems.grasp_generator import GraspGenerator
+    from dexdrake.systems.grasp_ranker import GraspRanker
+    from dexdrake.systems.grasp_sequencer import GraspSequencer
+    from dexdrake.systems.lift_check import LiftCheck, LiftCheckOptions
+    from dexdrake.systems.object_cloud import ObjectCloud, target_render_label
+
+    grasping = scenario.grasping
+    if grasping.camera not in scenario.cameras:
+        raise DexdrakeError(f"scenario: grasping.camera '{grasping.camera}' is not a camera of the scenario; "
+                            "add it under 'cameras'")
+    camera = scenario.cameras[grasping.camera]
+    if not camera.depth:
+        raise DexdrakeError(f"scenario: camera '{grasping.camera}' has depth: false; the pipeline needs depth")
+
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat))
+    target = next((item for item in station_objects(station) if item.target), None)
+    if target is None:
+        raise DexdrakeError("scenario: no objects on the table; add one under 'objects' to pick it")
+    plant = station.GetSubsystemByName("plant")
+    p_W_base = plant.GetFrameByName("iiwa_link_0").CalcPoseInWorld(plant.CreateDefaultContext()).translation()
+
+    label = target_render_label(station) if camera.label else None
+    object_cloud = ObjectCloud.AddToBuilder(builder=builder, camera_config=camera, station=station,
+                                            config=getattr(grasping, "perception", None), target_label=label,
+                                            seed=scenario.random_seed)
+    cloud_port = object_cloud.GetOutputPort("object_cloud")
+    generator = GraspGenerator.AddToBuilder(builder=builder, grasping=grasping, seed=scenario.random_seed,
+                                            object_cloud_port=cloud_port)
+    affordance = AffordanceFilter.AddToBuilder(builder=builder, affordance=grasping.affordance,
+                                               grasps_port=generator.GetOutputPort("grasps"),
+                                               object_cloud_port=cloud_port)
+    ranker = GraspRanker.AddToBuilder(builder=builder, grasping=grasping,
+                                      grasps_port=affordance.GetOutputPort("grasps"), object_cloud_port=cloud_port,
+                                      p_W_base=p_W_base)
+    scene = planning_scene_for_station(scenario, station)
+    planner = ApproachPlanner.AddToBuilder(builder=builder, scene=scene,
+                                           options=PlannerOptions.from_config(grasping.ik),
+                                           grasps_port=ranker.GetOutputPort("ranked_grasps"), station=station)
+    sequencer = GraspSequencer.AddToBuilder(builder=builder, plan_port=planner.GetOutputPort("plan"),
+                                            station=station)
+    lift_check = LiftCheck.AddToBuilder(builder=builder, station=station, object_body_name=target.body_name,
+                                        object_model_name=target.model_name,
+                                        phase_port=sequencer.GetOutputPort("phase"),
+                                        options=LiftCheckOptions(success_height=grasping.lift_success_height))
+    diagram = builder.Build()
+    diagram.set_name("dexdrake_pipeline")
+    return Pipeline(diagram=diagram, station=station, object_cloud=object_cloud, generator=generator,
+                    affordance=affordance, ranker=ranker, planner=planner, sequencer=sequencer,
+                    lift_check=lift_check, scene=scene, target=target)
+
+
+def _eval(system, port_name: str, root_context):
+    return system.GetOutputPort(port_name).Eval(system.GetMyContextFromRoot(root_context))
+
+
+def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20) -> dict:
+    """Runs ``scenario`` end to end: perception, generation, ranking, planning, execution, lift check.
+
+    Args:
+        scenario: a loaded `dexdrake.scenario.Scenario`.
+        meshcat: a pydrake Meshcat to draw in (the scene, the top ``num_candidates_drawn`` candidates
+            coloured by score, the chosen grasp and the planned path of the grasp frame), or None.
+
+    Returns:
+        The result dict: ``success`` (the target rose >= ``grasping.lift_success_height`` and stayed
+        in the hand), ``object`` (its name), ``grasp`` ({"X_WG": 4x4 list (m), "joints": 12 (rad),
+        "score", "index" (rank)} or None), ``candidates`` (generated), ``reachable`` (True when a
+        candidate had pre-grasp, grasp and lift IK solutions), ``timings_ms`` (perception, generation,
+        ranking, planning, execution: wall ms), ``message`` (one line). "no reachable grasp: ..." when
+        planning found nothing: a result, not an exception.
+    """
+    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+
+    from dexdrake.systems.grasp_sequencer import Phase
+
+    pipeline = BuildPipeline(scenario, meshcat=meshcat)
+    diagram = pipeline.diagram
+    simulator = Simulator(diagram)
+    ApplySimulatorConfig(scenario.simulator_config, simulator)
+    context = simulator.get_mutable_context()
+    simulator.Initialize()
+
+    # Each stage once, in order, at t = 0: the caches keep the results for the planner's first event.
+    timings = {}
+    started = time.perf_counter()
+    cloud = _eval(pipeline.object_cloud, "object_cloud", context)
+    timings["perception"] = 1e3 * (time.perf_counter() - started)
+    started = time.perf_counter()
+    generated = _eval(pipeline.generator, "grasps", context)
+    generator_status = _eval(pipeline.generator, "status", context)
+    timings["generation"] = 1e3 * (time.perf_counter() - started)
+    started = time.perf_counter()
+    ranked = _eval(pipeline.ranker, "ranked_grasps", context)
+    timings["ranking"] = 1e3 * (time.perf_counter() - started)
+
+    # The planner's first periodic event (t = 0) plans; step past it.
+    started = time.perf_counter()
+    simulator.AdvanceTo(min(1e-3, scenario.simulation_duration) if scenario.simulation_duration > 0 else 1e-3)
+    plan = _eval(pipeline.planner, "plan", context)
+    timings["planning"] = 1e3 * (plan.planning_time if plan is not None else time.perf_counter() - started)
+
+    if meshcat is not None and plan is not None:
+        from dexdrake import visualization
+
+        visualization.draw_grasp_result(meshcat, pipeline.scene, ranked, plan, cloud=cloud,
+                                        num_candidates=num_candidates_drawn)
+
+    started = time.perf_counter()
+    if plan is not None and plan.success:
+        # The sequencer starts the motion at its first periodic event after the plan (<= 0.05 s).
+        end_time = context.get_time() + 0.05 + plan.trajectory.end_time + END_MARGIN
+        end_time = max(end_time, scenario.simulation_duration)
+        while context.get_time() < end_time:
+            simulator.AdvanceTo(min(context.get_time() + ADVANCE_CHUNK, end_time))
+            phase = Phase(int(_eval(pipeline.sequencer, "phase", context)[0]))
+            if phase in (Phase.DONE, Phase.FAILED):
+                break
+    timings["execution"] = 1e3 * (time.perf_counter() - started)
+    if meshcat is not None:
+        diagram.ForcedPublish(context)
+
+    lift = _eval(pipeline.lift_check, "status", context)
+    phase = Phase(int(_eval(pipeline.sequencer, "phase", context)[0]))
+    grasp = None
+    if plan is not None and plan.success:
+        index = int(plan.chosen_index)
+        grasp = {"X_WG": np.asarray(plan.X_WG).round(6).tolist(),
+                 "joints": np.asarray(plan.hand_joints).round(6).tolist(),
+                 "score": float(ranked.scores[index]), "index": index}
+    message = _message(cloud, generator_status, generated, ranked, plan, phase, lift, context.get_time())
+    return {
+        "success": bool(lift.success and plan is not None and plan.success),
+        "object": pipeline.target.name,
+        "grasp": grasp,
+        "candidates": int(len(generated)),
+        "reachable": bool(plan is not None and plan.success),
+        "timings_ms": {key: round(float(timings[key]), 1) for key in
+                       ("perception", "generation", "ranking", "planning", "execution")},
+        "message": message,
+    }
+
+
+def _message(cloud, generator_status, generated, ranked, plan, phase, lift, sim_time: float) -> str:
+    """One line saying how the run ended."""
+    if not cloud.ok:
+        return f"no reachable grasp: perception found no object cloud ({cloud.status})"
+    if len(generated) == 0:
+        return f"no reachable grasp: {generator_status}"
+    if plan is None:
+        return "no plan was made (the planner did not run)"
+    counts = f"{len(generated)} candidates, {len(ranked)} above the ranking threshold"
+    if not plan.success:
+        if len(ranked) == 0:
+            return f"no reachable grasp: none of the {len(generated)} candidates passed the ranking threshold"
+        return f"{plan.message} ({counts})"
+    rise = f"the object rose {100.0 * lift.rise:.1f} cm"
+    hand = "and stayed in the hand" if lift.in_hand else \
+        f"and slipped in the hand ({100.0 * lift.slip_distance:.1f} cm, {np.degrees(lift.slip_angle):.0f} deg)"
+    verdict = "lifted" if lift.success else "not lifted"
+    return (f"{verdict}: grasp {plan.chosen_index} reachable after {plan.num_tried} tried ({counts}); "
+            f"{rise} {hand}; sequencer {phase.name} at t = {sim_time:.2f} s")
