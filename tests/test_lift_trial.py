@@ -55,13 +55,24 @@ def test_palm_inside_the_object_is_a_collision_and_not_simulated():
     assert "test_box" in result.note
 
 
-def test_light_fingertip_pinch_on_a_heavy_slippery_box_is_not_lifted():
-    heavy = _box("heavy_box", size=(0.05, 0.05, 0.10), density=8000.0, mu=(0.15, 0.1))  # 2 kg
-    config = LiftTrialConfig(grip_force=0.0)
-    # Only the fingertips reach the top of the box.
-    result = run_lift_trial(heavy, _top_down_grasp(heavy, 0.14), hand.OPEN, config=config)
-    assert result.outcome in ("slipped", "dropped"), result
-    assert result.outcome != "lifted"
+def test_light_fingertip_pinch_on_a_heavy_low_friction_bar_slips():
+    # A 0.75 kg bar (30 x 5 x 5 cm, mu 0.5) pinched lightly (15 N class) at the fingertips 9 cm from
+    # its centre: the pinch holds the end but cannot resist the bar's gravity torque, so the bar turns
+    # about the fingertip contacts while the hand lifts; its far end stays on the table.
+    bar = _box("heavy_bar", size=(0.3, 0.05, 0.05), density=1000.0, mu=(0.5, 0.4))
+    X_OG = _top_down_grasp(bar, 0.125)
+    X_OG[0, 3] += 0.09  # toward one end of the bar (O's x is its long axis)
+    result = run_lift_trial(bar, X_OG, hand.OPEN, config=LiftTrialConfig(grip_force=0.0))
+    assert result.outcome == "slipped", result
+    assert 0.05 < result.object_rise < 0.15  # it rose with the hand, but not fully
+    assert result.relative_motion_rotation > np.radians(30.0)  # it turned in the hand
+
+
+def test_same_pinch_with_the_bar_held_at_its_centre_is_lifted():
+    # The control case: the same light pinch at the centre of mass lifts the same bar.
+    bar = _box("heavy_bar", size=(0.3, 0.05, 0.05), density=1000.0, mu=(0.5, 0.4))
+    result = run_lift_trial(bar, _top_down_grasp(bar, 0.125), hand.OPEN, config=LiftTrialConfig(grip_force=0.0))
+    assert result.outcome == "lifted", result
 
 
 def test_same_inputs_same_outcome():

@@ -119,6 +119,20 @@ def run_datagen(options: DatagenOptions) -> dict:
     return summary
 
 
+def interleave_by_object(specs) -> list[tuple[int, "shard_lib.ShardSpec"]]:
+    """(rank, spec) pairs in round-robin order over objects: every object's first shard, then every second...
+
+    The rank is the shard's position within its own object's list.
+    """
+    seen: dict[str, int] = {}
+    ranked = []
+    for spec in specs:
+        rank = seen.get(spec.object_name, 0)
+        seen[spec.object_name] = rank + 1
+        ranked.append((rank, spec))
+    return sorted(ranked, key=lambda pair: pair[0])
+
+
 def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> None:
     import dask
 
@@ -147,9 +161,10 @@ def _run_on_cluster(options, scratch: Path, pending, settings, writer, run: dict
     try:
         run["workers"] = _worker_count(client)
         futures = {}
-        for spec in pending:
+        for rank, spec in interleave_by_object(pending):
+            # Earlier ranks first, so a run stopped part-way has covered every object, not only the first few.
             future = client.submit(shard_lib.generate_shard, spec, settings.view_config, key=f"shard-{spec.name}-{spec.seed}",
-                                   retries=options.retries, pure=False)
+                                   retries=options.retries, pure=False, priority=-rank)
             futures[future] = spec
         run_start = time.perf_counter()
         bar = tqdm(total=len(pending), unit="shard", file=sys.stderr, disable=not options.progress,
