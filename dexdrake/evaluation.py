@@ -476,12 +476,12 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
                     account(future.result())
     finally:
         bar.close()
-    order = {(seed, obj.name, trial): k for k, (i, seed, trial) in enumerate(tasks) for obj in [objects[i]]}
+    order = {(seed, objects[i].name, trial): k for k, (i, seed, trial) in enumerate(tasks)}
     records.sort(key=lambda r: (order[(r["seed"], r["object"], r["trial"])], methods.index(r["method"])))
     results = summarize(records, [obj.name for obj in objects], methods, seeds)
     results["trials_per_object"] = config.trials
     results["batch"] = config.batch
-    results["model"] = str(model_directory(model_dir)[0])
+    results["model"] = "dexdrake/learning/pretrained (shipped default)" if model_dir is None else str(model_dir)
     results["wall_time_s"] = round(time.perf_counter() - start, 2)
     return results, records
 

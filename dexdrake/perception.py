@@ -24,7 +24,7 @@ Frames: C the depth camera's optical frame, W the world, Centroid the centroid f
 numpy arrays (X_AB: frame B in frame A); point arrays are (N, 3), metres.
 """
 
-from __future__ import annotations
+# No `from __future__ import annotations`: Drake's yaml_load_typed reads PerceptionConfig's field types (a scenario field).
 
 import dataclasses as dc
 import typing

@@ -220,3 +220,70 @@ def test_workers_give_the_same_records_as_one_process():
     _, parallel = evaluation.run_protocol(objects, ["heuristic"], seeds=[0], config=small_config(), workers=2,
                                           progress=False)
     assert strip(serial) == strip(parallel)
+
+
+def test_a_generator_that_outputs_a_known_grasp_reproduces_it_in_the_lift_trial(tmp_path):
+    """A DexGenerator whose heads are constant (zero weights, bias = a heuristic grasp in the view's
+    centroid frame, plus the 2.5 cm pull-back) must execute exactly that grasp: same X_OG, same outcome."""
+    import torch
+
+    from dexdrake.learning import bps, checkpoints, networks
+    from dexdrake.learning.inference import PULL_BACK_DISTANCE
+    from dexdrake.learning.rotations import matrix_to_rotation_6d
+
+    obj, config = get_object("tomato_soup_can"), small_config(trials=1)
+    scene = evaluation.sample_scene(obj, 0, 0, config)
+    heuristic_Camera = evaluation.MethodSuite(["heuristic"], config=config).propose("heuristic", scene, 0)
+    _, X_CameraCentroid = bps.centroid_frame(scene.points_Camera)
+    target = heuristic_Camera.transformed(np.linalg.inv(X_CameraCentroid), "centroid")
+    R, t = target.rotations[0], target.translations[0]
+    generator = networks.DexGenerator(networks.GeneratorConfig(hidden_width=8, block_width=16))
+    with torch.no_grad():
+        for head, bias in ((generator.rotation_head, matrix_to_rotation_6d(R)),
+                           (generator.translation_head, t + PULL_BACK_DISTANCE * R[:, 0]),
+                           (generator.joints_head, target.joints[0])):
+            head.weight.zero_()
+            head.bias.copy_(torch.as_tensor(np.asarray(bias), dtype=torch.float32))
+    checkpoints.save(tmp_path / "generator", generator)
+    _, records = evaluation.run_protocol([obj], ["heuristic", "dexgan"], seeds=[0], model_dir=tmp_path,
+                                         config=config, progress=False)
+    heuristic, dexgan = records
+    assert heuristic["outcome"] != "collision"  # a simulated trial, not a rejected pose
+    np.testing.assert_allclose(dexgan["palm_pose"], heuristic["palm_pose"], atol=2e-5)
+    assert dexgan["outcome"] == heuristic["outcome"]
+
+
+def test_metrics_of_the_generators_go_into_the_same_report(tmp_path, capsys):
+    import shutil
+
+    import torch
+
+    from dexdrake.cli.main import main
+    from dexdrake.learning import checkpoints, dataset, metrics, toy
+
+    torch.set_num_threads(1)
+    model = _tiny_models(tmp_path / "model")
+    (model / "cgan").mkdir()
+    shutil.copytree(model / "generator", model / "cgan" / "generator")
+    writer = dataset.DatasetWriter(tmp_path / "data")
+    records = toy.make_toy_objects(3, num_views=2, seed=4, split="test", config=toy.ToyConfig(bps_dim=4096))
+    writer.write_shard("shard_000", records)
+    results = evaluation.generator_metrics(tmp_path / "data", model, num_samples=5)
+    assert set(results) == {"dexgan", "ffhnet", "cgan"}
+    # The same numbers as dexdrake.learning.metrics on the same items.
+    expected = metrics.evaluate_generator(checkpoints.load(model / "generator"), metrics.items_from_objects(records),
+                                          num_samples=5)
+    assert results["dexgan"]["coverage"] == pytest.approx(expected.coverage)
+    assert results["cgan"]["translation_mean"] == pytest.approx(results["dexgan"]["translation_mean"])
+    code = main(["evaluate", "--objects", "mug", "--trials", "1", "--methods", "heuristic", "--no-progress",
+                 "--metrics", "--data", str(tmp_path / "data"), "--model", str(model), "--metrics-samples", "5",
+                 "--report", str(tmp_path / "report")])
+    assert code == 0
+    markdown = (tmp_path / "report" / "per_object.md").read_text()
+    assert "MAGD and coverage" in markdown and "| ffhnet |" in markdown
+    document = json.loads((tmp_path / "report" / "sim_benchmark.json").read_text())
+    assert document["metrics"]["ffhnet"]["coverage"] == pytest.approx(results["ffhnet"]["coverage"])
+    with pytest.raises(DexdrakeError, match="generator checkpoint"):
+        evaluation.generator_metrics(tmp_path / "data", tmp_path / "data")
+    assert main(["evaluate", "--objects", "mug", "--metrics"]) == 2
+    assert "--data" in capsys.readouterr().err

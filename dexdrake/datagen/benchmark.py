@@ -69,15 +69,17 @@ def heuristic_yield(split: str = "train", trials_per_object: int = 4, seed: int 
     for name in names:
         obj = get_object(name)
         counts = {outcome: 0 for outcome in OUTCOMES}
+        outcomes = []
         planned = plan_heuristic_trials(obj, trials_per_object, seed, config=sampler_config)
         counts["collision"] += trials_per_object - len(planned)
         for plan in planned:
             result = run_lift_trial(obj, plan.X_OG, plan.joints, stable_pose_index=plan.stable_pose_index,
                                     yaw=plan.yaw, config=config)
             counts[result.outcome] += 1
+            outcomes.append(result.outcome)
         for outcome in OUTCOMES:
             total[outcome] += counts[outcome]
-        per_object[name] = {"trials": trials_per_object,
+        per_object[name] = {"trials": trials_per_object, "outcomes": outcomes,
                             "fractions": {k: round(v / trials_per_object, 4) for k, v in counts.items()}}
         if progress:
             print(name, counts, flush=True)

@@ -280,9 +280,6 @@ def _sample(points_O, normals_O, probes_O, num_grasps: int, rng: np.random.Gener
                             / max(config.num_standoffs - 1, 1), low, high)
         target = p + mid * R[:, 2]  # the object's mid-line along the closing direction
         noise = rng.uniform(-config.position_noise, config.position_noise, size=3)
-        # The standoff grid already varies the position along the approach; keep the noise in the
-        # tangent plane so that it cannot push a fitting standoff into the table or the object.
-        noise = noise - (noise @ R[:, 0]) * R[:, 0]
         q = np.asarray(hand.random_preshape(rng), dtype=float)
         centers, box_rotations, half = boxes.boxes(q)
         corners_G = _box_corners(centers, box_rotations, half).reshape(-1, 3)

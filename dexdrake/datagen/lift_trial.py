@@ -63,6 +63,10 @@ class LiftTrialConfig:
     # around its start or falls this far (m) below its start.
     table_region_radius: float = 0.35
     table_region_drop: float = 0.05
+    # The trial also ends early as `dropped` once the palm has risen ``left_behind_palm_rise`` (m)
+    # while the object's origin has risen less than ``left_behind_rise`` (m): the hand does not hold it.
+    left_behind_palm_rise: float = 0.08
+    left_behind_rise: float = 0.01
     # Grip force setting in [0, 1] (the real hand's rFR: 0 ~ 15 N, 1 ~ 60 N per finger).
     grip_force: float = 1.0
     # Finger closing speed in command counts per second (255 counts = the full stroke).
@@ -354,7 +358,9 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
 
     simulator = Simulator(diagram, context)
     p_WO_start = X_WO[:3, 3].copy()
-    state = {"left": False}
+    state = {"left": False, "lifting": False, "left_behind": False}
+
+    p_WP_start_z = float(scene.X_WP.translation()[2])
 
     def monitor(root_context):
         p_WO = plant.EvalBodyPoseInWorld(plant_context, scene.object_body).translation()
@@ -362,6 +368,11 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
                 or p_WO[2] < p_WO_start[2] - config.table_region_drop):
             state["left"] = True
             return EventStatus.ReachedTermination(diagram, "object left the table region")
+        if state["lifting"] and p_WO[2] - p_WO_start[2] < config.left_behind_rise:
+            palm_rise = plant.EvalBodyPoseInWorld(plant_context, scene.palm).translation()[2] - p_WP_start_z
+            if palm_rise > config.left_behind_palm_rise:
+                state["left_behind"] = True
+                return EventStatus.ReachedTermination(diagram, "object left behind")
         return EventStatus.DidNothing()
 
     simulator.set_monitor(monitor)
@@ -390,6 +401,7 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     scene.gantry_source.set_start(gantry_context, t_lift)
     X_GO_closed = X_GO_now() if not state["left"] else None
     if not state["left"]:
+        state["lifting"] = True
         simulator.AdvanceTo(t_lift + config.lift_duration + config.hold_duration)
     sim_time = context.get_time()
     final_joints = _hand_joint_vector(plant, plant_context, scene.hand_instance)
@@ -398,6 +410,9 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     if state["left"]:
         return result("dropped", final_joints, rise, sim_time=sim_time,
                       note=f"object left the table region at t = {sim_time:.2f} s")
+    if state["left_behind"]:
+        return result("dropped", final_joints, rise, sim_time=sim_time,
+                      note=f"object left behind on the table at t = {sim_time:.2f} s")
     X_GO_end = X_GO_now()
     translation = float(np.linalg.norm(X_GO_end.translation() - X_GO_closed.translation()))
     rotation = _rotation_angle(X_GO_closed.rotation().matrix().T @ X_GO_end.rotation().matrix())
