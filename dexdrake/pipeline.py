@@ -164,6 +164,7 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20) -> dict:
     if meshcat is not None and plan is not None:
         from dexdrake import visualization
 
+        visualization.look_at_the_table(meshcat, target_W=pipeline.target.X_WO[:3, 3])
         visualization.draw_grasp_result(meshcat, pipeline.scene, ranked, plan, cloud=cloud,
                                         num_candidates=num_candidates_drawn)
 

@@ -74,22 +74,24 @@ def pipeline_benchmark(num_samples: int = 400, repeats: int = 5, seed: int = 0, 
 
     times = {stage: [] for stage in STAGES}
     counts = {}
-    for _ in range(int(repeats)):
+    # One untimed warm-up (first-use imports: open3d, the solvers), then the timed repeats.
+    for repeat in range(int(repeats) + 1):
+        elapsed = {}
         # Fresh contexts: nothing is cached from the previous repeat.
         cloud_context = pipeline.object_cloud.CreateDefaultContext()
         pipeline.object_cloud.GetInputPort("depth_image").FixValue(cloud_context, depth)
-        if label is not None and pipeline.object_cloud.GetInputPort("label_image") is not None:
+        if label is not None:
             pipeline.object_cloud.GetInputPort("label_image").FixValue(cloud_context, label)
         pipeline.object_cloud.GetInputPort("camera_pose").FixValue(cloud_context, X_WB)
         started = time.perf_counter()
         cloud = pipeline.object_cloud.GetOutputPort("object_cloud").Eval(cloud_context)
-        times["perception"].append(time.perf_counter() - started)
+        elapsed["perception"] = time.perf_counter() - started
         if not cloud.ok:
             raise DexdrakeError(f"bench pipeline: perception found no object cloud ({cloud.status})")
 
         started = time.perf_counter()
         generated = pipeline.generator.generate(cloud).grasps
-        times["generation"].append(time.perf_counter() - started)
+        elapsed["generation"] = time.perf_counter() - started
 
         started = time.perf_counter()
         affordance_context = pipeline.affordance.CreateDefaultContext()
@@ -97,13 +99,16 @@ def pipeline_benchmark(num_samples: int = 400, repeats: int = 5, seed: int = 0, 
         pipeline.affordance.GetInputPort("object_cloud").FixValue(affordance_context, cloud)
         filtered = pipeline.affordance.GetOutputPort("grasps").Eval(affordance_context)
         ranked = pipeline.ranker.rank(filtered, cloud)
-        times["ranking"].append(time.perf_counter() - started)
+        elapsed["ranking"] = time.perf_counter() - started
 
         started = time.perf_counter()
         plan = plan_approach(pipeline.scene, q_start, ranked, options, object_poses=object_poses)
-        times["planning"].append(time.perf_counter() - started)
+        elapsed["planning"] = time.perf_counter() - started
         counts = {"candidates": len(generated), "ranked": len(ranked), "tried": plan.num_tried,
                   "reachable": bool(plan.success)}
+        if repeat:
+            for stage in STAGES:
+                times[stage].append(elapsed[stage])
 
     figures = {stage: 1e3 * statistics.median(values) for stage, values in times.items()}
     figures["total"] = sum(figures[stage] for stage in STAGES)

@@ -116,6 +116,14 @@ def draw_cloud(meshcat, cloud, *, path: str = f"{ROOT}/cloud", point_size: float
     meshcat.SetObject(path, drake_cloud, point_size, Rgba(0.0, 0.8, 1.0, 1.0))
 
 
+def look_at_the_table(meshcat, target_W=(0.5, 0.0, 0.1), camera_W=None) -> None:
+    """Points Meshcat's view camera at ``target_W`` (m, world) from ``camera_W`` (m; default 0.8 m in
+    front of it, 0.9 m to its right and 0.65 m up, so the arm, the table and the target are in view)."""
+    target_W = np.asarray(target_W, dtype=float)
+    camera_W = target_W + [0.8, -0.9, 0.65] if camera_W is None else np.asarray(camera_W, dtype=float)
+    meshcat.SetCameraPose(camera_W, target_W)
+
+
 def draw_grasp_result(meshcat, scene, ranked, plan, *, cloud=None, num_candidates: int = 20) -> None:
     """Everything of one planning result: the cloud (if given), the top ranked candidates, and, when a
     grasp was reachable, the chosen grasp and the planned path."""

@@ -88,12 +88,10 @@ def test_planned_trials_are_deterministic():
 
 @pytest.mark.slow
 def test_lifted_fraction_on_training_objects_is_at_least_a_quarter():
-    from dexdrake.datagen.lift_trial import run_lift_trial, summarize
+    # Every training object, 4 heuristic grasps each (~2 min); grasps the sampler cannot produce
+    # count as collisions. docs/trials.md holds the per-object table of this run.
+    from dexdrake.datagen.benchmark import heuristic_yield
 
-    results = []
-    for name in ("mug_00", "bottle_01", "box_06", "sphere_01", "drill_00"):
-        obj = get_object(name)
-        for plan in plan_heuristic_trials(obj, 10, seed=0):
-            results.append(run_lift_trial(obj, plan.X_OG, plan.joints, stable_pose_index=plan.stable_pose_index,
-                                          yaw=plan.yaw))
-    assert summarize(results)["success_rate"] >= 0.25
+    report = heuristic_yield("train", trials_per_object=4, seed=0)
+    assert report["total"]["trials"] >= 4 * 60
+    assert report["total"]["fractions"]["lifted"] >= 0.25, report["total"]

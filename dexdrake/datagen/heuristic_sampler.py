@@ -69,7 +69,7 @@ class HeuristicSamplerConfig:
     # Thin objects (depth along the approach below 2 * min_finger_overlap): the surface point lies at
     # most this fraction of the depth behind the open fingertips (low flat objects lying on the table
     # need the fingertips near the table, so beside the object's lower part).
-    thin_overlap_fraction: float = 0.25
+    thin_overlap_fraction: float = 0.5
     # Standoffs tried per candidate orientation (a shuffled, jittered grid between palm and fingertips).
     num_standoffs: int = 6
     # Candidates tried per requested grasp before giving up.
