@@ -7,10 +7,10 @@
     station.body_poses -> ApproachPlanner (object poses), LiftCheck (rise and slip of the target)
 
 `run` builds it, evaluates the stages once at t = 0 in the simulator's context (so each stage's wall
-time is measured on its own: the cache entries keep the results and the planner's first event reuses
-them), then simulates until the sequencer is DONE or FAILED (or the plan's end + a margin, whichever
-the scenario's ``simulation_duration`` does not cover) and returns the result dict of
-`dexdrake.cli.run.RESULT_KEYS`. Units: metres, radians, seconds (``timings_ms`` in milliseconds).
+time is measured on its own: the cache entries keep the results and the planner's first event, at
+t = 0, reuses them), then simulates until the sequencer is DONE or FAILED, at most until the later of
+the plan's end + `END_MARGIN` and the scenario's ``simulation_duration`` (the planned motion, 7-11 s,
+can outlast a short duration), and returns the result dict of `dexdrake.cli.run.RESULT_KEYS`. Units: metres, radians, seconds (``timings_ms`` in milliseconds).
 """
 
 from __future__ import annotations
@@ -155,9 +155,9 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20) -> dict:
     ranked = _eval(pipeline.ranker, "ranked_grasps", context)
     timings["ranking"] = 1e3 * (time.perf_counter() - started)
 
-    # The planner's first periodic event (t = 0) plans; step past it.
+    # The planner's first periodic event (t = 0) plans from the cached ranking; step past it.
     started = time.perf_counter()
-    simulator.AdvanceTo(min(1e-3, scenario.simulation_duration) if scenario.simulation_duration > 0 else 1e-3)
+    simulator.AdvanceTo(1e-3)
     plan = _eval(pipeline.planner, "plan", context)
     timings["planning"] = 1e3 * (plan.planning_time if plan is not None else time.perf_counter() - started)
 

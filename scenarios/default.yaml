@@ -14,9 +14,10 @@ Default:
       translation: [-0.05, 0.0, 0.0]
     resting_pose: 0
   # The camera looks down at the can from its far side, 0.45 m beyond it and 0.75 m up (57 degrees below
-  # the horizontal): it sees the can's top as well as its side, which centres the top grasps on the can
-  # (from the Scenario default's lower, farther view, 3 of the 6 reachable top-ranked grasps tipped the
-  # can or let it slip; from here 5 of 6 lifted it).
+  # the horizontal): it sees the can's top as well as its side, which centres the top grasps on the can.
+  # Measured by executing each of the 8-10 top-ranked grasps alone: from the Scenario default's lower,
+  # farther view 3 of the 6 reachable ones failed (2 tipped the can over); from here 5 of 6, and 6 of 8
+  # with a later heuristic sampler, lifted it (the others rose 22 cm but slid 2-3 cm in the hand).
   cameras:
     camera0:
       name: camera0
@@ -33,3 +34,7 @@ Default:
   grasping:
     generator: !Heuristic {}
     num_samples: 400
+  # Meshcat (with `dexdrake run --meshcat` / `--html`): the scene and the grasp markers; contact force
+  # arrows off (the grip forces draw long arrows across the view).
+  visualization:
+    publish_contacts: false

@@ -121,6 +121,12 @@ class AdaptiveHandController(LeafSystem):
         self._actuator_of_joint = np.full(self._num_joints, -1)
         for actuator, rows in enumerate(self._fingers):
             self._actuator_of_joint[rows] = actuator
+        # Per joint: the actuator whose drive it follows (0 for unactuated joints, masked by
+        # _actuated), whether it is on the path at all, and whether its preshape offset fades (fingers).
+        self._actuated = self._actuator_of_joint >= 0
+        self._joint_actuator = np.where(self._actuated, self._actuator_of_joint, 0)
+        self._joint_rows = np.arange(self._num_joints)
+        self._fades = self._actuated & (self._actuator_of_joint < 3)
 
         initial_drive, initial_offset = self.preshape_state(initial_joints)
         initial_joints_clipped = (np.zeros(self._num_joints) if initial_joints is None
@@ -206,14 +212,17 @@ class AdaptiveHandController(LeafSystem):
     def free_targets(self, drive: np.ndarray, offset: np.ndarray, start_drive: np.ndarray) -> np.ndarray:
         """Contact-free joint targets (12,) for a drive (4,): the command path plus the preshape offset,
         which fades linearly from 1 at ``start_drive`` to 0 at full closure (the scissor keeps it)."""
-        q_free = np.zeros(self._num_joints)
-        fade = np.ones(self._num_joints)
-        for actuator, rows in enumerate(self._fingers):
-            for row in rows:
-                q_free[row] = np.interp(drive[actuator], self._grid, self._path[:, row])
-            if actuator < 3:
-                remaining = max(_MAX_COMMAND - start_drive[actuator], 1e-6)
-                fade[rows] = min(max((_MAX_COMMAND - drive[actuator]) / remaining, 0.0), 1.0)
+        # Vectorised linear interpolation of the tabulated path (integer-count grid) at each joint's
+        # drive; joints no actuator moves (the fixed joint) stay at 0.
+        drive = np.clip(np.asarray(drive, dtype=float), 0.0, _MAX_COMMAND)
+        x = drive[self._joint_actuator]
+        i = np.minimum(x.astype(int), int(_MAX_COMMAND) - 1)
+        f = x - i
+        q_free = (self._path[i, self._joint_rows] * (1.0 - f) + self._path[i + 1, self._joint_rows] * f)
+        q_free = np.where(self._actuated, q_free, 0.0)
+        remaining = np.maximum(_MAX_COMMAND - np.asarray(start_drive, dtype=float)[:3], 1e-6)
+        finger_fade = np.clip((_MAX_COMMAND - drive[:3]) / remaining, 0.0, 1.0)
+        fade = np.where(self._fades, finger_fade[np.minimum(self._joint_actuator, 2)], 1.0)
         return np.clip(q_free + offset * fade, self._lower, self._upper)
 
     def adaptive_targets(self, target: np.ndarray, q: np.ndarray) -> np.ndarray:

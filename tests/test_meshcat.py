@@ -117,3 +117,55 @@ def test_chromium_screenshot_shows_the_scene(tmp_path):
         assert colours > 2 * blank_colours + 200, (colours, blank_colours)
         assert changed > 0.02, changed  # a visible part of the view differs from the blank page
         assert image.std() > 10.0
+
+
+# A quick scenario for the CLI tests: the target out of reach, few candidates (no execution).
+QUICK = ["--scenario_text", "{grasping: {num_samples: 30, ik: {max_candidates: 5}}}"]
+
+
+def _out_of_reach() -> str:
+    from dexdrake.paths import scenarios_dir
+
+    return str(scenarios_dir() / "out_of_reach.yaml")
+
+
+def test_cli_html_saves_a_static_recording(tmp_path):
+    import sys
+
+    html = tmp_path / "run.html"
+    completed = subprocess.run([sys.executable, "-m", "dexdrake", "run", _out_of_reach(), "--html", str(html), *QUICK],
+                               capture_output=True, text=True, timeout=300)
+    assert "Traceback" not in completed.stderr, completed.stderr[-2000:]
+    assert "saved the Meshcat recording" in completed.stderr
+    text = html.read_text()
+    assert text.lstrip().lower().startswith("<!doctype html") or "<html" in text[:2000].lower()
+    assert len(text) > 100_000  # the viewer's code and the scene are inside: it works offline
+
+
+def test_cli_meshcat_serves_the_page_and_stays_up_until_ctrl_c():
+    import re
+    import signal
+    import sys
+    import urllib.request
+
+    process = subprocess.Popen([sys.executable, "-m", "dexdrake", "run", _out_of_reach(), "--meshcat", *QUICK],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        url, lines = None, []
+        for line in process.stderr:
+            lines.append(line)
+            match = re.search(r"Meshcat at (http://\S+)", line)
+            url = url or (match.group(1) if match else None)
+            if "stays up" in line:
+                break
+        assert url is not None and process.poll() is None, "".join(lines)
+        with urllib.request.urlopen(url, timeout=10) as response:  # still served after the run
+            assert response.status == 200 and b"<html" in response.read(2000).lower()
+        process.send_signal(signal.SIGINT)
+        process.wait(timeout=30)
+        assert process.returncode == 1  # nothing lifted; Ctrl-C ends it cleanly (no traceback)
+        assert "Traceback" not in process.stderr.read()
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()

@@ -55,12 +55,13 @@ def handle(args) -> int:
 
         meshcat = StartMeshcat()
         print(f"dexdrake run: Meshcat at {meshcat.web_url()}", file=sys.stderr)
-        if args.html:
-            meshcat.StartRecording()
+        # Recorded either way: the live page can replay the run (its Animation controls).
+        meshcat.StartRecording()
     result = run_scenario(scenario, meshcat=meshcat)
-    if args.html:
+    if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
+    if args.html:
         try:
             with open(args.html, "w") as stream:
                 stream.write(meshcat.StaticHtml())
@@ -73,8 +74,8 @@ def handle(args) -> int:
     else:
         print(format_result(result))
     if args.meshcat:
-        print("dexdrake run: Meshcat stays up; press Ctrl-C to quit", file=sys.stderr)
         try:
+            print("dexdrake run: Meshcat stays up; press Ctrl-C to quit", file=sys.stderr, flush=True)
             while True:
                 time.sleep(1.0)
         except KeyboardInterrupt:
@@ -154,8 +155,11 @@ def simulate_station(scenario, *, meshcat=None) -> dict:
 def format_result(result: dict) -> str:
     """One human-readable paragraph of a result dict."""
     lines = [f"object: {result['object']}", f"success: {result['success']}", result["message"]]
-    if result.get("grasp"):
-        lines.insert(2, f"grasp: {result['grasp']}")
+    grasp = result.get("grasp")
+    if grasp:
+        p_WG = ", ".join(f"{value:.3f}" for value in (row[3] for row in grasp["X_WG"][:3]))
+        lines.insert(2, f"grasp: candidate {grasp['index']} of {result['candidates']}, score {grasp['score']:.3f}, "
+                        f"p_WG [{p_WG}] m")
     timings = ", ".join(f"{k} {v:.0f} ms" for k, v in result["timings_ms"].items())
     lines.append(f"timings: {timings}")
     return "\n".join(lines)

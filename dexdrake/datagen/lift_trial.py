@@ -22,6 +22,7 @@ Outcomes:
 from __future__ import annotations
 
 import dataclasses as dc
+import functools
 import math
 import time
 
@@ -182,7 +183,7 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
 
     parser = Parser(plant)
     register_package(parser)
-    (hand_instance,) = parser.AddModels(url=hand.MODEL_URI)
+    (hand_instance,) = parser.AddModelsFromString(_hand_sdf_text(), "sdf")
     palm = plant.GetBodyByName(hand.PALM_BODY, hand_instance)
     X_PG = plant.GetFrameByName(hand.GRASP_FRAME, hand_instance).GetFixedPoseInBodyFrame()
     X_WP = RigidTransform(X_WG) @ X_PG.inverse()
@@ -240,6 +241,16 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
                        hand_instance=hand_instance, object_instance=object_instance, object_body=object_body,
                        palm=palm, X_PG=X_PG, hand_geometries=hand_geometries, X_WP=X_WP,
                        RotationMatrix=RotationMatrix, RigidTransform=RigidTransform)
+
+
+@functools.lru_cache(maxsize=1)
+def _hand_sdf_text() -> str:
+    """The hand's SDF, read once per process: parsing it from a string is ~20 ms faster per trial
+    than from its package URL (the model uses primitives only, so nothing needs resolving)."""
+    from dexdrake import hand
+    from dexdrake.paths import resolve_package_uri
+
+    return resolve_package_uri(hand.MODEL_URI).read_text()
 
 
 def _GantryLift(lift_height: float, lift_duration: float, default_start: float):
