@@ -95,3 +95,122 @@ def test_lifted_fraction_on_training_objects_is_at_least_a_quarter():
     report = heuristic_yield("train", trials_per_object=4, seed=0)
     assert report["total"]["trials"] >= 4 * 60
     assert report["total"]["fractions"]["lifted"] >= 0.25, report["total"]
+
+
+def test_batched_box_kinematics_match_drake():
+    from dexdrake.datagen.heuristic_sampler import _random_preshapes
+
+    rng = np.random.default_rng(4)
+    joints = np.round(_random_preshapes(rng, 30), 4)  # boxes() caches on joints rounded to 1e-4 rad
+    centers, rotations, half = hand_boxes().boxes_batch(joints)
+    assert centers.shape == (30, len(half), 3) and rotations.shape == (30, len(half), 3, 3)
+    for i in range(len(joints)):
+        c, r, h = hand_boxes().boxes(joints[i])  # Drake's forward kinematics
+        np.testing.assert_allclose(centers[i], c, atol=1e-12)
+        np.testing.assert_allclose(rotations[i], r, atol=1e-12)
+        np.testing.assert_array_equal(half, h)
+    # One batched preshape is drawn exactly like hand.random_preshape.
+    np.testing.assert_array_equal(_random_preshapes(np.random.default_rng(9), 1)[0],
+                                  hand.random_preshape(np.random.default_rng(9)))
+
+
+def _reference_decision(draws, i, points, normals, probes, up, height, config):
+    """The per-candidate rules written as an explicit loop (Drake FK, every probe, every box)."""
+    import dexdrake.datagen.heuristic_sampler as hs
+
+    reach, palm_front, max_width = hand.FINGERTIP_REACH, 0.0426, hand.SPAN - config.span_margin
+    p, n = points[draws.index[i]], normals[draws.index[i]]
+    x = -n
+    rel = probes - p
+    depth = rel @ x
+    near = rel[(depth > -0.01) & (depth < reach - palm_front)]
+    if len(near) == 0:
+        return "nothing_in_reach", None
+    helper = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
+    u = np.cross(n, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    best = None
+    for k in range(config.num_closing_directions):
+        angle = draws.angle[i] + k * np.pi / config.num_closing_directions
+        z = np.cos(angle) * u + np.sin(angle) * v
+        y = np.cross(z, x)
+        across = np.abs(near @ y)
+        slab = near[across < config.slab_half_width]
+        if len(slab) == 0:
+            continue
+        wide = near[across < config.hand_half_width] @ z
+        if wide.max() - wide.min() > max_width:
+            continue
+        along = slab @ z
+        if best is None or along.max() - along.min() < best[0]:
+            best = (along.max() - along.min(), z, 0.5 * (along.max() + along.min()), (slab @ x).max())
+    if best is None or best[0] > max_width:
+        return "too_wide", None
+    _, z, mid, object_depth = best
+    if draws.flip[i]:
+        z, mid = -z, -mid
+    R = np.column_stack([x, np.cross(z, x), z])
+    roll, pitch, yaw = draws.rpy[i]
+    R = R @ hs._axis_angle(np.array([1.0, 0, 0]), roll) @ hs._axis_angle(np.array([0, 1.0, 0]), pitch)
+    R = R @ hs._axis_angle(np.array([0, 0, 1.0]), yaw)
+    low = max(palm_front + config.palm_clearance, reach - 0.5 * object_depth - config.wrap_depth)
+    high = max(low, reach - min(config.min_finger_overlap, config.thin_overlap_fraction * max(object_depth, 0.0)))
+    grid = np.linspace(low, high, config.num_standoffs)[draws.standoff_order[i]]
+    step = (high - low) / max(config.num_standoffs - 1, 1)
+    standoffs = np.clip(grid + draws.standoff_jitter[i] * step, low, high)
+    centers, rotations, half = hand_boxes().boxes(draws.joints[i])
+    corners = hs._box_corners(centers, rotations, half).reshape(-1, 3)
+    reason = "table"
+    for tilt in config.table_tilts:
+        R_t = R
+        if tilt > 0:
+            horizontal = np.cross(R[:, 0], up)
+            if np.linalg.norm(horizontal) < 1e-6:
+                break
+            R_t = hs._orthonormalize(hs._axis_angle(horizontal, -tilt) @ R)
+        for standoff in standoffs:
+            p_OG = p + mid * R[:, 2] - R_t @ np.array([standoff, 0.0, hand.OPENING_CENTER[2]]) + draws.noise[i]
+            if np.min((corners @ R_t.T + p_OG) @ up) < height + config.table_clearance:
+                continue
+            if hs._points_in_boxes((probes - p_OG) @ R_t, centers, rotations, half, -config.collision_inflation):
+                reason = "object"
+                continue
+            return "accepted", (R_t, p_OG)
+    return reason, None
+
+
+def test_vectorised_decisions_match_a_per_candidate_loop():
+    import dexdrake.datagen.heuristic_sampler as hs
+
+    obj = get_object("mug_00")
+    X_TO = obj.stable_poses()[0][0]
+    points_O, normals_O = sample_surface(obj.surface_mesh(), 1500, np.random.default_rng(0))
+    points, normals = points_O @ X_TO[:3, :3].T + X_TO[:3, 3], normals_O @ X_TO[:3, :3].T
+    config = hs.HeuristicSamplerConfig()
+    up = np.array([0.0, 0.0, 1.0])
+    draws = hs._draw(np.random.default_rng(2), np.flatnonzero(normals[:, 2] >= -0.5), 60, config)
+    draws.joints = np.round(draws.joints, 4)  # the reference's Drake boxes() rounds to 1e-4 rad
+    table = hs._Table(up_O=up, height=0.0)
+    code, R_OG, p_OG = hs._evaluate(draws, points, normals, points, hs._probe_levels(points), table, config)
+    decisions = []
+    for i in range(len(draws)):
+        reason, pose = _reference_decision(draws, i, points, normals, points, up, 0.0, config)
+        decisions.append(reason)
+        assert hs._REASONS[code[i]] == reason, i
+        if pose is not None:
+            np.testing.assert_allclose(R_OG[i], pose[0], atol=1e-9)
+            np.testing.assert_allclose(p_OG[i], pose[1], atol=1e-9)
+    # The fixed draws exercise acceptance and both main rejections.
+    assert {"accepted", "table", "object"} <= set(decisions), decisions
+
+
+def test_cloud_sampling_returns_the_requested_count_on_a_full_cloud():
+    # Speed is a benchmark's business (`dexdrake bench pipeline`); here only the count and validity.
+    obj = get_object("bottle_01")
+    X_TO = obj.stable_poses()[0][0]
+    points_O, normals_O = sample_surface(obj.surface_mesh(), 3000, np.random.default_rng(0))
+    points, normals = points_O @ X_TO[:3, :3].T + X_TO[:3, 3], normals_O @ X_TO[:3, :3].T
+    grasps = sample_grasps_on_cloud(points, normals, 100, np.random.default_rng(1), table_height=0.0)
+    assert len(grasps) == 100
+    assert np.allclose(grasps.rotations @ grasps.rotations.transpose(0, 2, 1), np.eye(3), atol=1e-9)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import functools
+import itertools
 
 import numpy as np
 
@@ -76,6 +77,9 @@ class HeuristicSamplerConfig:
     max_attempts_per_grasp: int = 40
     # Number of tangent directions examined for the closing axis.
     num_closing_directions: int = 12
+    # The local widths are measured on one probe per cube of this side (m; 0 for all probes). The
+    # object-collision test always uses every probe.
+    width_probe_voxel: float = 0.005
 
 
 # --- the hand's collision boxes by forward kinematics ---------------------------------------------
@@ -273,126 +277,356 @@ class _Table:
     height: float
 
 
+@dc.dataclass
+class _Draws:
+    """The random numbers of B candidates (drawn at once; one row per candidate)."""
+
+    index: np.ndarray  # (B,) int, the surface point of each candidate
+    angle: np.ndarray  # (B,) rad, the first closing direction tried (in the tangent basis)
+    flip: np.ndarray  # (B,) bool, whether the closing direction's sign is flipped
+    rpy: np.ndarray  # (B, 3) rad, the roll / pitch / yaw noise
+    standoff_order: np.ndarray  # (B, S) int, the permutation of the standoff grid
+    standoff_jitter: np.ndarray  # (B, S) in [-0.5, 0.5), jitter in grid steps
+    noise: np.ndarray  # (B, 3) m, the position noise in O
+    joints: np.ndarray  # (B, 12) rad, the preshape
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+
+def _random_preshapes(rng: np.random.Generator, count: int) -> np.ndarray:
+    """(count, 12) preshapes, row i distributed (and, for count 1, drawn) as `hand.random_preshape`."""
+    fractions = rng.uniform(0.0, 1.0, size=(count, 3))
+    spread = rng.uniform(*hand.RANDOM_SCISSOR_RANGE, size=count)
+    joints = hand.command_to_joints(fractions[:, 2] * hand.COMMAND_HALF_CLOSED, fractions[:, 0] * hand.COMMAND_HALF_CLOSED,
+                                    fractions[:, 1] * hand.COMMAND_HALF_CLOSED, hand.SCISSOR_BASIC)
+    names = list(hand.JOINT_NAMES)
+    joints[:, names.index(hand.SCISSOR_JOINTS[0])] = spread
+    joints[:, names.index(hand.SCISSOR_JOINTS[1])] = -spread
+    return hand.clip_to_limits(joints)
+
+
+def _draw(rng: np.random.Generator, candidates: np.ndarray, count: int, config: HeuristicSamplerConfig) -> _Draws:
+    S = config.num_standoffs
+    return _Draws(
+        index=candidates[rng.integers(len(candidates), size=count)],
+        angle=rng.uniform(0.0, np.pi, size=count),
+        flip=rng.random(count) < 0.5,
+        rpy=rng.uniform(-1.0, 1.0, size=(count, 3)) * [config.roll_noise, config.tilt_noise, config.tilt_noise],
+        standoff_order=rng.permuted(np.tile(np.arange(S), (count, 1)), axis=1),
+        standoff_jitter=rng.uniform(-0.5, 0.5, size=(count, S)),
+        noise=rng.uniform(-config.position_noise, config.position_noise, size=(count, 3)),
+        joints=_random_preshapes(rng, count))
+
+
+def _axis_rotations(axis: int, angles: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations by ``angles`` (N,) about coordinate axis 0, 1 or 2."""
+    c, s = np.cos(angles), np.sin(angles)
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    R = np.zeros((len(angles), 3, 3))
+    R[:, axis, axis] = 1.0
+    R[:, i, i], R[:, i, j], R[:, j, i], R[:, j, j] = c, -s, s, c
+    return R
+
+
+def _batch_axis_angle(axes: np.ndarray, angle: float) -> np.ndarray:
+    """(N, 3, 3) rotations by ``angle`` about the (N, 3) axes (normalised here)."""
+    axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+    K = np.zeros((len(axes), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
+    K = K - np.swapaxes(K, 1, 2)
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
+
+
+def _batch_orthonormalize(R: np.ndarray) -> np.ndarray:
+    u, _, vt = np.linalg.svd(R)
+    flip = np.linalg.det(u @ vt) < 0
+    u[flip, :, -1] *= -1
+    return u @ vt
+
+
+def _batch_tangent_basis(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    helper = np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(normals, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return u, np.cross(normals, u)
+
+
+# Rejection codes of `_evaluate` (0: accepted).
+_REASONS = ("accepted", "nothing_in_reach", "too_wide", "table", "object")
+_ACCEPTED, _NOTHING_IN_REACH, _TOO_WIDE, _TABLE, _OBJECT = range(5)
+_CHUNK = 32  # candidates per chunk of the closing-direction search (bounds (chunk, points, directions) arrays)
+
+
+@functools.lru_cache(maxsize=8)
+def _direction_table(count: int) -> tuple[np.ndarray, np.ndarray]:
+    """(count, 2) float32 rows mapping tangent coordinates (a, b) to along z_k and along y_k (up to
+    sign) for the closing directions at angles k pi / count."""
+    angles = np.arange(count) * np.pi / count
+    c, s = np.cos(angles), np.sin(angles)
+    return np.stack([c, s], axis=1).astype(np.float32), np.stack([-s, c], axis=1).astype(np.float32)
+
+
+def _closing_directions(p_O, n_O, angle0, probes_O, config):
+    """The closing-direction search for B candidates at surface points p_O (B, 3) with normals n_O.
+
+    Returns (code (B,) int: 0, _NOTHING_IN_REACH or _TOO_WIDE; z_O (B, 3) the chosen closing
+    direction; mid (B,) the object's mid-line along it, m; object_depth (B,) the slab's deepest point
+    along the approach -n, m). Same rules as the per-candidate search: among the directions whose
+    hand-wide band fits max_width, the one with the narrowest slab.
+    """
+    reach = float(hand.FINGERTIP_REACH)
+    palm_front = 0.0426
+    max_width = float(hand.SPAN) - config.span_margin
+    D = config.num_closing_directions
+    count = len(p_O)
+    u_O, v_O = _batch_tangent_basis(n_O)
+    code = np.zeros(count, dtype=int)
+    z_O = np.zeros((count, 3))
+    mid = np.zeros(count)
+    object_depth = np.zeros(count)
+    for start in range(0, count, _CHUNK):
+        sl = slice(start, min(start + _CHUNK, count))
+        relative = probes_O[None, :, :] - p_O[sl, None, :]  # (b, P, 3)
+        depth = -np.einsum("bpi,bi->bp", relative, n_O[sl])  # along the approach x = -n
+        in_reach = (depth > -0.01) & (depth < reach - palm_front)
+        # Tangent coordinates in the basis rotated by each candidate's first angle, so that direction
+        # k (angle0 + k pi / D) is the same fixed rotation for every candidate: one matmul each.
+        c0, s0 = np.cos(angle0[sl])[:, None, None], np.sin(angle0[sl])[:, None, None]
+        first = c0 * u_O[sl, None, :] + s0 * v_O[sl, None, :]
+        second = c0 * v_O[sl, None, :] - s0 * u_O[sl, None, :]
+        basis = np.concatenate([first, second], axis=1)  # (b, 2, 3)
+        ab = np.einsum("bji,bpi->bjp", basis, relative).astype(np.float32)  # (b, 2, P)
+        along = np.einsum("dj,bjp->bdp", _direction_table(D)[0], ab)  # (b, D, P): the point along z
+        across = np.abs(np.einsum("dj,bjp->bdp", _direction_table(D)[1], ab))  # |along y = z x x|
+        reach3 = in_reach[:, None, :]
+        slab = reach3 & (across < config.slab_half_width)
+        band = reach3 & (across < config.hand_half_width)
+        high = np.where(slab, along, -np.inf).max(axis=2).astype(float)  # (b, D)
+        low = np.where(slab, along, np.inf).min(axis=2).astype(float)
+        band_width = (np.where(band, along, -np.inf).max(axis=2) - np.where(band, along, np.inf).min(axis=2)).astype(float)
+        angles = angle0[sl, None] + np.arange(D) * np.pi / D  # (b, D)
+        valid = np.isfinite(high) & (band_width <= max_width)
+        width = np.where(valid, high - low, np.inf)
+        best = np.argmin(width, axis=1)
+        rows = np.arange(len(best))
+        best_width = width[rows, best]
+        chunk_code = np.where(best_width > max_width, _TOO_WIDE, 0)  # also: no valid direction
+        chunk_code[~in_reach.any(axis=1)] = _NOTHING_IN_REACH
+        code[sl] = chunk_code
+        best_angle = angles[rows, best]
+        z_O[sl] = np.cos(best_angle)[:, None] * u_O[sl] + np.sin(best_angle)[:, None] * v_O[sl]
+        mid[sl] = np.where(chunk_code == 0, 0.5 * (high[rows, best] + low[rows, best]), 0.0)
+        best_slab = slab[rows, best, :]
+        object_depth[sl] = np.where(best_slab, depth, -np.inf).max(axis=1)
+    return code, z_O, mid, object_depth
+
+
+def _evaluate(draws: _Draws, points_O, normals_O, probes_O, levels, table: _Table | None,
+              config: HeuristicSamplerConfig):
+    """Decide B candidates at once. -> (code (B,) int, R_OG (B, 3, 3), p_OG (B, 3)).
+
+    ``code`` is _ACCEPTED or the rejection reason (index into _REASONS); the pose is valid where
+    accepted. ``probes_O`` are the width probes; ``levels`` is `_probe_levels(probes_O)`: (cKDTree, probes) pairs, coarse subsets first,
+    all probes last.
+    """
+    count = len(draws)
+    boxes = hand_boxes()
+    opening_z = float(hand.OPENING_CENTER[2])
+    palm_front = 0.0426
+    reach = float(hand.FINGERTIP_REACH)
+    p_O, n_O = points_O[draws.index], normals_O[draws.index]
+    code, z_O, mid, object_depth = _closing_directions(p_O, n_O, draws.angle, probes_O, config)
+    R_OG = np.zeros((count, 3, 3))
+    p_OG = np.zeros((count, 3))
+    live = np.flatnonzero(code == 0)
+    if len(live) == 0:
+        return code, R_OG, p_OG
+    # The frame: x the approach -n, z the closing direction (random sign), then roll / pitch / yaw noise.
+    x_O = -n_O[live]
+    sign = np.where(draws.flip[live], -1.0, 1.0)
+    z = z_O[live] * sign[:, None]
+    m = mid[live] * sign
+    R = np.stack([x_O, np.cross(z, x_O), z], axis=2)
+    rpy = draws.rpy[live]
+    R = R @ _axis_rotations(0, rpy[:, 0]) @ _axis_rotations(1, rpy[:, 1]) @ _axis_rotations(2, rpy[:, 2])
+    # Standoffs: a shuffled, jittered grid between low and high (see the module docstring).
+    depth = object_depth[live]
+    low = np.maximum(palm_front + config.palm_clearance, reach - 0.5 * depth - config.wrap_depth)
+    high = np.maximum(low, reach - np.minimum(config.min_finger_overlap,
+                                              config.thin_overlap_fraction * np.maximum(depth, 0.0)))
+    S = config.num_standoffs
+    step = (high - low) / max(S - 1, 1)
+    standoffs = low[:, None] + draws.standoff_order[live] * step[:, None]  # linspace(low, high, S), permuted
+    standoffs = np.clip(standoffs + draws.standoff_jitter[live] * step[:, None], low[:, None], high[:, None])
+    target = p_O[live] + m[:, None] * R[:, :, 2]
+    noise = draws.noise[live]
+    centers_G, rotations_G, half = boxes.boxes_batch(draws.joints[live])
+    L = len(live)
+    # Poses in the tried order: tilt-major, standoff-minor. (L, T, 3, 3) rotations, (L, T, S, 3) origins.
+    tilts = config.table_tilts if table is not None else (0.0,)
+    T = len(tilts)
+    R_tilted = np.repeat(R[:, None], T, axis=1)
+    tilt_ok = np.ones((L, T), dtype=bool)
+    if table is not None:
+        horizontal = np.cross(R[:, :, 0], table.up_O)
+        vertical = np.linalg.norm(horizontal, axis=1) < 1e-6  # cannot be tilted away from the table
+        safe = np.where(vertical[:, None], [[1.0, 0.0, 0.0]], horizontal)
+        for t, tilt in enumerate(tilts):
+            if tilt > 0.0:
+                R_tilted[:, t] = _batch_orthonormalize(_batch_axis_angle(safe, -tilt) @ R)
+                tilt_ok[:, t] = ~vertical
+    offsets_G = np.zeros((L, S, 3))
+    offsets_G[:, :, 0] = standoffs
+    offsets_G[:, :, 2] = opening_z
+    origins = (target + noise)[:, None, None, :] - np.einsum("ltij,lsj->ltsi", R_tilted, offsets_G)  # (L, T, S, 3)
+    ok = np.repeat(tilt_ok[:, :, None], S, axis=2)
+    if table is not None:
+        corners_G = _box_corners_batch(centers_G, rotations_G, half)  # (L, 8K, 3)
+        up_G = np.einsum("ltij,i->ltj", R_tilted, table.up_O)  # the table's up in each tilted G
+        lowest_G = np.einsum("lcj,ltj->ltc", corners_G, up_G).min(axis=2)  # (L, T)
+        lowest = origins @ table.up_O + lowest_G[:, :, None]
+        ok &= lowest >= table.height + config.table_clearance
+    ok = ok.reshape(L, T * S)
+    origins = origins.reshape(L, T * S, 3)
+    # Object collisions: each candidate's table-clear poses in order, in vectorised rounds; the
+    # first pose whose boxes hold no probe wins.
+    result = np.full(L, _TABLE)
+    chosen = np.full(L, -1)
+    pointer = np.where(ok.any(axis=1), ok.argmax(axis=1), -1)
+    result[pointer >= 0] = _OBJECT
+    while True:
+        pending = np.flatnonzero(pointer >= 0)
+        if len(pending) == 0:
+            break
+        pose = pointer[pending]
+        R_try = R_tilted[pending, pose // S]
+        p_try = origins[pending, pose]
+        hit = np.zeros(len(pending), dtype=bool)
+        for level_tree, level_probes in levels:  # coarse subsets first: a hit there is a hit
+            open_ = np.flatnonzero(~hit)
+            if len(open_) == 0:
+                break
+            hit[open_] = _probes_in_boxes(level_tree, level_probes, R_try[open_], p_try[open_],
+                                          centers_G[pending[open_]], rotations_G[pending[open_]], half,
+                                          config.collision_inflation)
+        clear = pending[~hit]
+        chosen[clear] = pointer[clear]
+        result[clear] = _ACCEPTED
+        pointer[clear] = -1
+        blocked = pending[hit]
+        later = ok[blocked].copy()
+        later[np.arange(T * S)[None, :] <= pointer[blocked, None]] = False
+        pointer[blocked] = np.where(later.any(axis=1), later.argmax(axis=1), -1)
+    code[live] = result
+    accepted = np.flatnonzero(result == _ACCEPTED)
+    R_OG[live[accepted]] = R_tilted[accepted, chosen[accepted] // S]
+    p_OG[live[accepted]] = origins[accepted, chosen[accepted]]
+    return code, R_OG, p_OG
+
+
+def _box_corners_batch(centers, rotations, half_extents) -> np.ndarray:
+    """(N, 8K, 3) corners of N sets of K boxes (centers (N, K, 3), rotations (N, K, 3, 3), half (K, 3))."""
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    corners = centers[:, :, None, :] + np.einsum("nkij,kmj->nkmi", rotations, signs[None] * half_extents[:, None])
+    return corners.reshape(len(centers), -1, 3)
+
+
+def _probes_in_boxes(tree, probes_O, R_OG, p_OG, centers_G, rotations_G, half_extents, inflation: float) -> np.ndarray:
+    """Whether any probe lies inside any of the hand's boxes grown by ``inflation``, for N poses at once.
+
+    R_OG (N, 3, 3), p_OG (N, 3): the grasp frames; centers_G (N, K, 3), rotations_G (N, K, 3, 3): the
+    boxes in G at each pose's joints; half_extents (K, 3). Candidate probes come from the KD-tree
+    (the box's circumscribed sphere), then the exact box test. -> (N,) bool.
+    """
+    count, K = centers_G.shape[:2]
+    grown = half_extents + inflation
+    centers_O = np.einsum("nij,nkj->nki", R_OG, centers_G) + p_OG[:, None, :]
+    rotations_O = np.einsum("nij,nkjl->nkil", R_OG, rotations_G)
+    radii = np.broadcast_to(np.linalg.norm(grown, axis=1), (count, K))
+    neighbours = tree.query_ball_point(centers_O.reshape(-1, 3), radii.reshape(-1), return_sorted=False)
+    lengths = np.fromiter((len(found) for found in neighbours), dtype=int, count=count * K)
+    if lengths.sum() == 0:
+        return np.zeros(count, dtype=bool)
+    box = np.repeat(np.arange(count * K), lengths)
+    point = np.fromiter(itertools.chain.from_iterable(neighbours), dtype=int, count=int(lengths.sum()))
+    local = np.einsum("mi,mij->mj", probes_O[point] - centers_O.reshape(-1, 3)[box], rotations_O.reshape(-1, 3, 3)[box])
+    inside = np.all(np.abs(local) < np.tile(grown, (count, 1))[box], axis=1)
+    hit = np.zeros(count, dtype=bool)
+    hit[box[inside] // K] = True
+    return hit
+
+
+def _voxel_subset(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices of one point (the first) per occupied cube of side ``voxel`` (m)."""
+    keys = np.floor(points / voxel).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return np.sort(first)
+
+
+def _probe_levels(probes_O: np.ndarray) -> list:
+    """(cKDTree, probes) for the collision test: subsets of the probes (one per 2 cm, then 1 cm
+    cube) and then all of them. A candidate pose hit by a subset's points is hit; only poses clear
+    of every subset are tested against all probes, which gives the same answer as testing all."""
+    from scipy.spatial import cKDTree
+
+    levels = []
+    for voxel in (0.02, 0.01):
+        subset = probes_O[_voxel_subset(probes_O, voxel)]
+        if len(subset) < 0.5 * len(probes_O):
+            levels.append((cKDTree(subset), subset))
+    levels.append((cKDTree(probes_O), probes_O))
+    return levels
+
+
 def _sample(points_O, normals_O, probes_O, num_grasps: int, rng: np.random.Generator, table: _Table | None,
             frame: str, config: HeuristicSamplerConfig, diagnostics: dict | None = None) -> GraspCandidates:
+    """Draw candidates in vectorised rounds until ``num_grasps`` are accepted or the attempts run out.
+
+    Candidates are decided in draw order, so the result is what a one-by-one loop over the same draws
+    would keep; only the draws up to the last grasp kept count as attempts (and in ``diagnostics``).
+    """
     if num_grasps < 0:
         raise DexdrakeError(f"num_grasps must be >= 0, got {num_grasps}")
     if num_grasps == 0 or len(points_O) == 0:
         return GraspCandidates.empty(frame)
-    boxes = hand_boxes()
-    opening = np.asarray(hand.OPENING_CENTER, dtype=float)
-    palm_front = 0.0426  # x of the palm's front face in G (hand.py's docstring; fingers leave it there)
-    reach = float(hand.FINGERTIP_REACH)
-    max_width = float(hand.SPAN) - config.span_margin
-
+    rejected = diagnostics if diagnostics is not None else {}
+    for reason in _REASONS[1:]:
+        rejected.setdefault(reason, 0)
     candidates = np.arange(len(points_O))
     if table is not None:
         facing_down = normals_O @ table.up_O < -config.bottom_face_cos
         candidates = candidates[~facing_down]
     if len(candidates) == 0:
         return GraspCandidates.empty(frame)
-
+    levels = _probe_levels(probes_O)
+    width_probes_O = probes_O if config.width_probe_voxel <= 0 else probes_O[_voxel_subset(probes_O, config.width_probe_voxel)]
     rotations, translations, joints = [], [], []
-    rejected = diagnostics if diagnostics is not None else {}
-    for reason in ("nothing_in_reach", "too_wide", "table", "object"):
-        rejected.setdefault(reason, 0)
-    attempts = 0
+    attempts, kept = 0, 0
     max_attempts = config.max_attempts_per_grasp * num_grasps
-    while len(rotations) < num_grasps and attempts < max_attempts:
-        attempts += 1
-        index = candidates[rng.integers(len(candidates))]
-        p, n = points_O[index], normals_O[index]
-        x_axis = -n
-        # Object points within reach in front of the palm along the approach, relative to p.
-        relative = probes_O - p
-        depth = relative @ x_axis
-        in_reach = (depth > -0.01) & (depth < reach - palm_front)
-        near = relative[in_reach]
-        if len(near) == 0:
-            rejected["nothing_in_reach"] += 1
-            continue
-        # Closing direction: the tangent direction with the smallest local width (random sign).
-        u, v = _tangent_basis(n)
-        angles = rng.uniform(0, np.pi) + np.arange(config.num_closing_directions) * np.pi / config.num_closing_directions
-        best = None
-        for angle in angles:
-            z_axis = np.cos(angle) * u + np.sin(angle) * v
-            y_axis = np.cross(z_axis, x_axis)
-            across = np.abs(near @ y_axis)
-            slab = near[across < config.slab_half_width]
-            if len(slab) == 0:
-                continue
-            along = slab @ z_axis
-            width = along.max() - along.min()
-            # The hand's whole width must fit too (a corner of a big box is narrow only locally).
-            wide = near[across < config.hand_half_width] @ z_axis
-            if wide.max() - wide.min() > max_width:
-                continue
-            if best is None or width < best[0]:
-                best = (width, z_axis, 0.5 * (along.max() + along.min()), float((slab @ x_axis).max()))
-        if best is None or best[0] > max_width:
-            rejected["too_wide"] += 1
-            continue
-        width, z_axis, mid, object_depth = best
-        if rng.random() < 0.5:
-            z_axis = -z_axis
-            mid = -mid
-        y_axis = np.cross(z_axis, x_axis)
-        R = np.column_stack([x_axis, y_axis, z_axis])
-        # Noise: roll about the approach, small pitch / yaw.
-        R = R @ _axis_angle(np.array([1.0, 0.0, 0.0]), rng.uniform(-config.roll_noise, config.roll_noise))
-        R = R @ _axis_angle(np.array([0.0, 1.0, 0.0]), rng.uniform(-config.tilt_noise, config.tilt_noise))
-        R = R @ _axis_angle(np.array([0.0, 0.0, 1.0]), rng.uniform(-config.tilt_noise, config.tilt_noise))
-        # Standoff: the surface point between just in front of the palm and min_finger_overlap behind
-        # the open fingertips; the fingers splay outward, so wide objects need deep standoffs: try a
-        # shuffled grid and keep the first that clears the object and the table.
-        # The object's middle (half its depth behind the surface point) sits within wrap_depth of
-        # the fingertips, so the closing fingers reach past it instead of squeezing it out.
-        low = max(palm_front + config.palm_clearance, reach - 0.5 * object_depth - config.wrap_depth)
-        # (thin objects: the surface point may sit closer to the fingertips, so they clear the table)
-        high = max(low, reach - min(config.min_finger_overlap, config.thin_overlap_fraction * max(object_depth, 0.0)))
-        standoffs = rng.permutation(np.linspace(low, high, config.num_standoffs))
-        standoffs = np.clip(standoffs + rng.uniform(-0.5, 0.5, size=len(standoffs)) * (high - low)
-                            / max(config.num_standoffs - 1, 1), low, high)
-        target = p + mid * R[:, 2]  # the object's mid-line along the closing direction
-        noise = rng.uniform(-config.position_noise, config.position_noise, size=3)
-        q = np.asarray(hand.random_preshape(rng), dtype=float)
-        centers, box_rotations, half = boxes.boxes(q)
-        corners_G = _box_corners(centers, box_rotations, half).reshape(-1, 3)
-
-        accepted, reason = None, "table"
-        for tilt in (config.table_tilts if table is not None else (0.0,)):
-            R_tilted = R
-            if tilt > 0.0:
-                # Tilt the approach toward -up (palm up), about the horizontal axis perpendicular to it.
-                horizontal = np.cross(R[:, 0], table.up_O)
-                if np.linalg.norm(horizontal) < 1e-6:
-                    break  # a vertical approach cannot be tilted away from the table this way
-                R_tilted = _orthonormalize(_axis_angle(horizontal, -tilt) @ R)
-            for standoff in standoffs:
-                p_OG = target - R_tilted @ np.array([standoff, 0.0, opening[2]]) + noise
-                if table is not None:
-                    corners_O = corners_G @ R_tilted.T + p_OG
-                    if np.min(corners_O @ table.up_O) < table.height + config.table_clearance:
-                        continue
-                probes_G = (probes_O - p_OG) @ R_tilted
-                if _points_in_boxes(probes_G, centers, box_rotations, half, -config.collision_inflation):
-                    reason = "object"
-                    continue
-                accepted = (R_tilted, p_OG)
-                break
-            if accepted is not None:
-                break
-        if accepted is None:
-            rejected[reason] += 1
-            continue
-        rotations.append(accepted[0])
-        translations.append(accepted[1])
-        joints.append(q)
-
-    if not rotations:
+    tried, accepted_so_far = 0, 0
+    while kept < num_grasps and attempts < max_attempts:
+        needed = num_grasps - kept
+        rate = max((accepted_so_far + 1) / (tried + 2), 0.02)  # acceptance rate so far (prior 1 in 2)
+        count = int(min(max(np.ceil(1.1 * needed / rate), 16), 4096, max_attempts - attempts))
+        draws = _draw(rng, candidates, count, config)
+        code, R_OG, p_OG = _evaluate(draws, points_O, normals_O, width_probes_O, levels, table, config)
+        tried += count
+        accepted = np.flatnonzero(code == _ACCEPTED)
+        accepted_so_far += len(accepted)
+        take = accepted[:needed]
+        used = count if len(take) < needed else int(take[-1]) + 1
+        attempts += used
+        for reason_code in range(1, len(_REASONS)):
+            rejected[_REASONS[reason_code]] += int(np.sum(code[:used] == reason_code))
+        rotations.append(R_OG[take])
+        translations.append(p_OG[take])
+        joints.append(draws.joints[take])
+        kept += len(take)
+    if kept == 0:
         return GraspCandidates.empty(frame)
-    return GraspCandidates.unscored(np.array(rotations), np.array(translations), np.array(joints), frame=frame)
+    return GraspCandidates.unscored(np.concatenate(rotations), np.concatenate(translations), np.concatenate(joints),
+                                    frame=frame)
 
 
 def sample_surface(mesh, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

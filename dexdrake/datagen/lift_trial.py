@@ -68,6 +68,15 @@ class LiftTrialConfig:
     # while the object's origin has risen less than ``left_behind_rise`` (m): the hand does not hold it.
     left_behind_palm_rise: float = 0.08
     left_behind_rise: float = 0.01
+    # Spacing (s) of the checks between simulator advances (table region, left behind, early decision).
+    check_period: float = 0.02
+    # Decide the outcome before the end of the hold once it cannot change: from
+    # ``early_decision_delay`` s after the lift ends, the recent rise / in-hand motion rates (doubled)
+    # are extrapolated over the rest of the hold, and the outcome is read when that envelope stays
+    # ``early_decision_margin`` (a fraction of each threshold) clear of every threshold.
+    early_stop: bool = True
+    early_decision_delay: float = 0.1
+    early_decision_margin: float = 0.25
     # Grip force setting in [0, 1] (the real hand's rFR: 0 ~ 15 N, 1 ~ 60 N per finger).
     grip_force: float = 1.0
     # Finger closing speed in command counts per second (255 counts = the full stroke).
@@ -160,7 +169,7 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
         UnitInertia,
     )
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource
+    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 
     from dexdrake import hand
     from dexdrake.paths import register_package
@@ -232,7 +241,8 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
 
     # Gantry: hold during closing, lift along W's z with a smooth cubic, hold at the top. The lift's
     # start time is a parameter of the source, set when the fingers have settled.
-    gantry_source = builder.AddSystem(_GantryLift(config.lift_height, config.lift_duration, config.close_duration))
+    gantry_source = builder.AddSystem(TrajectorySource(
+        _gantry_trajectory(config.close_duration, config), output_derivative_order=1))
     builder.Connect(gantry_source.get_output_port(), plant.get_desired_state_input_port(gantry))
 
     diagram = builder.Build()
@@ -253,31 +263,19 @@ def _hand_sdf_text() -> str:
     return resolve_package_uri(hand.MODEL_URI).read_text()
 
 
-def _GantryLift(lift_height: float, lift_duration: float, default_start: float):
-    """A LeafSystem whose output is the gantry's desired state [q (6), v (6)]: zero until the lift
-    start (numeric parameter 0, s), then z rises by ``lift_height`` (m) along a cubic with zero speed
-    at both ends over ``lift_duration`` (s), then holds."""
-    from pydrake.systems.framework import BasicVector, LeafSystem
+def _gantry_trajectory(start: float, config: LiftTrialConfig):
+    """The gantry's desired positions (6: x, y, z, rx, ry, rz; m, rad) over time (s): zero until
+    ``start``, then z rises by ``lift_height`` along a cubic with zero speed at both ends over
+    ``lift_duration``, then holds. A `TrajectorySource` with derivative order 1 turns it into the
+    desired state [q (6), v (6)] in C++, without a Python call per time step."""
+    from pydrake.trajectories import PiecewisePolynomial
 
-    class GantryLift(LeafSystem):
-        def __init__(self):
-            super().__init__()
-            self.start_index = self.DeclareNumericParameter(BasicVector([default_start]))
-            self.DeclareVectorOutputPort("desired_state", 12, self._calc, {self.time_ticket()})
-
-        def _calc(self, context, output):
-            start = context.get_numeric_parameter(self.start_index).GetAtIndex(0)
-            s = min(max((context.get_time() - start) / lift_duration, 0.0), 1.0)
-            values = np.zeros(12)
-            values[2] = lift_height * (3.0 * s * s - 2.0 * s ** 3)
-            if 0.0 < s < 1.0:
-                values[8] = lift_height * (6.0 * s - 6.0 * s * s) / lift_duration
-            output.SetFromVector(values)
-
-        def set_start(self, context, start: float) -> None:
-            context.get_mutable_numeric_parameter(self.start_index).SetAtIndex(0, float(start))
-
-    return GantryLift()
+    breaks = [0.0, start, start + config.lift_duration, start + config.lift_duration + 1e3]
+    if start <= 0.0:
+        breaks = breaks[1:]
+    positions = np.zeros((6, len(breaks)))
+    positions[2, -2:] = config.lift_height
+    return PiecewisePolynomial.CubicHermite(breaks, positions, np.zeros_like(positions))
 
 
 def _fixed_frame(parent, X_PF, name):
@@ -321,7 +319,6 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     turned by ``yaw`` (rad) about the table normal. Deterministic: the same inputs give the same result.
     """
     from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import EventStatus
 
     from dexdrake import hand
     from dexdrake.errors import DexdrakeError
@@ -368,65 +365,100 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
         return result("collision", joints, note=f"penetration {depth * 1000:.1f} mm: {pair}")
 
     simulator = Simulator(diagram, context)
-    p_WO_start = X_WO[:3, 3].copy()
-    state = {"left": False, "lifting": False, "left_behind": False}
-
-    p_WP_start_z = float(scene.X_WP.translation()[2])
-
-    def monitor(root_context):
-        p_WO = plant.EvalBodyPoseInWorld(plant_context, scene.object_body).translation()
-        if (np.linalg.norm(p_WO[:2] - p_WO_start[:2]) > config.table_region_radius
-                or p_WO[2] < p_WO_start[2] - config.table_region_drop):
-            state["left"] = True
-            return EventStatus.ReachedTermination(diagram, "object left the table region")
-        if state["lifting"] and p_WO[2] - p_WO_start[2] < config.left_behind_rise:
-            palm_rise = plant.EvalBodyPoseInWorld(plant_context, scene.palm).translation()[2] - p_WP_start_z
-            if palm_rise > config.left_behind_palm_rise:
-                state["left_behind"] = True
-                return EventStatus.ReachedTermination(diagram, "object left behind")
-        return EventStatus.DidNothing()
-
-    simulator.set_monitor(monitor)
     simulator.Initialize()
+    p_WO_start = X_WO[:3, 3].copy()
+    p_WP_start_z = float(scene.X_WP.translation()[2])
+    object_body, palm = scene.object_body, scene.palm
 
     def X_GO_now():
-        X_WO_now = plant.EvalBodyPoseInWorld(plant_context, scene.object_body)
-        X_WG_now = plant.EvalBodyPoseInWorld(plant_context, scene.palm) @ scene.X_PG
+        X_WO_now = plant.EvalBodyPoseInWorld(plant_context, object_body)
+        X_WG_now = plant.EvalBodyPoseInWorld(plant_context, palm) @ scene.X_PG
         return X_WG_now.inverse() @ X_WO_now
 
-    # Close until every finger joint has settled (or close_duration), then lift and hold.
+    def left_table(p_WO) -> bool:
+        return bool(np.linalg.norm(p_WO[:2] - p_WO_start[:2]) > config.table_region_radius
+                    or p_WO[2] < p_WO_start[2] - config.table_region_drop)
+
+    # Close until every finger joint has settled (or close_duration), checking the table region every
+    # check_period; then lift and hold.
     finger_v = np.array([plant.GetJointByName(name, scene.hand_instance).velocity_start()
                          for name in hand.JOINT_NAMES[:9]])
+    ended = ""  # why the trial stopped early as dropped
     t = 0.0
-    while not state["left"]:
-        t = min(t + config.settle_check_period, config.close_duration)
+    period = config.settle_check_period
+    next_settle_check = period * math.ceil(config.min_close_duration / period - 1e-9)
+    while True:
+        t = min(t + config.check_period, next_settle_check, config.close_duration)
         simulator.AdvanceTo(t)
+        if left_table(plant.EvalBodyPoseInWorld(plant_context, object_body).translation()):
+            ended = "left the table region"
+            break
         if t >= config.close_duration - 1e-9:
             break
-        if t >= config.min_close_duration - 1e-9:
-            v = plant.GetVelocities(plant_context)[finger_v]
-            if np.max(np.abs(v)) < config.settled_speed:
+        if t >= next_settle_check - 1e-9:
+            next_settle_check += config.settle_check_period
+            if np.max(np.abs(plant.GetVelocities(plant_context)[finger_v])) < config.settled_speed:
                 break
     t_lift = context.get_time()
-    gantry_context = scene.gantry_source.GetMyMutableContextFromRoot(context)
-    scene.gantry_source.set_start(gantry_context, t_lift)
-    X_GO_closed = X_GO_now() if not state["left"] else None
-    if not state["left"]:
-        state["lifting"] = True
-        simulator.AdvanceTo(t_lift + config.lift_duration + config.hold_duration)
+    if abs(t_lift - config.close_duration) > 1e-9:
+        # The fingers settled early: lift from now. Up to now the old trajectory (zero) applied.
+        scene.gantry_source.UpdateTrajectory(_gantry_trajectory(t_lift, config))
+    t_end = t_lift + config.lift_duration + config.hold_duration
+    t_top = t_lift + config.lift_duration
+    X_GO_closed = X_GO_now() if not ended else None
+    early = ""  # an outcome decided before t_end
+    previous = None
+    while not ended and not early and context.get_time() < t_end - 1e-9:
+        t = min(context.get_time() + config.check_period, t_end)
+        simulator.AdvanceTo(t)
+        p_WO = plant.EvalBodyPoseInWorld(plant_context, object_body).translation()
+        rise = float(p_WO[2] - p_WO_start[2])
+        if left_table(p_WO):
+            ended = "left the table region"
+            break
+        palm_rise = plant.EvalBodyPoseInWorld(plant_context, palm).translation()[2] - p_WP_start_z
+        if rise < config.left_behind_rise and palm_rise > config.left_behind_palm_rise:
+            ended = "left behind on the table"
+            break
+        if not config.early_stop or t < t_top - 1e-9:
+            continue
+        X_GO = X_GO_now()
+        translation = float(np.linalg.norm(X_GO.translation() - X_GO_closed.translation()))
+        rotation = _rotation_angle(X_GO_closed.rotation().matrix().T @ X_GO.rotation().matrix())
+        current = (t, rise, translation, rotation)
+        if previous is not None and t_top + config.early_decision_delay - 1e-9 <= t < t_end - 1e-9:
+            # Extrapolate the recent rates (doubled) over the rest of the hold; decide only when
+            # the outcome cannot change within that envelope.
+            dt = t - previous[0]
+            reach = 2.0 * (t_end - t) / dt
+            fall = max(previous[1] - rise, 0.0) * reach
+            d_translation = abs(translation - previous[2]) * reach
+            d_rotation = abs(rotation - previous[3]) * reach
+            m = config.early_decision_margin
+            if (rise - fall >= config.min_rise + m * 0.05
+                    and translation + d_translation < (1.0 - m) * config.max_translation
+                    and rotation + d_rotation < (1.0 - m) * config.max_rotation):
+                early = "lifted"
+            elif (rise - fall >= config.min_slip_rise + m * 0.05
+                  and (translation - d_translation > (1.0 + m) * config.max_translation
+                       or rotation - d_rotation > (1.0 + m) * config.max_rotation)):
+                early = "slipped"
+            elif rise + max(rise - previous[1], 0.0) * reach < (1.0 - m) * config.min_slip_rise:
+                early = "dropped"
+        previous = current
     sim_time = context.get_time()
     final_joints = _hand_joint_vector(plant, plant_context, scene.hand_instance)
-    p_WO_end = plant.EvalBodyPoseInWorld(plant_context, scene.object_body).translation()
+    p_WO_end = plant.EvalBodyPoseInWorld(plant_context, object_body).translation()
     rise = float(p_WO_end[2] - p_WO_start[2])
-    if state["left"]:
+    if ended:
         return result("dropped", final_joints, rise, sim_time=sim_time,
-                      note=f"object left the table region at t = {sim_time:.2f} s")
-    if state["left_behind"]:
-        return result("dropped", final_joints, rise, sim_time=sim_time,
-                      note=f"object left behind on the table at t = {sim_time:.2f} s")
+                      note=f"object {ended} at t = {sim_time:.2f} s")
     X_GO_end = X_GO_now()
     translation = float(np.linalg.norm(X_GO_end.translation() - X_GO_closed.translation()))
     rotation = _rotation_angle(X_GO_closed.rotation().matrix().T @ X_GO_end.rotation().matrix())
+    if early:
+        return result(early, final_joints, rise, translation, rotation, sim_time,
+                      note=f"decided at t = {sim_time:.2f} s (settled before the end of the hold)")
     held = translation < config.max_translation and rotation < config.max_rotation
     if rise >= config.min_rise and held:
         outcome = "lifted"
