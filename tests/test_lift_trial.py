@@ -121,3 +121,16 @@ def test_trial_command_rejects_an_unknown_object():
                                capture_output=True, text=True, timeout=60)
     assert completed.returncode == 2
     assert "error" in completed.stderr and "Traceback" not in completed.stderr
+
+
+def test_early_decision_agrees_with_the_full_hold_and_saves_simulated_time():
+    # The clean box lift is decided as lifted before the hold ends; running the whole hold (early_stop
+    # off) gives the same outcome, a rise within a few mm, and takes the full trial duration.
+    obj = _box()
+    X_OG = _top_down_grasp(obj, 0.11)
+    early = run_lift_trial(obj, X_OG, hand.OPEN)
+    full = run_lift_trial(obj, X_OG, hand.OPEN, config=LiftTrialConfig(early_stop=False))
+    assert early.outcome == full.outcome == "lifted"
+    assert "decided" in early.note and early.sim_time < full.sim_time - 0.05
+    assert abs(early.object_rise - full.object_rise) < 0.005
+    assert full.sim_time == pytest.approx(LiftTrialConfig().duration, abs=0.01)

@@ -15,7 +15,7 @@ def _print_figures(figures: dict, as_json: bool) -> None:
         return
     width = max(len(key) for key in figures)
     for key, value in figures.items():
-        shown = f"{value:.2f}" if isinstance(value, float) else str(value)
+        shown = f"{value:.4g}" if isinstance(value, float) else str(value)
         print(f"{key:<{width}}  {shown}")
 
 

@@ -40,6 +40,10 @@ def trials_benchmark(object_name: str = "bottle_01", num_trials: int = 8, seed: 
         "simulated_trials_per_second_per_core": round(len(simulated) / simulated_cpu, 3) if cpu > 0 else None,
         "wall_seconds_per_simulated_trial": round(wall / max(len(simulated), 1), 4),
         "sim_seconds_per_trial": round(config.duration, 3),
+        # Simulated seconds actually run per simulated trial (closing may end early, the outcome is
+        # decided early once it cannot change, dropped objects end the trial).
+        "mean_simulated_seconds": round(sum(r.sim_time for r in simulated) / max(len(simulated), 1), 3),
+        "early_stop": config.early_stop,
         "time_step": config.time_step,
         "cpu_count": os.cpu_count(),
         "outcomes": summary["outcomes"],
