@@ -10,6 +10,7 @@ so in the result. Plugging the pipeline in is that one module: nothing here chan
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
 
@@ -74,6 +75,9 @@ def handle(args) -> int:
     else:
         print(format_result(result))
     if args.meshcat:
+        # A process started in the background by a non-interactive shell inherits SIGINT as ignored, and
+        # Python then never raises KeyboardInterrupt: restore the default so Ctrl-C (SIGINT) always quits.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
             print("dexdrake run: Meshcat stays up; press Ctrl-C to quit", file=sys.stderr, flush=True)
             while True:

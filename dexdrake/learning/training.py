@@ -175,9 +175,15 @@ class TensorTrainingSet:
 
 
 def _adam(network: nn.Module, config: TrainingConfig) -> torch.optim.Optimizer:
-    return torch.optim.Adam(
-        network.parameters(), lr=config.learning_rate, betas=config.betas, weight_decay=config.weight_decay
-    )
+    """Adam with the config's settings, fused (one pass over each tensor per step) where torch supports
+    it on the network's device: the same update as the loop implementation up to rounding (~1e-9 in the
+    weights), about twice as fast at the paper's 7-11 M parameters, where the optimiser step is a
+    memory-bound third of a CPU step (docs/training.md, "Speed")."""
+    options = dict(lr=config.learning_rate, betas=config.betas, weight_decay=config.weight_decay)
+    try:
+        return torch.optim.Adam(network.parameters(), fused=True, **options)
+    except (RuntimeError, TypeError, ValueError):  # a device or dtype without a fused kernel
+        return torch.optim.Adam(network.parameters(), **options)
 
 
 def _distance_terms(config: TrainingConfig, rotation, translation, joints, batch) -> dict[str, torch.Tensor]:
@@ -244,7 +250,6 @@ class GanStrategy:
         rotation_6d, translation, joints = generator(bps_fake, z)
         rotation = rotation_6d_to_matrix(rotation_6d).reshape(count * samples, 9)
         ones_real = torch.ones(count, device=bps.device)
-        ones_fake = torch.ones(count * samples, device=bps.device)
         zeros_fake = torch.zeros(count * samples, device=bps.device)
 
         optimiser_d.zero_grad(set_to_none=True)
@@ -258,8 +263,35 @@ class GanStrategy:
         optimiser_d.step()
 
         optimiser_g.zero_grad(set_to_none=True)
+        # The generator step needs gradients through the discriminator, not of its weights (the next
+        # discriminator step starts from zeroed gradients): freezing them skips their matrix products.
+        frozen = [parameter for parameter in discriminator.parameters() if parameter.requires_grad]
+        for parameter in frozen:
+            parameter.requires_grad_(False)
+        try:
+            loss_g, loss_adversarial, loss_distance, terms = self._generator_loss(
+                discriminator, batch, bps_fake, rotation, translation, joints, count, samples
+            )
+            loss_g.backward()
+        finally:
+            for parameter in frozen:
+                parameter.requires_grad_(True)
+        optimiser_g.step()
+        return {
+            "loss_d": loss_d.item(),
+            "loss_g": loss_g.item(),
+            "loss_adversarial": loss_adversarial.item(),
+            "loss_distance": loss_distance.item(),
+            "d_real": torch.sigmoid(logits_real).mean().item(),
+            "d_fake": torch.sigmoid(logits_fake).mean().item(),
+            **{name: value.item() for name, value in terms.items()},
+        }
+
+    def _generator_loss(self, discriminator, batch, bps_fake, rotation, translation, joints, count, samples):
+        """L_G of the module docstring for the B * M generated grasps -> (L_G, adversarial, distance, MSE terms)."""
+        config = self.config
         logits_rescored = discriminator(bps_fake, rotation, translation, joints)
-        loss_adversarial = F.binary_cross_entropy_with_logits(logits_rescored, ones_fake)
+        loss_adversarial = F.binary_cross_entropy_with_logits(logits_rescored, torch.ones_like(logits_rescored))
         paired = batch if samples == 1 else {
             key: batch[key].repeat_interleave(samples, dim=0) for key in ("rotation", "translation", "joints")
         }
@@ -274,17 +306,7 @@ class GanStrategy:
         loss_g = loss_adversarial
         if config.distance_losses:
             loss_g = loss_g + loss_distance
-        loss_g.backward()
-        optimiser_g.step()
-        return {
-            "loss_d": loss_d.item(),
-            "loss_g": loss_g.item(),
-            "loss_adversarial": loss_adversarial.item(),
-            "loss_distance": loss_distance.item(),
-            "d_real": torch.sigmoid(logits_real).mean().item(),
-            "d_fake": torch.sigmoid(logits_fake).mean().item(),
-            **{name: value.item() for name, value in terms.items()},
-        }
+        return loss_g, loss_adversarial, loss_distance, terms
 
 
 class VaeStrategy:
