@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from dexdrake.errors import DexdrakeError
@@ -55,6 +56,10 @@ def main(argv: list[str] | None = None) -> int:
     except DexdrakeError as error:
         print(f"dexdrake {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (`dexdrake objects --json | head`): not an error of ours.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except KeyboardInterrupt:
         print(f"dexdrake {args.command}: interrupted", file=sys.stderr)
         return 130
