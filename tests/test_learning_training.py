@@ -13,7 +13,7 @@ import torch
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning import checkpoints, dataset, metrics, toy, training
 from dexdrake.learning.grasps import GraspCandidates
-from dexdrake.learning.networks import DexGenerator, DiscriminatorConfig, EvaluatorConfig, GeneratorConfig
+from dexdrake.learning.networks import DexDiscriminator, DexGenerator, DiscriminatorConfig, EvaluatorConfig, GeneratorConfig
 
 torch.set_num_threads(1)
 
@@ -372,3 +372,132 @@ def test_cli_train_gan_and_metrics(tmp_path, capsys):
     code = main(["train", "vae", "--data", str(tmp_path / "tiny_dataset"), "--out", str(tmp_path / "vae"),
                  "--distance-target", "paired"])
     assert code == 2 and "--distance-target applies to `train gan` only" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------------
+# (7) speed changes keep the maths: the optimised steps against plain reference implementations
+
+
+def _reference_gan_step(strategy, batch, noise):
+    """The GAN step written plainly (docs/training.md, ANCHORS §1): no frozen discriminator weights in
+    the generator step, the optimisers the strategy was given."""
+    generator, discriminator = strategy.networks["generator"], strategy.networks["discriminator"]
+    optimiser_g, optimiser_d = strategy.optimisers["generator"], strategy.optimisers["discriminator"]
+    config, bps = strategy.config, batch["bps"]
+    count, samples = bps.shape[0], config.latent_samples
+    bps_fake = bps.repeat_interleave(samples, dim=0)
+    z = torch.randn(count * samples, generator.config.latent_dim, generator=noise)
+    rotation_6d, translation, joints = generator(bps_fake, z)
+    rotation = training.rotation_6d_to_matrix(rotation_6d).reshape(count * samples, 9)
+    bce = torch.nn.functional.binary_cross_entropy_with_logits
+    optimiser_d.zero_grad()
+    logits_real = discriminator(bps, batch["rotation"], batch["translation"], batch["joints"])
+    logits_fake = discriminator(bps_fake, rotation.detach(), translation.detach(), joints.detach())
+    loss_d = 0.5 * (bce(logits_real, torch.ones(count)) + bce(logits_fake, torch.zeros(count * samples)))
+    loss_d.backward()
+    optimiser_d.step()
+    optimiser_g.zero_grad()
+    loss_adversarial = bce(discriminator(bps_fake, rotation, translation, joints), torch.ones(count * samples))
+    loss_distance = training._set_distance(
+        config, rotation.reshape(count, samples, 9), translation.reshape(count, samples, 3),
+        joints.reshape(count, samples, -1), batch,
+    )
+    loss_g = loss_adversarial + loss_distance
+    loss_g.backward()
+    optimiser_g.step()
+    return {"loss_d": loss_d.item(), "loss_g": loss_g.item(), "loss_distance": loss_distance.item()}
+
+
+def _plain_adam(network, config):
+    return torch.optim.Adam(network.parameters(), lr=config.learning_rate, betas=config.betas,
+                            weight_decay=config.weight_decay, foreach=False, fused=False)
+
+
+TINY = dict(hidden_width=32, block_width=64)
+
+
+def _tiny_gan_strategy(config):
+    return training.GanStrategy(DexGenerator(GeneratorConfig(bps_dim=32, **TINY)),
+                                DexDiscriminator(DiscriminatorConfig(bps_dim=32, **TINY)), config)
+
+
+def test_optimised_gan_step_matches_the_plain_reference():
+    """Fused Adam and the frozen discriminator weights in the generator step change no loss (to rounding)."""
+    config = training.TrainingConfig(learning_rate=1e-3, progress=False)
+    objects = tiny_objects(count=4, views=6)
+    data = dataset.GeneratorTrainingSet(objects, seed=0, samples_per_view=3, positives_per_item=4)
+    runs = []
+    for optimised in (True, False):
+        torch.manual_seed(5)
+        strategy = _tiny_gan_strategy(config)
+        if not optimised:
+            strategy.optimisers = {name: _plain_adam(net, config) for name, net in strategy.networks.items()}
+        noise = torch.Generator().manual_seed(1)
+        losses = []
+        for step in range(6):
+            batch = data.batch(np.arange(step % 3, len(data), 3)[:16])
+            values = strategy.step(batch, noise) if optimised else _reference_gan_step(strategy, batch, noise)
+            losses.append([values[key] for key in ("loss_d", "loss_g", "loss_distance")])
+        runs.append(np.array(losses))
+        if optimised:
+            assert all(p.requires_grad for p in strategy.networks["discriminator"].parameters())
+            assert all(p.grad is not None for p in strategy.networks["discriminator"].parameters())
+            assert isinstance(strategy.optimisers["generator"], torch.optim.Adam)
+    assert np.abs(runs[0][0] - runs[1][0]).max() < 1e-7  # the first step's losses precede any update
+    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-5, atol=1e-6)
+    assert np.abs(np.diff(runs[0], axis=0)).max() > 1e-4  # the weights did move: the test can tell
+
+
+def test_frozen_discriminator_parameters_stay_frozen():
+    strategy = _tiny_gan_strategy(training.TrainingConfig(progress=False))
+    strategy.networks["discriminator"].output.bias.requires_grad_(False)
+    data = dataset.GeneratorTrainingSet(tiny_objects(count=4, views=6), seed=0, positives_per_item=4)
+    strategy.step(data.batch(np.arange(8)), torch.Generator().manual_seed(0))
+    flags = {name: p.requires_grad for name, p in strategy.networks["discriminator"].named_parameters()}
+    assert flags.pop("output.bias") is False and all(flags.values())
+
+
+@pytest.mark.parametrize("kind", ["vae", "evaluator"])
+def test_fused_adam_keeps_vae_and_evaluator_losses(kind):
+    from dexdrake.learning.networks import DexEvaluator, FFHGenerator, FFHNetConfig
+
+    objects, config = tiny_objects(count=4, views=6), training.TrainingConfig(learning_rate=1e-3)
+
+    def build():
+        if kind == "vae":
+            network_config = FFHNetConfig(generator=GeneratorConfig(bps_dim=32, **TINY), bps_dim=32, **TINY)
+            return training.VaeStrategy(FFHGenerator(network_config), config)
+        return training.EvaluatorStrategy(DexEvaluator(EvaluatorConfig(bps_dim=32, **TINY)), config)
+
+    if kind == "vae":
+        data = dataset.GeneratorTrainingSet(objects, seed=0, samples_per_view=3)
+    else:
+        data = dataset.EvaluatorTrainingSet(objects, seed=0)
+    runs = []
+    for optimised in (True, False):
+        torch.manual_seed(2)
+        strategy = build()
+        if not optimised:
+            strategy.optimisers = {name: _plain_adam(net, strategy.config) for name, net in strategy.networks.items()}
+        noise = torch.Generator().manual_seed(3)
+        torch.manual_seed(4)  # dropout
+        runs.append(np.array([strategy.step(data.batch(np.arange(16)), noise)["loss"] for _ in range(5)]))
+    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-5, atol=1e-6)
+    assert abs(runs[0][-1] - runs[0][0]) > 1e-4
+
+
+def test_num_threads_applies_during_training_and_is_restored(toy_train):
+    seen = []
+    previous = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        generator_config, discriminator_config = small_gan_configs()
+        config = training.TrainingConfig(epochs=1, num_threads=1, **FAST)
+        training.train_gan(toy_train[:4], config=config, generator_config=generator_config,
+                           discriminator_config=discriminator_config,
+                           epoch_callback=lambda epoch, networks: seen.append(torch.get_num_threads()))
+        assert seen == [1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(previous)
+    with pytest.raises(DexdrakeError, match="num_threads"):
+        training.TrainingConfig(num_threads=0)

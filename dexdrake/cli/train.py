@@ -42,6 +42,8 @@ def register(subparsers) -> None:
                         help="gan only: positives per item for the nearest/chamfer targets (default 16)")
     parser.add_argument("--hidden-width", type=int, default=256, help="residual block hidden width (default 256)")
     parser.add_argument("--block-width", type=int, default=512, help="residual block output width (default 512)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch CPU threads for the run (default: torch's own; 1 is fastest on a busy machine)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     parser.set_defaults(handler=run)
@@ -68,7 +70,7 @@ def run(args) -> int:
         seed=args.seed, device=args.device, learning_rate=args.lr, checkpoint_every=args.checkpoint_every,
         distance_losses=not args.no_distance_losses, progress=not args.no_progress,
         distance_target=args.distance_target or "chamfer", latent_samples=args.latent_samples,
-        positives_per_item=args.positives_per_item,
+        positives_per_item=args.positives_per_item, num_threads=args.threads,
     )
     data = dataset.open_dataset(args.data)
     objects = data.split(args.split)

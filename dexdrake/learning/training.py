@@ -22,7 +22,9 @@ Per batch:
 - cVAE: L = 5e-3 KL + 100 MSE(t) + 1 MSE(R9) + 10 MSE(joints), KL = mean over the batch of
   -1/2 sum(1 + logvar - mu² - exp(logvar)).
 - Evaluator: BCE(logit, label).
-All use Adam(lr 1e-4, betas (0.9, 0.999), weight decay 5e-4).
+All use Adam(lr 1e-4, betas (0.9, 0.999), weight decay 5e-4), fused where torch has the kernel.
+`TrainingConfig.num_threads` sets torch's CPU threads for the run; on a CPU shared with other busy
+processes use 1 (docs/training.md, "Speed": 15-20x faster than 2 threads on a busy 2-core machine).
 
 With `out_dir`, the loop writes ``metrics.csv`` (one row per epoch), TensorBoard events when
 tensorboard is installed, and every `checkpoint_every` epochs (and at the end) the networks as
@@ -112,6 +114,11 @@ class TrainingConfig:
     keep_snapshots: bool = True
     # Show a tqdm progress bar on stderr.
     progress: bool = True
+    # CPU threads torch uses while training (restored afterwards); None leaves torch's setting alone.
+    # On a CPU shared with other busy processes use fewer threads than cores (1 on a shared 2-core
+    # machine): with every core taken, each multi-threaded op waits for its threads to be scheduled
+    # and a GAN step is 10-20x slower than on one thread (docs/training.md, "Speed").
+    num_threads: int | None = None
 
     def __post_init__(self):
         if self.epochs < 0 or self.batch_size < 2 or self.checkpoint_every < 1:
@@ -124,6 +131,10 @@ class TrainingConfig:
             raise DexdrakeError(
                 f"unknown distance_target {self.distance_target!r}; use one of {', '.join(DISTANCE_TARGETS)}"
             )
+        if self.num_threads is not None:
+            self.num_threads = int(self.num_threads)
+            if self.num_threads < 1:
+                raise DexdrakeError(f"num_threads must be >= 1 (or None for torch's setting), got {self.num_threads}")
         if self.latent_samples is None:
             self.latent_samples = 4 if self.distance_target == "chamfer" and self.distance_losses else 1
         self.latent_samples = int(self.latent_samples)
@@ -467,7 +478,18 @@ def _load_state(strategy, out_dir: Path, noise: torch.Generator, device) -> int:
 def fit(strategy, training_set, config: TrainingConfig, out_dir=None, resume: bool = False,
         epoch_callback: Callable[[int, dict], dict | None] | None = None, metadata: dict | None = None) -> TrainingResult:
     """The shared loop. `epoch_callback(epoch, networks)` may return extra metrics for the epoch's row
-    (for example MAGD on a validation split); it runs with the networks in eval mode."""
+    (for example MAGD on a validation split); it runs with the networks in eval mode. With
+    `config.num_threads` torch runs on that many CPU threads until the loop returns."""
+    previous_threads = torch.get_num_threads()
+    if config.num_threads is not None:
+        torch.set_num_threads(config.num_threads)
+    try:
+        return _fit(strategy, training_set, config, out_dir, resume, epoch_callback, metadata)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _fit(strategy, training_set, config: TrainingConfig, out_dir, resume: bool, epoch_callback, metadata) -> TrainingResult:
     from tqdm import tqdm  # noqa: PLC0415
 
     out_dir = None if out_dir is None else Path(out_dir)
