@@ -234,13 +234,13 @@ class MethodSuite:
 
             from dexdrake.learning import checkpoints, inference
 
-            torch.set_grad_enabled(False)
             fast = {"generator": inference.FastGenerator, "ffhnet": inference.FastGenerator,
                     "evaluator": inference.FastEvaluator, "discriminator": inference.FastDiscriminator}
             for need in needs:
                 subdir, kind, _ = _REQUIREMENTS[need]
                 module = checkpoints.load(self.directory / subdir, expected_kind=kind, device=self.config.device)
-                self.networks[need] = fast[need](module)
+                with torch.no_grad():  # local: a global switch would leak into the caller's training
+                    self.networks[need] = fast[need](module)
                 bps_dim = module.config.bps_dim
                 if self.bps_dim is not None and bps_dim != self.bps_dim:
                     raise DexdrakeError(f"the checkpoints in {self.directory} expect different BPS sizes "

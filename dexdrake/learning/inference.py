@@ -65,10 +65,10 @@ class _FoldedX0Block(nn.Module):
     """A ResBlock whose input is [X0, x_prev] with X0 = s0 ⊙ raw0 + c0 and raw0 holding BPS and per-sample columns.
 
     The X0 part of [fc1 + bn1 | shortcut] (H + O outputs) is handed to `_FastStack` as `x0_parts`: the
-    BPS weight (H + O, bps_dim), the constant (H + O,) and the per-sample weight (P, H + O), which it
-    stacks over all blocks. Kept here as buffers (float32): `previous_weight_t` (X, H + O) for the
-    previous block's output, `fc2_weight_t` (H, O) and `fc2_bias` (O,) with bn2 folded in.
-    H = hidden width, O = block output width.
+    BPS weight (H + O, bps_dim), the constant (H + O,) and the per-sample weight (P, H + O). Kept here as
+    buffers (float32): `input_weight_t` ((X + P) or P, H + O), the rows for [x_prev, per-sample] (one
+    GEMM serves fc1 and the shortcut, and the previous output and the per-sample columns together),
+    `fc2_weight_t` (H, O) and `fc2_bias` (O,) with bn2 folded in. H = hidden width, O = block output width.
     """
 
     def __init__(self, block: networks.ResBlock, x0_scale, x0_shift, bps_columns, per_sample_columns, previous_dim):
@@ -88,26 +88,26 @@ class _FoldedX0Block(nn.Module):
         bias = torch.cat((fc1_bias, shortcut_bias))
         x0_weight = weight[:, :x0_dim] * x0_scale[None, :]
         constant = bias + weight[:, :x0_dim] @ x0_shift
+        per_sample_weight_t = x0_weight[:, per_sample_columns].t()
         self.hidden_width = fc1_weight.shape[0]
-        self.x0_parts = (
-            x0_weight[:, bps_columns].float(),
-            constant.float(),
-            x0_weight[:, per_sample_columns].t().float(),
-        )
-        self.register_buffer(
-            "previous_weight_t", weight[:, x0_dim:].t().float().contiguous() if previous_dim else None
-        )
+        self.out_width = block.out_features
+        self.x0_parts = (x0_weight[:, bps_columns].float(), constant.float())
+        input_weight_t = torch.cat((weight[:, x0_dim:].t(), per_sample_weight_t)) if previous_dim else per_sample_weight_t
+        self.register_buffer("input_weight_t", input_weight_t.float().contiguous())
         fc2_weight, fc2_bias = _fold_linear_bn(block.fc2, block.bn2)
         self.register_buffer("fc2_weight_t", fc2_weight.t().float().contiguous())
         self.register_buffer("fc2_bias", fc2_bias.float().contiguous())
 
-    def forward(self, pre: torch.Tensor, previous=None) -> torch.Tensor:
-        """pre (M, H + O): the X0 part (per-cloud + per-sample, a view it may overwrite); previous (M, X) -> (M, O)."""
-        if previous is not None:
-            pre.addmm_(previous, self.previous_weight_t)
+    def forward(self, cloud_term: torch.Tensor, block_input: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        """cloud_term (1 | M, H + O); block_input (M, X + P) = [x_prev, per-sample] (or (M, P)); writes out (M, O).
+
+        `out` may be a strided view (the first O columns of the next block's input buffer).
+        """
+        pre = torch.addmm(cloud_term, block_input, self.input_weight_t)
         F.leaky_relu(pre, networks.LEAKY_SLOPE, inplace=True)  # branch hidden and shortcut alike
-        out = torch.addmm(self.fc2_bias, pre[:, : self.hidden_width], self.fc2_weight_t)
-        out += pre[:, self.hidden_width :]
+        shortcut = pre[:, self.hidden_width :]
+        shortcut += self.fc2_bias
+        torch.addmm(shortcut, pre[:, : self.hidden_width], self.fc2_weight_t, out=out)  # shortcut + branch
         return F.leaky_relu(out, networks.LEAKY_SLOPE, inplace=True)
 
 
@@ -129,8 +129,9 @@ def _expand_cloud_terms(term: torch.Tensor, rows: int) -> torch.Tensor:
 class _FastStack(nn.Module):
     """Shared machinery: a chain of X0-blocks, each after the first also seeing the previous output.
 
-    All blocks' per-cloud terms come from one (B, bps_dim) x (bps_dim, sum W) product, and all blocks'
-    per-sample X0 terms from one (M, P) x (P, sum W) product with the per-cloud terms as its bias.
+    All blocks' per-cloud terms come from one (B, bps_dim) x (bps_dim, sum W) product. Per sample, block
+    k runs one GEMM on [x_prev, per-sample] (the per-cloud terms as its bias) for fc1 and the shortcut,
+    and one for fc2 that accumulates onto the shortcut and writes straight into the next block's input.
     """
 
     def __init__(self, blocks, x0_scale, x0_shift, bps_columns, per_sample_columns):
@@ -146,11 +147,10 @@ class _FastStack(nn.Module):
         parts = [block.x0_parts for block in folded]
         for block in folded:
             del block.x0_parts
-        widths = [constant.shape[0] for _, constant, _ in parts]
+        widths = [constant.shape[0] for _, constant in parts]
         self.offsets = [sum(widths[:index]) for index in range(len(widths) + 1)]
         self.register_buffer("all_bps_weight_t", torch.cat([p[0] for p in parts]).t().contiguous())
         self.register_buffer("all_constant", torch.cat([p[1] for p in parts]).contiguous())
-        self.register_buffer("all_per_sample_weight_t", torch.cat([p[2] for p in parts], dim=1).contiguous())
 
     @torch.inference_mode()
     def cloud_terms(self, bps_rows: torch.Tensor) -> torch.Tensor:
@@ -159,14 +159,29 @@ class _FastStack(nn.Module):
             raise ValueError(f"bps has {bps_rows.shape[-1]} features, the network expects {self.bps_dim}")
         return torch.addmm(self.all_constant, bps_rows, self.all_bps_weight_t)
 
-    def run_blocks(self, terms: torch.Tensor, per_sample: torch.Tensor) -> torch.Tensor:
+    def new_input(self, rows: int, dtype, device) -> torch.Tensor:
+        """(rows, O + P) buffer [x_prev, per-sample]; callers may write the per-sample part, `[:, O:]`, in place."""
+        return torch.empty(rows, self.blocks[0].out_width + self.per_sample_dim, dtype=dtype, device=device)
+
+    def run_blocks(self, terms: torch.Tensor, per_sample: torch.Tensor, buffer: torch.Tensor | None = None) -> torch.Tensor:
+        """terms (B, sum W), per_sample (M, P) -> last block output (M, O), possibly a strided view.
+
+        `buffer`: a `new_input(M)` whose per-sample columns already hold `per_sample` (saves one copy).
+        """
         if per_sample.shape[1] != self.per_sample_dim:
             raise ValueError(f"expected {self.per_sample_dim} per-sample features, got {per_sample.shape[1]}")
-        pre_all = torch.addmm(_expand_cloud_terms(terms, per_sample.shape[0]), per_sample, self.all_per_sample_weight_t)
-        x = None
+        rows = per_sample.shape[0]
+        block_input = per_sample
         for index, block in enumerate(self.blocks):
-            x = block(pre_all[:, self.offsets[index] : self.offsets[index + 1]], x)
-        return x
+            cloud_term = _expand_cloud_terms(terms[:, self.offsets[index] : self.offsets[index + 1]], rows)
+            if buffer is None or buffer.shape[1] != block.out_width + self.per_sample_dim:
+                buffer = torch.empty(rows, block.out_width + self.per_sample_dim, dtype=per_sample.dtype, device=per_sample.device)
+                buffer[:, block.out_width :] = per_sample
+            out = buffer[:, : block.out_width]
+            # safe when block_input is this buffer: the block reads its input in its first GEMM only
+            block(cloud_term, block_input, out)
+            block_input = buffer
+        return out
 
 
 class FastGenerator(_FastStack):
@@ -233,9 +248,9 @@ class FastEvaluator(_FastStack):
             self.register_buffer("output_bias", module.output.bias.float().contiguous())
         self.config = config
 
-    def _logits(self, bps, per_sample):
+    def _logits(self, bps, per_sample, buffer=None):
         terms = self.cloud_terms(_as_bps_rows(bps, per_sample.dtype, per_sample.device))
-        x = self.run_blocks(terms, per_sample)
+        x = self.run_blocks(terms, per_sample, buffer)
         return torch.addmm(self.output_bias, x, self.output_weight_t).squeeze(-1).float()
 
     @torch.inference_mode()
@@ -244,8 +259,12 @@ class FastEvaluator(_FastStack):
         dtype, device = self.output_bias.dtype, self.output_bias.device
         rotation = torch.as_tensor(rotation, dtype=dtype, device=device)
         translation = torch.as_tensor(translation, dtype=dtype, device=device)
-        per_sample = torch.cat((rotation.reshape(rotation.shape[0], 9), translation), dim=1)
-        return self._logits(bps, per_sample)
+        rows = rotation.shape[0]
+        buffer = self.new_input(rows, dtype, device)
+        width = self.blocks[0].out_width
+        buffer[:, width : width + 9] = rotation.reshape(rows, 9)
+        buffer[:, width + 9 :] = translation
+        return self._logits(bps, buffer[:, width:], buffer)
 
 
 class FastDiscriminator(FastEvaluator):
