@@ -264,6 +264,29 @@ def test_fast_evaluator_and_discriminator_match_naive(config):
     _close(FastDiscriminator(discriminator)(features, R, t, joints), naive)
 
 
+def test_fused_onednn_path_matches_the_addmm_path():
+    """The oneDNN fused GEMM + LeakyReLU (one cloud) and the MKL addmm path agree, and both match the module."""
+    evaluator = make_non_trivial(
+        DexEvaluator(TINY_EVALUATOR),
+        lambda: (torch.rand(32, TINY_BPS) * 0.2, torch.randn(32, 9), torch.randn(32, 3) * 0.1),
+    )
+    fast = FastEvaluator(evaluator)
+    if torch.backends.mkldnn.is_available():
+        assert all(block._packed_input_weight is not None for block in fast.blocks)
+    features = torch.rand(TINY_BPS) * 0.2
+    R = rotations.quaternion_to_matrix(torch.randn(30, 4))
+    t = torch.randn(30, 3) * 0.1
+    fused = fast(features, R, t)
+    for block in fast.blocks:
+        block._packed_input_weight = None
+    plain = fast(features, R, t)
+    with torch.no_grad():
+        naive = evaluator(features.expand(30, -1), R.reshape(30, 9), t)
+    assert naive.std() > 0.01
+    _close(fused, naive)
+    _close(plain, naive)
+
+
 def test_grasp_model_generate_frames_pull_back_and_filter():
     torch.manual_seed(0)
     basis_cloud = random_cloud(400, seed=1)

@@ -14,6 +14,12 @@ import sys
 
 from dexdrake.errors import DexdrakeError
 
+# OpenMP threads (torch's) that busy-wait 300,000 spins after each parallel region take the cores from
+# open3d's neighbour search and the simulator between torch calls; a short spin keeps torch's latency and
+# frees the cores (measured: `dexdrake bench inference` 16.3 -> 15.0 ms). libgomp reads it once, when torch
+# loads, so it is set here, before any command imports torch; a value in the environment wins.
+os.environ.setdefault("GOMP_SPINCOUNT", "20000")
+
 # The command-line surface of DESIGN.md, in the order `--help` lists it.
 COMMAND_MODULES = (
     "run",

@@ -11,6 +11,11 @@ the weights) and a synthetic 2,000-point partial cloud of a 6 x 8 x 12 cm box, a
     total_min_ms    the fastest of those runs (a shared machine's noise shows as median >> min)
     naive_total_ms  the same with the plain modules in eval mode (every sample through the full network)
     threads         torch intra-op threads used
+
+Noise: torch's libgomp worker threads spin for a while after each parallel region and then compete
+with open3d's TBB threads during the next call's BPS search (about 0.8 ms of `total_ms` on 2 cores).
+Setting ``GOMP_SPINCOUNT=20000`` in the environment before torch is imported removes most of that
+(measured: total 15.9 -> 15.0 ms); this module does not set it.
 """
 
 from __future__ import annotations

@@ -7,6 +7,9 @@ first Linear and shortcut Linear that multiplies the BPS is then computed once p
 matrix-vector product) and broadcast; per sample only the latent / grasp columns (5 or 12) and the
 previous block's output (512) are multiplied. That removes about 90 % of the multiply-adds of a naive
 batched forward, and the results agree with ``module.eval()`` to float32 rounding (tested to 1e-5).
+Per block and sample batch: one GEMM on [x_prev, per-sample] for fc1 + shortcut (oneDNN's fused
+GEMM + bias + LeakyReLU with a prepacked weight when one cloud is given, else MKL addmm), and one
+fc2 GEMM accumulated onto the shortcut, written straight into the next block's input buffer.
 
 Tensor contract (N samples of one cloud, or B clouds with N each, cloud-major rows b * N + i):
 
@@ -64,11 +67,12 @@ def _fold_linear_bn(linear: nn.Linear, bn: nn.BatchNorm1d) -> tuple[torch.Tensor
 class _FoldedX0Block(nn.Module):
     """A ResBlock whose input is [X0, x_prev] with X0 = s0 ⊙ raw0 + c0 and raw0 holding BPS and per-sample columns.
 
-    The X0 part of [fc1 + bn1 | shortcut] (H + O outputs) is handed to `_FastStack` as `x0_parts`: the
-    BPS weight (H + O, bps_dim), the constant (H + O,) and the per-sample weight (P, H + O). Kept here as
-    buffers (float32): `input_weight_t` ((X + P) or P, H + O), the rows for [x_prev, per-sample] (one
-    GEMM serves fc1 and the shortcut, and the previous output and the per-sample columns together),
-    `fc2_weight_t` (H, O) and `fc2_bias` (O,) with bn2 folded in. H = hidden width, O = block output width.
+    The X0 part of [fc1 + bn1 | shortcut] (H + 1 + O outputs, with the constant unit) is handed to `_FastStack` as `x0_parts`: the
+    BPS weight (H + 1 + O, bps_dim), the constant (H + 1 + O,). Kept here as
+    buffers (float32): `input_weight_t` ((X + P) or P, H + 1 + O), the rows for [x_prev, per-sample] (one
+    GEMM serves fc1 and the shortcut, and the previous output and the per-sample columns together), and
+    `fc2_weight_t` (H + 1, O) with bn2 folded in and fc2's bias as the row of a constant hidden unit
+    (pre-activation 1, so LeakyReLU passes it unchanged). H = hidden width, O = block output width.
     """
 
     def __init__(self, block: networks.ResBlock, x0_scale, x0_shift, bps_columns, per_sample_columns, previous_dim):
@@ -84,31 +88,63 @@ class _FoldedX0Block(nn.Module):
         fc1_weight, fc1_bias = _fold_linear_bn(block.fc1, block.bn1)
         shortcut_weight = block.shortcut.weight.double()
         shortcut_bias = block.shortcut.bias.double()
-        weight = torch.cat((fc1_weight, shortcut_weight))  # (H + O, in)
-        bias = torch.cat((fc1_bias, shortcut_bias))
+        fc2_weight, fc2_bias = _fold_linear_bn(block.fc2, block.bn2)
+        # one extra hidden unit with constant pre-activation 1 (LeakyReLU(1) = 1) carries fc2's bias
+        # through the fc2 GEMM, which saves a pass over the activations
+        zero_row = torch.zeros_like(fc1_weight[:1])
+        weight = torch.cat((fc1_weight, zero_row, shortcut_weight))  # (H + 1 + O, in)
+        bias = torch.cat((fc1_bias, torch.ones_like(fc1_bias[:1]), shortcut_bias))
         x0_weight = weight[:, :x0_dim] * x0_scale[None, :]
         constant = bias + weight[:, :x0_dim] @ x0_shift
         per_sample_weight_t = x0_weight[:, per_sample_columns].t()
-        self.hidden_width = fc1_weight.shape[0]
+        self.hidden_width = fc1_weight.shape[0] + 1  # including the constant unit
         self.out_width = block.out_features
         self.x0_parts = (x0_weight[:, bps_columns].float(), constant.float())
         input_weight_t = torch.cat((weight[:, x0_dim:].t(), per_sample_weight_t)) if previous_dim else per_sample_weight_t
         self.register_buffer("input_weight_t", input_weight_t.float().contiguous())
-        fc2_weight, fc2_bias = _fold_linear_bn(block.fc2, block.bn2)
-        self.register_buffer("fc2_weight_t", fc2_weight.t().float().contiguous())
-        self.register_buffer("fc2_bias", fc2_bias.float().contiguous())
+        self.register_buffer("fc2_weight_t", torch.cat((fc2_weight.t(), fc2_bias[None, :])).float().contiguous())
+        # oneDNN's fused GEMM + bias + LeakyReLU with a prepacked weight (CPU, float32): about 10 % faster
+        # than MKL's addmm followed by an in-place LeakyReLU on this GEMM. Not a buffer (opaque layout).
+        self._packed_input_weight = _pack_for_onednn(self.input_weight_t)
 
     def forward(self, cloud_term: torch.Tensor, block_input: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
-        """cloud_term (1 | M, H + O); block_input (M, X + P) = [x_prev, per-sample] (or (M, P)); writes out (M, O).
+        """cloud_term (1 | M, H + 1 + O); block_input (M, X + P) = [x_prev, per-sample] (or (M, P)); writes out (M, O).
 
         `out` may be a strided view (the first O columns of the next block's input buffer).
         """
-        pre = torch.addmm(cloud_term, block_input, self.input_weight_t)
-        F.leaky_relu(pre, networks.LEAKY_SLOPE, inplace=True)  # branch hidden and shortcut alike
+        packed = self._packed_input_weight
+        if packed is not None and cloud_term.shape[0] == 1 and block_input.device.type == "cpu" and block_input.dtype == torch.float32:
+            pre = torch.ops.mkldnn._linear_pointwise(block_input, packed, cloud_term[0], "leaky_relu", [networks.LEAKY_SLOPE], "")
+        else:
+            pre = torch.addmm(cloud_term, block_input, self.input_weight_t)
+            F.leaky_relu(pre, networks.LEAKY_SLOPE, inplace=True)  # branch hidden and shortcut alike
         shortcut = pre[:, self.hidden_width :]
-        shortcut += self.fc2_bias
-        torch.addmm(shortcut, pre[:, : self.hidden_width], self.fc2_weight_t, out=out)  # shortcut + branch
+        torch.addmm(shortcut, pre[:, : self.hidden_width], self.fc2_weight_t, out=out)  # shortcut + branch (+ bias)
         return F.leaky_relu(out, networks.LEAKY_SLOPE, inplace=True)
+
+
+def _pack_for_onednn(weight_t: torch.Tensor):
+    """oneDNN-prepacked copy of a (in, out) float32 CPU weight for `mkldnn._linear_pointwise`, or None.
+
+    None where oneDNN or that (internal) operator is missing, or where its fused result does not match
+    addmm + LeakyReLU on a probe input; callers then use the addmm path.
+    """
+    try:
+        if weight_t.device.type != "cpu" or weight_t.dtype != torch.float32 or not torch.backends.mkldnn.is_available():
+            return None
+        with torch.inference_mode():
+            weight = weight_t.t().contiguous()
+            packed = torch.ops.mkldnn._reorder_linear_weight(weight, 1024)
+            probe = torch.linspace(-1.0, 1.0, 7 * weight.shape[1]).reshape(7, weight.shape[1])
+            bias = torch.linspace(-0.5, 0.5, weight.shape[0])
+            fused = torch.ops.mkldnn._linear_pointwise(probe, packed, bias, "leaky_relu", [networks.LEAKY_SLOPE], "")
+            expected = F.leaky_relu(torch.addmm(bias, probe, weight_t), networks.LEAKY_SLOPE)
+            scale = float(expected.abs().max()) + 1e-30
+            if fused.shape != expected.shape or float((fused - expected).abs().max()) > 1e-5 * scale:
+                return None
+        return packed
+    except (AttributeError, RuntimeError):
+        return None
 
 
 def _as_bps_rows(bps, dtype, device) -> torch.Tensor:
