@@ -543,7 +543,8 @@ def generator_metrics(data_dir, model_dir=None, split: str = "test", num_samples
         raise DexdrakeError(f"--metrics needs a generator checkpoint ({', '.join(s for s, _ in METRIC_GENERATORS.values())}) "
                             f"in {where}; pass --model DIR from `dexdrake train`")
     data = dataset.open_dataset(data_dir)
-    items = metrics.items_from_objects(data.split(split), max_items=max_items, seed=seed)
+    # Each view is compared with the grasps lifted in the resting pose it shows (ObjectRecord.by_pose).
+    items = metrics.items_from_objects(data.split(split, by_pose=True), max_items=max_items, seed=seed)
     if not items:
         raise DexdrakeError(f"split {split!r} of {data_dir} has no view with a lifted grasp to compare against; "
                             "pass a dataset with that split (--data) or another --metrics-split")

@@ -207,4 +207,4 @@ def _load_generator(config, device: str, base_dir) -> _FastSampler:
     module = checkpoints.load(path, expected_kind=expected, device=device)
     if isinstance(module, networks.FFHGenerator):
         module = module.decoder
-    return _FastSampler(FastGenerator(module), module.config.bps_dim)
+    return _FastSampler(FastGenerator(module, "auto"), module.config.bps_dim)

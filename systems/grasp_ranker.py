@@ -209,4 +209,4 @@ def _load_evaluator(checkpoint, device: str, base_dir):
     module = checkpoints.load(path, expected_kind="evaluator", device=device)
     bps_dim = module.config.bps_dim
     basis = None if bps_dim == bps_module.NUM_BASIS_POINTS else bps_module.make_basis(bps_dim)
-    return FastEvaluator(module), basis
+    return FastEvaluator(module, "auto"), basis

@@ -287,13 +287,42 @@ def test_fused_onednn_path_matches_the_addmm_path():
     _close(plain, naive)
 
 
+def test_bfloat16_path_stays_close_to_float32():
+    """The bfloat16 per-sample products (the "auto" choice on AMX CPUs) move logits and grasps by a
+    small fraction of their spread and keep the ranking; unknown precisions are refused."""
+    from dexdrake.learning.inference import resolve_precision
+
+    evaluator = make_non_trivial(
+        DexEvaluator(EvaluatorConfig(bps_dim=TINY_BPS, hidden_width=64, block_width=96)),
+        lambda: (torch.rand(64, TINY_BPS) * 0.2, torch.randn(64, 9), torch.randn(64, 3) * 0.1),
+    )
+    features = torch.rand(TINY_BPS) * 0.2
+    R = rotations.quaternion_to_matrix(torch.randn(300, 4))
+    t = torch.randn(300, 3) * 0.1
+    exact, fast = FastEvaluator(evaluator)(features, R, t), FastEvaluator(evaluator, "bfloat16")(features, R, t)
+    assert fast.dtype == torch.float32 and exact.std() > 0.01
+    assert (fast - exact).abs().max() <= 0.05 * exact.std()
+    assert len(set(exact.topk(20).indices.tolist()) & set(fast.topk(20).indices.tolist())) >= 15
+    generator = make_non_trivial(
+        DexGenerator(GeneratorConfig(bps_dim=TINY_BPS, hidden_width=64, block_width=96)),
+        lambda: (torch.rand(64, TINY_BPS) * 0.2, torch.randn(64, 5)),
+    )
+    z = torch.randn(300, 5)
+    for exact_head, fast_head in zip(FastGenerator(generator)(features, z), FastGenerator(generator, "bfloat16")(features, z)):
+        assert fast_head.dtype == torch.float32
+        assert (fast_head - exact_head).abs().max() <= 0.05 * exact_head.std()
+    assert resolve_precision("float32") == torch.float32 and resolve_precision("bfloat16") == torch.bfloat16
+    with pytest.raises(DexdrakeError, match="precision"):
+        resolve_precision("fp8")
+
+
 def test_grasp_model_generate_frames_pull_back_and_filter():
     torch.manual_seed(0)
     basis_cloud = random_cloud(400, seed=1)
     config = GeneratorConfig(hidden_width=16, block_width=24)
     generator = DexGenerator(config).eval()
     evaluator = DexEvaluator(EvaluatorConfig(hidden_width=16, block_width=24)).eval()
-    model = GraspModel(generator, evaluator)
+    model = GraspModel(generator, evaluator, precision="float32")
     naive_model = GraspModel(generator, evaluator, fast=False)
     p_C_Centroid = np.array([0.05, -0.1, 0.6])
     result = model.generate(basis_cloud + p_C_Centroid, 30, seed=5, frame="camera")

@@ -90,6 +90,32 @@ def test_object_split_over_two_shards_is_merged(tmp_path):
     assert merged.num_grasps == 12 and merged.num_views == 8
 
 
+def test_views_pair_only_with_grasps_of_their_resting_pose(tmp_path):
+    # Two shards of one object in different stable poses (as datagen writes them): the reader keeps
+    # the pose of every grasp and view, and by_pose splits them so training never pairs across poses.
+    first, second = tiny_objects(seed=0, count=1)[0], tiny_objects(seed=1, count=1)[0]
+    writer = dataset.DatasetWriter(tmp_path)
+    writer.write_shard("thing-p00", [first], metadata={"stable_pose_index": 0})
+    writer.write_shard("thing-p01", [second], metadata={"stable_pose_index": 3})
+    data = dataset.open_dataset(tmp_path)
+    (merged,) = data.split("test")
+    assert sorted(set(merged.grasp_pose)) == [0, 3] and sorted(set(merged.view_pose)) == [0, 3]
+    parts = data.split("test", by_pose=True)
+    assert [p.name for p in parts] == ["thing_0@pose0", "thing_0@pose3"]
+    np.testing.assert_allclose(parts[0].grasp_translations, first.grasp_translations)
+    np.testing.assert_allclose(parts[1].grasp_translations, second.grasp_translations)
+    assert all(p.num_views == 4 and p.num_grasps == 6 for p in parts)
+    # Every generator item of a pose-3 view carries a grasp lifted in pose 3.
+    items = dataset.GeneratorTrainingSet(parts, seed=0, samples_per_view=20)
+    pose3 = {tuple(np.round(t, 5)) for t in second.grasp_translations[second.positive_mask]}
+    rows = np.flatnonzero(items.view_object[items._columns["view"]] == 1)
+    assert rows.size and all(tuple(np.round(t, 5)) in pose3 for t in items.batch(rows)["translation"].numpy())
+    # A record written without pose metadata stays whole.
+    assert tiny_objects(count=1)[0].by_pose()[0].name == "thing_0"
+    with pytest.raises(DexdrakeError, match="view_pose"):
+        dc.replace(first, view_pose=np.zeros(2, int))
+
+
 def test_corrupt_shard_names_the_file(tmp_path):
     writer = dataset.DatasetWriter(tmp_path)
     writer.write_shard("good", tiny_objects()[:1])

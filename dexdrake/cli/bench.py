@@ -22,7 +22,7 @@ def _print_figures(figures: dict, as_json: bool) -> None:
 def _bench_inference(args) -> int:
     from dexdrake.learning.benchmark import inference_benchmark
 
-    _print_figures(inference_benchmark(num_samples=args.n, repeats=args.repeats), args.json)
+    _print_figures(inference_benchmark(num_samples=args.n, repeats=args.repeats, precision=args.precision), args.json)
     return 0
 
 
@@ -49,6 +49,8 @@ def register(subparsers) -> None:
     )
     inference.add_argument("--n", type=int, default=1000, help="grasps generated per cloud (default 1000)")
     inference.add_argument("--repeats", type=int, default=30, help="timed repetitions; the median is shown")
+    inference.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto",
+                           help="per-sample products of the fast path (default auto: bfloat16 on AMX CPUs)")
     inference.add_argument("--json", action="store_true", help="print the figures as JSON")
     inference.set_defaults(handler=_bench_inference)
 

@@ -30,6 +30,8 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed for the latent samples (default 0)")
     parser.add_argument("--threshold", type=float, default=None, help="keep grasps with score >= this (default: all)")
     parser.add_argument("--top-k", type=int, default=None, help="print at most this many grasps (default: all)")
+    parser.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto",
+                        help="per-sample network products (default auto: bfloat16 on CPUs with AMX, else float32)")
     parser.add_argument("--json", action="store_true", help='print {"grasps": [...]} as JSON on stdout')
     parser.set_defaults(handler=run)
 
@@ -67,7 +69,7 @@ def run(args) -> int:
     if args.n < 1:
         raise DexdrakeError(f"--n must be at least 1, got {args.n}")
     points = load_cloud(args.cloud)
-    model = GraspModel.from_directory(args.model)
+    model = GraspModel.from_directory(args.model, precision=args.precision)
     result = model.generate(points, args.n, seed=args.seed, frame="cloud")
     grasps = result.grasps.filter(threshold=args.threshold, top_k=args.top_k)
     if args.json:

@@ -21,6 +21,8 @@ def register(subparsers) -> None:
     parser.add_argument("--n", type=int, default=100, help="generated grasps per evaluation item (default 100)")
     parser.add_argument("--items", type=int, default=None, help="evaluate this many random views (default: all)")
     parser.add_argument("--seed", type=int, default=0, help="seed for the latents and the item choice")
+    parser.add_argument("--mix-poses", action="store_true",
+                        help="compare with the lifted grasps of every resting pose of the object, not only the view's own")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     parser.set_defaults(handler=run)
@@ -52,7 +54,7 @@ def run(args) -> int:
         raise DexdrakeError(f"{path} holds a {kind} checkpoint; metrics need a generator or an ffhnet checkpoint")
     network = checkpoints.load(path, kind, args.device)
     data = dataset.open_dataset(args.data)
-    items = metrics.items_from_objects(data.split(args.split), max_items=args.items, seed=args.seed)
+    items = metrics.items_from_objects(data.split(args.split, by_pose=not args.mix_poses), max_items=args.items, seed=args.seed)
     if not items:
         raise DexdrakeError(f"split {args.split!r} of {args.data} has no view with a lifted grasp to compare against")
     if network.config.bps_dim != data.bps_dim:

@@ -40,6 +40,11 @@ def register(subparsers) -> None:
                         help="gan only: latents per BPS row per step (default 4 for chamfer, else 1)")
     parser.add_argument("--positives-per-item", type=int, default=16,
                         help="gan only: positives per item for the nearest/chamfer targets (default 16)")
+    parser.add_argument("--samples-per-view", type=int, default=1,
+                        help="gan and vae: items per view and epoch, each with its own positive grasp (default 1)")
+    parser.add_argument("--mix-poses", action="store_true",
+                        help="pair each view with grasps from every resting pose of its object, not only its own "
+                             "(the default keeps a view with the grasps tried in the pose it shows)")
     parser.add_argument("--hidden-width", type=int, default=256, help="residual block hidden width (default 256)")
     parser.add_argument("--block-width", type=int, default=512, help="residual block output width (default 512)")
     parser.add_argument("--threads", type=int, default=None,
@@ -55,6 +60,8 @@ def run(args) -> int:
     from dexdrake.errors import DexdrakeError
     from dexdrake.learning import dataset, networks, training
 
+    if args.model == "evaluator" and args.samples_per_view != 1:
+        raise DexdrakeError("--samples-per-view applies to `train gan` and `train vae` only")
     if args.model != "gan":
         for flag, given in (("--no-distance-losses", args.no_distance_losses),
                             ("--distance-target", args.distance_target is not None),
@@ -73,19 +80,20 @@ def run(args) -> int:
         positives_per_item=args.positives_per_item, num_threads=args.threads,
     )
     data = dataset.open_dataset(args.data)
-    objects = data.split(args.split)
+    objects = data.split(args.split, by_pose=not args.mix_poses)
     widths = {"hidden_width": args.hidden_width, "block_width": args.block_width}
-    metadata = {"dataset": str(args.data), "split": args.split}
+    metadata = {"dataset": str(args.data), "split": args.split, "views_paired_by_pose": not args.mix_poses}
     bps_dim = data.bps_dim
     if args.model == "gan":
         result = training.train_gan(
-            dataset.GeneratorTrainingSet(objects, seed=args.seed, positives_per_item=config.positives_per_item), args.out, config,
+            dataset.GeneratorTrainingSet(objects, seed=args.seed, samples_per_view=args.samples_per_view,
+                                         positives_per_item=config.positives_per_item), args.out, config,
             networks.GeneratorConfig(bps_dim=bps_dim, **widths), networks.DiscriminatorConfig(bps_dim=bps_dim, **widths),
             resume=args.resume, metadata=metadata,
         )
     elif args.model == "vae":
         network_config = networks.FFHNetConfig(generator=networks.GeneratorConfig(bps_dim=bps_dim, **widths), bps_dim=bps_dim, **widths)
-        result = training.train_vae(dataset.GeneratorTrainingSet(objects, seed=args.seed), args.out, config, network_config,
+        result = training.train_vae(dataset.GeneratorTrainingSet(objects, seed=args.seed, samples_per_view=args.samples_per_view), args.out, config, network_config,
                                     resume=args.resume, metadata=metadata)
     else:
         result = training.train_evaluator(dataset.EvaluatorTrainingSet(objects, seed=args.seed), args.out, config,

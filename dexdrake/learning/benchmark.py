@@ -9,6 +9,8 @@ the weights) and a synthetic 2,000-point partial cloud of a 6 x 8 x 12 cm box, a
     evaluate_ms     FastEvaluator: N scores (sigmoid)
     total_ms        GraspModel.generate end to end (encode + generate + evaluate + numpy conversion)
     total_min_ms    the fastest of those runs (a shared machine's noise shows as median >> min)
+    precision       the per-sample products' dtype of those figures ("auto": bfloat16 on AMX CPUs)
+    float32_total_ms  total_ms with float32 per-sample products (equal to the module to 1e-5)
     naive_total_ms  the same with the plain modules in eval mode (every sample through the full network)
     threads         torch intra-op threads used
 
@@ -58,7 +60,8 @@ def _median_ms(function, repeats: int, warmup: int) -> float:
     return statistics.median(_times_ms(function, repeats, warmup))
 
 
-def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int = 3, threads: int | None = None, seed: int = 0) -> dict:
+def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int = 3, threads: int | None = None, seed: int = 0,
+                        precision: str = "auto") -> dict:
     """Median latencies (ms) of the real-time path and of the naive path; see the module docstring."""
     previous_threads = torch.get_num_threads()
     threads = int(threads or os.cpu_count() or 1)
@@ -68,7 +71,8 @@ def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int 
         generator = DexGenerator().eval()
         evaluator = DexEvaluator().eval()
         cloud_C = synthetic_cloud(seed=seed)
-        fast_model = GraspModel(generator, evaluator, fast=True)
+        fast_model = GraspModel(generator, evaluator, fast=True, precision=precision)
+        float32_model = GraspModel(generator, evaluator, fast=True, precision="float32")
         naive_model = GraspModel(generator, evaluator, fast=False)
         fast_generator: FastGenerator = fast_model.fast_generator
         fast_evaluator: FastEvaluator = fast_model.fast_evaluator
@@ -92,6 +96,8 @@ def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int 
             "evaluate_ms": _median_ms(evaluate, repeats, warmup),
             "total_ms": statistics.median(total_times),
             "total_min_ms": min(total_times),
+            "precision": fast_generator.precision,
+            "float32_total_ms": _median_ms(lambda: float32_model.generate(cloud_C, num_samples, seed=seed), repeats, warmup),
             "naive_total_ms": _median_ms(
                 lambda: naive_model.generate(cloud_C, num_samples, seed=seed), max(3, repeats // 4), 1
             ),

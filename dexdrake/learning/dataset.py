@@ -69,6 +69,10 @@ class ObjectRecord:
     grasp_outcomes (G,) uint8 codes into OUTCOMES (names are accepted and converted);
     view_bps (V, D) metres (float16 or float32 kept as given); view_X_CO (V, 4, 4) object pose in the
     view's centroid frame; view_X_WCamera (V, 4, 4) camera pose in the world, NaN when unknown.
+    grasp_pose (G,) / view_pose (V,) int: the index of the stable resting pose the grasp was executed in
+    / the view was rendered in (-1 = unknown; the reader takes it from the shard's
+    ``meta_stable_pose_index``). A grasp lifted in one resting pose may run into the table in another,
+    so `by_pose` separates them.
     """
 
     name: str
@@ -81,6 +85,8 @@ class ObjectRecord:
     view_X_CO: np.ndarray
     view_X_WCamera: np.ndarray | None = None
     seed: int = -1  # the seed the data generator used for this object; -1 when not recorded
+    grasp_pose: np.ndarray | None = None
+    view_pose: np.ndarray | None = None
 
     def __post_init__(self):
         if not self.name or "/" in self.name or self.name.startswith("."):
@@ -105,13 +111,19 @@ class ObjectRecord:
             X_WCamera = np.full((views, 4, 4), np.nan)
         else:
             X_WCamera = np.asarray(self.view_X_WCamera, dtype=np.float64).reshape(views, 4, 4)
+        poses = {}
+        for key, value, length in (("grasp_pose", self.grasp_pose, count), ("view_pose", self.view_pose, views)):
+            value = np.full(length, -1) if value is None else np.asarray(value)
+            if value.shape != (length,) or value.dtype.kind not in "iu":
+                raise DexdrakeError(f"object {self.name!r}: {key} must be {length} integers, got {value.dtype} {value.shape}")
+            poses[key] = value.astype(np.int16)
         for label, value in (("grasp rotations", rotations), ("grasp translations", translations),
                              ("grasp joints", joints), ("view BPS", bps), ("view X_CO", X_CO)):
             if not np.all(np.isfinite(value)):
                 raise DexdrakeError(f"object {self.name!r}: {label} contain NaN or inf")
         for key, value in (("grasp_rotations", rotations), ("grasp_translations", translations),
                            ("grasp_joints", joints), ("grasp_outcomes", outcomes), ("view_bps", bps),
-                           ("view_X_CO", X_CO), ("view_X_WCamera", X_WCamera)):
+                           ("view_X_CO", X_CO), ("view_X_WCamera", X_WCamera), *poses.items()):
             object.__setattr__(self, key, value)
         object.__setattr__(self, "seed", int(self.seed))
 
@@ -142,6 +154,29 @@ class ObjectRecord:
         """The lifted grasps expressed in view `view`'s centroid frame C (X_CG = X_CO · X_OG)."""
         return self.grasps(self.positive_mask).transformed(self.view_X_CO[view], frame="centroid")
 
+    def select(self, grasps, views, name: str | None = None) -> "ObjectRecord":
+        """A record with only the grasps and views selected (index arrays or boolean masks)."""
+        g, v = np.arange(self.num_grasps)[grasps], np.arange(self.num_views)[views]
+        return ObjectRecord(
+            name=name or self.name, split=self.split, grasp_rotations=self.grasp_rotations[g],
+            grasp_translations=self.grasp_translations[g], grasp_joints=self.grasp_joints[g],
+            grasp_outcomes=self.grasp_outcomes[g], view_bps=self.view_bps[v], view_X_CO=self.view_X_CO[v],
+            view_X_WCamera=self.view_X_WCamera[v], seed=self.seed, grasp_pose=self.grasp_pose[g],
+            view_pose=self.view_pose[v],
+        )
+
+    def by_pose(self) -> list["ObjectRecord"]:
+        """One record per resting pose, named ``<name>@pose<k>``, holding the grasps executed and the
+        views rendered in pose k, so a view is only ever paired with grasps that were tried on the same
+        table contact. Grasps or views of unknown pose (-1) go with every pose; a record whose poses are
+        all unknown comes back unchanged, as a one-element list."""
+        known = sorted(set(self.grasp_pose[self.grasp_pose >= 0]) | set(self.view_pose[self.view_pose >= 0]))
+        if not known:
+            return [self]
+        return [self.select((self.grasp_pose == k) | (self.grasp_pose < 0), (self.view_pose == k) | (self.view_pose < 0),
+                            name=f"{self.name}@pose{k}")
+                for k in known]
+
 
 def _merge(records: list[ObjectRecord]) -> ObjectRecord:
     first = records[0]
@@ -162,6 +197,8 @@ def _merge(records: list[ObjectRecord]) -> ObjectRecord:
         view_X_CO=np.concatenate([r.view_X_CO for r in records]),
         view_X_WCamera=np.concatenate([r.view_X_WCamera for r in records]),
         seed=first.seed,
+        grasp_pose=np.concatenate([r.grasp_pose for r in records]),
+        view_pose=np.concatenate([r.view_pose for r in records]),
     )
 
 
@@ -252,8 +289,10 @@ def _read_shard(path: Path) -> tuple[dict, list[ObjectRecord]]:
                     f"{FORMAT_VERSION}; regenerate the dataset with this version"
                 )
             attributes = {key: _plain(value) for key, value in file.attrs.items()}
+            pose = int(attributes.get("meta_stable_pose_index", -1))
             records = []
             for group in file["objects"].values():
+                grasp_count, view_count = len(group["grasps/outcomes"]), len(group["views/bps"])
                 records.append(ObjectRecord(
                     name=str(group.attrs["name"]),
                     split=str(group.attrs["split"]),
@@ -265,6 +304,7 @@ def _read_shard(path: Path) -> tuple[dict, list[ObjectRecord]]:
                     view_X_CO=group["views/X_CO"][()],
                     view_X_WCamera=group["views/X_WCamera"][()],
                     seed=int(group.attrs.get("seed", -1)),
+                    grasp_pose=np.full(grasp_count, pose), view_pose=np.full(view_count, pose),
                 ))
             return attributes, records
     except DexdrakeError:
@@ -309,14 +349,19 @@ class GraspDataset:
             raise DexdrakeError(f"dataset {self.directory} mixes BPS lengths {sorted(dims)}; regenerate it with one basis")
         self.bps_dim = dims.pop() if dims else 0
 
-    def split(self, split: str | None) -> list[ObjectRecord]:
-        """The objects of one split (None: all); DexdrakeError when the split is empty."""
+    def split(self, split: str | None, by_pose: bool = False) -> list[ObjectRecord]:
+        """The objects of one split (None: all); DexdrakeError when the split is empty. With `by_pose`
+        each object is cut into one record per resting pose (`ObjectRecord.by_pose`), which is how the
+        training sets and the metrics pair views with grasps."""
         if split is None:
-            return list(self.objects)
-        selected = [record for record in self.objects if record.split == split]
+            selected = list(self.objects)
+        else:
+            selected = [record for record in self.objects if record.split == split]
         if not selected:
             available = sorted({record.split for record in self.objects})
             raise DexdrakeError(f"dataset {self.directory} has no objects in split {split!r}; it has {available}")
+        if by_pose:
+            selected = [part for record in selected for part in record.by_pose()]
         return selected
 
     def summary(self) -> dict:

@@ -162,15 +162,42 @@ def _expand_cloud_terms(term: torch.Tensor, rows: int) -> torch.Tensor:
     return term.repeat_interleave(rows // clouds, dim=0)
 
 
+PRECISIONS = ("auto", "float32", "bfloat16")
+
+
+def bfloat16_is_fast() -> bool:
+    """True where this CPU multiplies bfloat16 matrices in hardware (Intel AMX tiles), several times
+    faster than float32; there "auto" precision runs the per-sample products in bfloat16."""
+    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)
+    try:
+        return bool(probe()) if probe is not None else False
+    except RuntimeError:
+        return False
+
+
+def resolve_precision(precision: str, device="cpu") -> torch.dtype:
+    """"float32" | "bfloat16" | "auto" -> the dtype of the per-sample products ("auto": bfloat16 on a CPU
+    with AMX, else float32; float32 on every other device)."""
+    if precision not in PRECISIONS:
+        raise DexdrakeError(f"unknown inference precision {precision!r}; use one of {', '.join(PRECISIONS)}")
+    if precision == "auto":
+        return torch.bfloat16 if torch.device(device).type == "cpu" and bfloat16_is_fast() else torch.float32
+    return torch.float32 if precision == "float32" else torch.bfloat16
+
+
 class _FastStack(nn.Module):
     """Shared machinery: a chain of X0-blocks, each after the first also seeing the previous output.
 
-    All blocks' per-cloud terms come from one (B, bps_dim) x (bps_dim, sum W) product. Per sample, block
-    k runs one GEMM on [x_prev, per-sample] (the per-cloud terms as its bias) for fc1 and the shortcut,
-    and one for fc2 that accumulates onto the shortcut and writes straight into the next block's input.
+    All blocks' per-cloud terms come from one (B, bps_dim) x (bps_dim, sum W) product, always in float32.
+    Per sample, block k runs one GEMM on [x_prev, per-sample] (the per-cloud terms as its bias) for fc1
+    and the shortcut, and one for fc2 that accumulates onto the shortcut and writes straight into the
+    next block's input. `precision` sets the dtype of those per-sample GEMMs and activations
+    (`resolve_precision`): float32 agrees with the module to float32 rounding; bfloat16 (float32
+    accumulation) is about 3x faster on AMX CPUs and moves logits and grasp outputs by about 1 % of
+    their spread (tests/test_learning_core.py measures it). The output heads run in float32.
     """
 
-    def __init__(self, blocks, x0_scale, x0_shift, bps_columns, per_sample_columns):
+    def __init__(self, blocks, x0_scale, x0_shift, bps_columns, per_sample_columns, precision: str = "float32"):
         super().__init__()
         folded = []
         previous_dim = 0
@@ -187,6 +214,17 @@ class _FastStack(nn.Module):
         self.offsets = [sum(widths[:index]) for index in range(len(widths) + 1)]
         self.register_buffer("all_bps_weight_t", torch.cat([p[0] for p in parts]).t().contiguous())
         self.register_buffer("all_constant", torch.cat([p[1] for p in parts]).contiguous())
+        self.compute_dtype = resolve_precision(precision, self.all_constant.device)
+        if self.compute_dtype != torch.float32:
+            for block in folded:
+                block.input_weight_t = block.input_weight_t.to(self.compute_dtype)
+                block.fc2_weight_t = block.fc2_weight_t.to(self.compute_dtype)
+                block._packed_input_weight = None
+
+    @property
+    def precision(self) -> str:
+        """"float32" or "bfloat16": the dtype the per-sample products run in."""
+        return "bfloat16" if self.compute_dtype == torch.bfloat16 else "float32"
 
     @torch.inference_mode()
     def cloud_terms(self, bps_rows: torch.Tensor) -> torch.Tensor:
@@ -195,17 +233,21 @@ class _FastStack(nn.Module):
             raise ValueError(f"bps has {bps_rows.shape[-1]} features, the network expects {self.bps_dim}")
         return torch.addmm(self.all_constant, bps_rows, self.all_bps_weight_t)
 
-    def new_input(self, rows: int, dtype, device) -> torch.Tensor:
-        """(rows, O + P) buffer [x_prev, per-sample]; callers may write the per-sample part, `[:, O:]`, in place."""
-        return torch.empty(rows, self.blocks[0].out_width + self.per_sample_dim, dtype=dtype, device=device)
+    def new_input(self, rows: int, device) -> torch.Tensor:
+        """(rows, O + P) buffer [x_prev, per-sample] in the compute dtype; callers may write the per-sample
+        part, `[:, O:]`, in place."""
+        return torch.empty(rows, self.blocks[0].out_width + self.per_sample_dim, dtype=self.compute_dtype, device=device)
 
     def run_blocks(self, terms: torch.Tensor, per_sample: torch.Tensor, buffer: torch.Tensor | None = None) -> torch.Tensor:
-        """terms (B, sum W), per_sample (M, P) -> last block output (M, O), possibly a strided view.
+        """terms (B, sum W), per_sample (M, P) -> last block output (M, O) in the compute dtype, possibly a
+        strided view.
 
         `buffer`: a `new_input(M)` whose per-sample columns already hold `per_sample` (saves one copy).
         """
         if per_sample.shape[1] != self.per_sample_dim:
             raise ValueError(f"expected {self.per_sample_dim} per-sample features, got {per_sample.shape[1]}")
+        per_sample = per_sample.to(self.compute_dtype)
+        terms = terms.to(self.compute_dtype)
         rows = per_sample.shape[0]
         block_input = per_sample
         for index, block in enumerate(self.blocks):
@@ -225,7 +267,7 @@ class FastGenerator(_FastStack):
     module are not seen: rebuild after training.
     """
 
-    def __init__(self, module: nn.Module):
+    def __init__(self, module: nn.Module, precision: str = "float32"):
         if isinstance(module, networks.FFHGenerator):
             module = module.decoder
         if not isinstance(module, networks.DexGenerator):
@@ -238,7 +280,7 @@ class FastGenerator(_FastStack):
         per_sample_columns = list(range(latent))
         bps_columns = list(range(latent, latent + config.bps_dim))
         with torch.no_grad():
-            super().__init__([module.rb1, module.rb2], x0_scale, x0_shift, bps_columns, per_sample_columns)
+            super().__init__([module.rb1, module.rb2], x0_scale, x0_shift, bps_columns, per_sample_columns, precision)
             heads = (module.rotation_head, module.translation_head, module.joints_head)
             self.register_buffer("head_weight_t", torch.cat([h.weight for h in heads]).t().float().contiguous())
             self.register_buffer("head_bias", torch.cat([h.bias for h in heads]).float().contiguous())
@@ -251,7 +293,7 @@ class FastGenerator(_FastStack):
         if terms is None:
             terms = self.cloud_terms(_as_bps_rows(bps, z.dtype, z.device))
         x = self.run_blocks(terms, z)
-        heads = torch.addmm(self.head_bias, x, self.head_weight_t).float()
+        heads = torch.addmm(self.head_bias, x.to(self.head_bias.dtype), self.head_weight_t)
         return heads[:, 0:6], heads[:, 6:9], heads[:, 9:]
 
     @torch.inference_mode()
@@ -268,26 +310,26 @@ class FastGenerator(_FastStack):
 class FastEvaluator(_FastStack):
     """Inference-only DexEvaluator (dropout off, BatchNorms folded, per-cloud BPS terms), float32."""
 
-    def __init__(self, module: networks.DexEvaluator):
+    def __init__(self, module: networks.DexEvaluator, precision: str = "float32"):
         if not isinstance(module, networks.DexEvaluator):
             raise TypeError(f"FastEvaluator needs a DexEvaluator, got {type(module).__name__}")
-        self._init_from(module, [module.rb1, module.rb2, module.rb3], per_sample_dim=12)
+        self._init_from(module, [module.rb1, module.rb2, module.rb3], per_sample_dim=12, precision=precision)
 
-    def _init_from(self, module, blocks, per_sample_dim: int):
+    def _init_from(self, module, blocks, per_sample_dim: int, precision: str):
         config = module.config
         x0_scale, x0_shift = _bn_affine(module.bn_input)
         bps_columns = list(range(config.bps_dim))
         per_sample_columns = list(range(config.bps_dim, config.bps_dim + per_sample_dim))
         with torch.no_grad():
-            super().__init__(blocks, x0_scale, x0_shift, bps_columns, per_sample_columns)
+            super().__init__(blocks, x0_scale, x0_shift, bps_columns, per_sample_columns, precision)
             self.register_buffer("output_weight_t", module.output.weight.t().float().contiguous())
             self.register_buffer("output_bias", module.output.bias.float().contiguous())
         self.config = config
 
     def _logits(self, bps, per_sample, buffer=None):
-        terms = self.cloud_terms(_as_bps_rows(bps, per_sample.dtype, per_sample.device))
+        terms = self.cloud_terms(_as_bps_rows(bps, self.output_bias.dtype, per_sample.device))
         x = self.run_blocks(terms, per_sample, buffer)
-        return torch.addmm(self.output_bias, x, self.output_weight_t).squeeze(-1).float()
+        return torch.addmm(self.output_bias, x.to(self.output_bias.dtype), self.output_weight_t).squeeze(-1)
 
     @torch.inference_mode()
     def forward(self, bps, rotation, translation) -> torch.Tensor:
@@ -296,7 +338,7 @@ class FastEvaluator(_FastStack):
         rotation = torch.as_tensor(rotation, dtype=dtype, device=device)
         translation = torch.as_tensor(translation, dtype=dtype, device=device)
         rows = rotation.shape[0]
-        buffer = self.new_input(rows, dtype, device)
+        buffer = self.new_input(rows, device)
         width = self.blocks[0].out_width
         buffer[:, width : width + 9] = rotation.reshape(rows, 9)
         buffer[:, width + 9 :] = translation
@@ -306,10 +348,10 @@ class FastEvaluator(_FastStack):
 class FastDiscriminator(FastEvaluator):
     """Inference-only DexDiscriminator (to use it as a grasp filter, as the paper's ablation does)."""
 
-    def __init__(self, module: networks.DexDiscriminator):
+    def __init__(self, module: networks.DexDiscriminator, precision: str = "float32"):
         if not isinstance(module, networks.DexDiscriminator):
             raise TypeError(f"FastDiscriminator needs a DexDiscriminator, got {type(module).__name__}")
-        self._init_from(module, [module.rb1, module.rb2], per_sample_dim=12 + module.config.num_joints)
+        self._init_from(module, [module.rb1, module.rb2], per_sample_dim=12 + module.config.num_joints, precision=precision)
 
     @torch.inference_mode()
     def forward(self, bps, rotation, translation, joints) -> torch.Tensor:
@@ -366,6 +408,8 @@ class GraspModel:
     generator / evaluator: a module, or a checkpoint directory (see `checkpoints`). `fast` uses the
     folded per-cloud path (FastGenerator / FastEvaluator); `fast=False` runs the modules in eval mode.
     `pull_back_distance` (m): the paper's 2.5 cm pull-back, applied before scoring (ANCHORS §1 order).
+    `precision` of the fast path's per-sample products: "auto" (bfloat16 on a CPU with AMX, else
+    float32), "float32" or "bfloat16" (see `_FastStack`).
     """
 
     def __init__(
@@ -375,6 +419,7 @@ class GraspModel:
         device="cpu",
         fast: bool = True,
         pull_back_distance: float = PULL_BACK_DISTANCE,
+        precision: str = "auto",
     ):
         self.device = torch.device(device)
         generator_module = _load_network(generator, "generator", self.device)
@@ -394,12 +439,14 @@ class GraspModel:
         self.bps_dim = generator_module.config.bps_dim
         self.fast = fast
         self.pull_back_distance = float(pull_back_distance)
-        self.fast_generator = FastGenerator(generator_module) if fast else None
-        self.fast_evaluator = FastEvaluator(self.evaluator_module) if fast else None
+        self.precision = resolve_precision(precision, self.device) if fast else torch.float32
+        name = "bfloat16" if self.precision == torch.bfloat16 else "float32"
+        self.fast_generator = FastGenerator(generator_module, name) if fast else None
+        self.fast_evaluator = FastEvaluator(self.evaluator_module, name) if fast else None
         self.basis = bps_module.default_basis() if self.bps_dim == bps_module.NUM_BASIS_POINTS else bps_module.make_basis(self.bps_dim)
 
     @classmethod
-    def from_directory(cls, model_dir=None, device="cpu", fast: bool = True) -> "GraspModel":
+    def from_directory(cls, model_dir=None, device="cpu", fast: bool = True, precision: str = "auto") -> "GraspModel":
         """Load `model_dir`/generator and `model_dir`/evaluator; default: the shipped pretrained model."""
         directory = Path(model_dir) if model_dir is not None else PRETRAINED_DIR
         if model_dir is None and not (directory / GENERATOR_SUBDIR / checkpoints.CONFIG_FILE).is_file():
@@ -412,7 +459,7 @@ class GraspModel:
         for sub in (GENERATOR_SUBDIR, EVALUATOR_SUBDIR):
             if not (directory / sub).is_dir():
                 raise DexdrakeError(f"model directory {directory} has no {sub}/ checkpoint; it needs generator/ and evaluator/")
-        return cls(directory / GENERATOR_SUBDIR, directory / EVALUATOR_SUBDIR, device=device, fast=fast)
+        return cls(directory / GENERATOR_SUBDIR, directory / EVALUATOR_SUBDIR, device=device, fast=fast, precision=precision)
 
     # -- encoding -------------------------------------------------------------------------------------
     def encode(self, points_F) -> tuple[np.ndarray, np.ndarray]:
