@@ -10,7 +10,9 @@ One trial of object o, trial index k, seed s:
    pose chosen with its probability, a yaw uniform in [0, 2π) (X_WO = Rz(yaw) · X_TO) and a camera pose
    (`sample_camera_pose`), re-drawn until the segmented cloud has enough points;
 2. the segmented cloud ``points_Camera`` goes to each method, which returns grasps in the Camera frame:
-   - ``dexgan`` / ``ffhnet``: one generated grasp (the first latent sample), pulled back 2.5 cm;
+   - ``dexgan`` / ``ffhnet``: one generated grasp (the first latent sample), pulled back by the
+     checkpoint's distance (0 for dexdrake-trained generators, whose data holds the poses where closing
+     starts; the paper's 2.5 cm for checkpoints without that record);
    - ``dexgan+evaluator`` / ``ffhnet+evaluator``: ``batch`` generated grasps, the evaluator's best;
    - ``dexgan+discriminator``: ``batch`` generated grasps, the discriminator's best;
    - ``heuristic``: one grasp of the heuristic sampler on the observed cloud (expressed in W, normals
@@ -228,6 +230,7 @@ class MethodSuite:
         self.directory, _ = model_directory(model_dir)
         needs = sorted({need for m in self.methods for need in METHOD_NEEDS[m]})
         self.networks = {}
+        self.pull_back = {}  # m per generator need: the checkpoint's (inference.pull_back_distance_of)
         self.bps_dim = None
         if needs:
             import torch
@@ -241,6 +244,7 @@ class MethodSuite:
                 module = checkpoints.load(self.directory / subdir, expected_kind=kind, device=self.config.device)
                 with torch.no_grad():  # local: a global switch would leak into the caller's training
                     self.networks[need] = fast[need](module)
+                self.pull_back[need] = inference.pull_back_distance_of(module)
                 bps_dim = module.config.bps_dim
                 if self.bps_dim is not None and bps_dim != self.bps_dim:
                     raise DexdrakeError(f"the checkpoints in {self.directory} expect different BPS sizes "
@@ -266,7 +270,8 @@ class MethodSuite:
             return bps.encode_cloud(points_Camera, basis=self.basis)
 
     def _generate(self, need: str, bps_vector, count: int, latent_seed: int):
-        """`count` pulled-back grasps of generator `need` in the centroid frame (GraspCandidates)."""
+        """`count` grasps of generator `need` in the centroid frame, pulled back by its checkpoint's
+        distance (0 for dexdrake-trained generators; GraspCandidates)."""
         import torch
 
         from dexdrake.learning.grasps import GraspCandidates
@@ -276,7 +281,7 @@ class MethodSuite:
         generator = torch.Generator(device=self.config.device).manual_seed(int(latent_seed))
         bps_tensor = torch.as_tensor(bps_vector, dtype=torch.float32, device=self.config.device).unsqueeze(0)
         sample = network.sample(bps_tensor, count, generator)
-        translations = pull_back(sample.rotation, sample.translation)
+        translations = pull_back(sample.rotation, sample.translation, self.pull_back[need])
         return GraspCandidates.unscored(sample.rotation.cpu().numpy(), translations.cpu().numpy(),
                                         sample.joints.cpu().numpy(), frame="centroid")
 

@@ -378,6 +378,15 @@ def test_cli_train_gan_and_metrics(tmp_path, capsys):
     generator = checkpoints.load(out / "generator", "generator")
     assert generator.config.bps_dim == TOY.bps_dim and generator.config.block_width == 64
     checkpoints.load(out / "discriminator", "discriminator")
+    # Our stored grasps are the poses where closing starts: the checkpoint says "no pull-back", and the
+    # inference API follows it (a module without that record gets the paper's 2.5 cm).
+    from dexdrake.learning.inference import PULL_BACK_DISTANCE, GraspModel, pull_back_distance_of
+    from dexdrake.learning.networks import DexEvaluator, EvaluatorConfig
+
+    assert generator.checkpoint_metadata["pull_back_distance"] == 0.0 == pull_back_distance_of(generator)
+    evaluator = DexEvaluator(EvaluatorConfig(bps_dim=TOY.bps_dim, hidden_width=8, block_width=16))
+    assert GraspModel(out / "generator", evaluator).pull_back_distance == 0.0
+    assert GraspModel(DexGenerator(generator.config), evaluator).pull_back_distance == PULL_BACK_DISTANCE
 
     code = main(["metrics", "--data", str(tmp_path / "tiny_dataset"), "--model", str(out), "--split", "test",
                  "--n", "10", "--json"])

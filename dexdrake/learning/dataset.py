@@ -43,6 +43,10 @@ SHARD_SUFFIX = ".h5"
 OUTCOMES = ("lifted", "slipped", "dropped", "collision")
 LIFTED = 0
 SPLITS = ("train", "val", "test", "user")
+# A stored grasp pose is where the lift trial starts closing the hand (not the pose after closing, as
+# in the paper's data), so generators trained on this format need no pull-back before execution:
+# re-executing 40 lifted test grasps 1 cm / 2.5 cm further back lifted 53 % / 25 % of them (docs/training.md).
+GRASP_PULL_BACK_DISTANCE = 0.0
 
 
 def outcome_codes(outcomes) -> np.ndarray:

@@ -38,7 +38,10 @@ from dexdrake.learning import checkpoints, networks
 from dexdrake.learning.grasps import GraspCandidates
 from dexdrake.learning.rotations import rotation_6d_to_matrix
 
-# The paper pulls each generated palm back along its approach axis (+x of the grasp frame) by this (m).
+# The paper pulls each generated palm back along its approach axis (+x of the grasp frame) by this (m);
+# its data holds palm poses after closing. Checkpoints trained by dexdrake record their own distance
+# (metadata "pull_back_distance", 0: our data holds the poses where closing starts); see
+# `pull_back_distance_of`.
 PULL_BACK_DISTANCE = 0.025
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
 GENERATOR_SUBDIR = "generator"
@@ -364,6 +367,15 @@ class FastDiscriminator(FastEvaluator):
         return self._logits(bps, per_sample)
 
 
+def pull_back_distance_of(module) -> float:
+    """The pull-back (m) a generator's grasps get before execution: its checkpoint's metadata
+    "pull_back_distance" (dexdrake train writes dataset.GRASP_PULL_BACK_DISTANCE, 0 m), else, for a
+    module without that record, the paper's PULL_BACK_DISTANCE (2.5 cm)."""
+    metadata = getattr(module, "checkpoint_metadata", None) or {}
+    value = metadata.get("pull_back_distance")
+    return PULL_BACK_DISTANCE if value is None else float(value)
+
+
 def pull_back(rotations, translations, distance: float = PULL_BACK_DISTANCE):
     """t <- t - R·[distance, 0, 0]: move each palm back along its approach axis (+x of G). Works on torch or numpy."""
     return translations - distance * rotations[..., :, 0]
@@ -407,7 +419,8 @@ class GraspModel:
 
     generator / evaluator: a module, or a checkpoint directory (see `checkpoints`). `fast` uses the
     folded per-cloud path (FastGenerator / FastEvaluator); `fast=False` runs the modules in eval mode.
-    `pull_back_distance` (m): the paper's 2.5 cm pull-back, applied before scoring (ANCHORS §1 order).
+    `pull_back_distance` (m), applied before scoring (ANCHORS §1 order): None takes the generator
+    checkpoint's own (`pull_back_distance_of`: 0 for dexdrake-trained ones, else the paper's 2.5 cm).
     `precision` of the fast path's per-sample products: "auto" (bfloat16 on a CPU with AMX, else
     float32), "float32" or "bfloat16" (see `_FastStack`).
     """
@@ -418,11 +431,13 @@ class GraspModel:
         evaluator,
         device="cpu",
         fast: bool = True,
-        pull_back_distance: float = PULL_BACK_DISTANCE,
+        pull_back_distance: float | None = None,
         precision: str = "auto",
     ):
         self.device = torch.device(device)
         generator_module = _load_network(generator, "generator", self.device)
+        if pull_back_distance is None:  # read before an FFHNet is replaced by its decoder
+            pull_back_distance = pull_back_distance_of(generator_module)
         if isinstance(generator_module, networks.FFHGenerator):
             generator_module = generator_module.decoder
         if not isinstance(generator_module, networks.DexGenerator):

@@ -52,7 +52,7 @@ from torch import nn
 
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning import checkpoints
-from dexdrake.learning.dataset import EvaluatorTrainingSet, GeneratorTrainingSet, ObjectRecord
+from dexdrake.learning.dataset import GRASP_PULL_BACK_DISTANCE, EvaluatorTrainingSet, GeneratorTrainingSet, ObjectRecord
 from dexdrake.learning.networks import (
     DexDiscriminator,
     DexEvaluator,
@@ -590,7 +590,7 @@ def train_gan(data, out_dir=None, config: TrainingConfig | None = None,
     discriminator = DexDiscriminator(discriminator_config).to(config.device)
     strategy = GanStrategy(generator, discriminator, config)
     meta = {"distance_losses": config.distance_losses, "distance_target": config.distance_target,
-            "latent_samples": config.latent_samples, **(metadata or {})}
+            "latent_samples": config.latent_samples, "pull_back_distance": GRASP_PULL_BACK_DISTANCE, **(metadata or {})}
     return fit(strategy, training_set, config, out_dir, resume, epoch_callback, meta)
 
 
@@ -604,7 +604,8 @@ def train_vae(data, out_dir=None, config: TrainingConfig | None = None, network_
     _check_bps(network_config.bps_dim, training_set, "FFHNet cVAE")
     torch.manual_seed(config.seed)
     strategy = VaeStrategy(FFHGenerator(network_config).to(config.device), config)
-    return fit(strategy, training_set, config, out_dir, resume, epoch_callback, metadata)
+    return fit(strategy, training_set, config, out_dir, resume, epoch_callback,
+               {"pull_back_distance": GRASP_PULL_BACK_DISTANCE, **(metadata or {})})
 
 
 def train_evaluator(data, out_dir=None, config: TrainingConfig | None = None,
