@@ -20,7 +20,8 @@ One trial of object o, trial index k, seed s:
    - ``heuristic+evaluator``: ``batch`` heuristic grasps, the evaluator's best;
 3. the grasp goes to the object frame, X_OG = X_OCamera · X_CameraG with X_OCamera = X_WO⁻¹ · X_WCamera
    (equivalently X_OG = X_CO⁻¹ · X_CentroidG, `grasps_centroid_to_object`), and is executed by
-   `run_lift_trial` at the same stable pose and yaw. Success = outcome ``lifted``.
+   `run_lift_trial` at the same stable pose and yaw, by a guarded approach from
+   ``approach_distance`` behind it (`EvaluationConfig`). Success = outcome ``lifted``.
 A trial where no grasp comes out (no usable view, no heuristic grasp) counts as a failure with outcome
 ``no_view`` or ``no_grasp``.
 
@@ -100,8 +101,14 @@ class EvaluationConfig:
     device: str = "cpu"
     # The camera model and view sampling (dexdrake.datagen.views.ViewConfig); None: its defaults.
     view: object = None
-    # The lift trial (dexdrake.datagen.lift_trial.LiftTrialConfig); None: its defaults.
+    # The lift trial (dexdrake.datagen.lift_trial.LiftTrialConfig); None: its defaults with
+    # `approach_distance` below.
     lift: object = None
+    # Execution by guarded approach (LiftTrialConfig.approach_distance, m), for every method alike: the
+    # hand starts this far behind the proposed grasp along its approach axis and moves in until just
+    # before contact. The paper's 2.5 cm pull-back distance. Lifted grasps of the data shifted by 1 cm /
+    # 2 cm lift 77 % / 47 % of the time when placed, 80 % / 57 % with this approach (docs/training.md).
+    approach_distance: float = 0.025
 
 
 # --- seeds and frames ----------------------------------------------------------------------------
@@ -359,7 +366,7 @@ def run_trial(obj, suite: MethodSuite, seed: int, trial: int) -> list[dict]:
     from dexdrake.learning.bps import PointCloudError
 
     config = suite.config
-    lift_config = config.lift or LiftTrialConfig()
+    lift_config = config.lift or LiftTrialConfig(approach_distance=config.approach_distance)
     scene = sample_scene(obj, seed, trial, config)
     records = []
     for method in suite.methods:
@@ -486,6 +493,7 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
     results = summarize(records, [obj.name for obj in objects], methods, seeds)
     results["trials_per_object"] = config.trials
     results["batch"] = config.batch
+    results["approach_distance_m"] = (config.lift.approach_distance if config.lift is not None else config.approach_distance)
     results["model"] = "dexdrake/learning/pretrained (shipped default)" if model_dir is None else str(model_dir)
     results["wall_time_s"] = round(time.perf_counter() - start, 2)
     return results, records

@@ -55,6 +55,23 @@ def test_palm_inside_the_object_is_a_collision_and_not_simulated():
     assert "test_box" in result.note
 
 
+def test_guarded_approach_stops_before_contact_and_then_grasps():
+    # 8 cm standoff: placed there, the open fingertips are 2 cm into the table. A guarded approach from
+    # 2.5 cm behind stops before that contact, closes from there and lifts; 6 cm is too deep even for it.
+    obj = _box()
+    placed = run_lift_trial(obj, _top_down_grasp(obj, 0.08), hand.OPEN)
+    assert placed.outcome == "collision" and placed.approach_offset == 0.0
+    config = LiftTrialConfig(approach_distance=0.025)
+    guarded = run_lift_trial(obj, _top_down_grasp(obj, 0.08), hand.OPEN, config=config)
+    assert guarded.outcome == "lifted", guarded
+    assert 0.018 < guarded.approach_offset <= 0.025
+    too_deep = run_lift_trial(obj, _top_down_grasp(obj, 0.06), hand.OPEN, config=config)
+    assert too_deep.outcome == "collision" and "approach start pose collides" in too_deep.note
+    # A grasp that is already free is reached: the approach changes nothing.
+    free = run_lift_trial(obj, _top_down_grasp(obj, 0.11), hand.OPEN, config=config)
+    assert free.outcome == "lifted" and free.approach_offset == 0.0
+
+
 def test_light_fingertip_pinch_on_a_heavy_low_friction_bar_slips():
     # A 0.75 kg bar (30 x 5 x 5 cm, mu 0.5) pinched lightly (15 N class) at the fingertips 9 cm from
     # its centre: the pinch holds the end but cannot resist the bar's gravity torque, so the bar turns

@@ -41,6 +41,9 @@ def register(subparsers) -> None:
     parser.add_argument("--metrics-items", type=int, default=None, help="views used for --metrics (default: all)")
     parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--device", default="cpu", help="torch device of the learned models (default cpu)")
+    parser.add_argument("--approach-distance", type=float, default=0.025, metavar="M",
+                        help="guarded approach: the hand starts this far behind each grasp and moves in until "
+                             "just before contact (default 0.025, the paper's pull-back; 0 places it at the grasp)")
     parser.add_argument("--time-step", type=float, default=None, help="lift-trial plant time step in s (default 0.002)")
     parser.add_argument("--report", default=None, metavar="DIR",
                         help="write sim_benchmark.json, per_object.md, per_object.csv, trials.csv and success.png here")
@@ -70,7 +73,9 @@ def run(args) -> int:
 
         if not torch.cuda.is_available():
             raise DexdrakeError(f"--device {args.device}: CUDA is not available here; use --device cpu")
-    lift = LiftTrialConfig()
+    if not 0.0 <= args.approach_distance <= 0.1:
+        raise DexdrakeError(f"--approach-distance must be in [0, 0.1] m, got {args.approach_distance}")
+    lift = LiftTrialConfig(approach_distance=args.approach_distance)
     if args.time_step is not None:
         if not 0 < args.time_step <= 0.01:
             raise DexdrakeError(f"--time-step must be in (0, 0.01] s, got {args.time_step}")
@@ -83,7 +88,8 @@ def run(args) -> int:
                   "(pass --model DIR to add them)", file=sys.stderr)
     else:
         methods = evaluation.check_methods(args.methods, args.model)
-    config = evaluation.EvaluationConfig(trials=args.trials, batch=args.batch, device=args.device, lift=lift)
+    config = evaluation.EvaluationConfig(trials=args.trials, batch=args.batch, device=args.device, lift=lift,
+                                         approach_distance=args.approach_distance)
     objects = evaluation.resolve_objects(args.objects)
     results, records = evaluation.run_protocol(
         objects, methods, seeds=seeds, model_dir=args.model, config=config, workers=args.workers,

@@ -88,6 +88,14 @@ class LiftTrialConfig:
     table_friction: tuple[float, float] = (0.9, 0.8)
     # Gap (m) the object starts above the table, so it does not start in contact penetration.
     drop_clearance: float = 5e-4
+    # Guarded approach (m; 0 = off, the hand is placed at the grasp, as the data generator does): the
+    # hand starts this far behind the grasp along its approach axis (-x of G) and moves toward it in
+    # ``approach_step`` increments, stopping at the last pose before any hand geometry would penetrate
+    # the object or the table (a real arm's move-until-contact); the trial then closes from there. A
+    # grasp whose start pose already collides is `collision`. `dexdrake evaluate` uses the paper's
+    # 2.5 cm pull-back distance for this, for every method alike.
+    approach_distance: float = 0.0
+    approach_step: float = 0.002
 
     @property
     def duration(self) -> float:
@@ -110,6 +118,9 @@ class TrialResult:
     wall_time: float
     # Why the trial ended as it did, in words (deepest penetration pair, early stop, ...).
     note: str = ""
+    # How far (m) short of X_OG a guarded approach stopped (LiftTrialConfig.approach_distance); 0 when
+    # the hand reached the grasp or no approach was used.
+    approach_offset: float = 0.0
 
     @property
     def success(self) -> bool:
@@ -128,6 +139,7 @@ class TrialResult:
             "sim_time": round(float(self.sim_time), 4),
             "wall_time": round(float(self.wall_time), 4),
             "note": self.note,
+            "approach_offset": round(float(self.approach_offset), 4),
         }
 
 
@@ -299,6 +311,30 @@ def _deepest_hand_penetration(scene, query) -> tuple[float, str]:
     return deepest, names
 
 
+def _guarded_approach(scene, plant_context, X_WG: np.ndarray, config: LiftTrialConfig):
+    """Move the hand from ``approach_distance`` behind X_WG toward it along the approach axis (W-frame
+    offsets of the gantry's prismatic joints) -> (offset (m) of the last collision-free pose before
+    contact, 0 when the grasp itself is free; or None when the start pose collides, depth (m), pair)."""
+    plant = scene.plant
+    gantry = [plant.GetJointByName(f"gantry_{axis}") for axis in ("x", "y", "z")]
+    approach_W = np.asarray(X_WG[:3, 0], dtype=float)
+    steps = max(int(math.ceil(config.approach_distance / config.approach_step - 1e-9)), 1)
+    offsets = np.linspace(config.approach_distance, 0.0, steps + 1)
+    previous = None
+    depth, pair = 0.0, ""
+    for offset in offsets:
+        for joint, value in zip(gantry, -offset * approach_W):
+            joint.set_translation(plant_context, float(value))
+        query = plant.get_geometry_query_input_port().Eval(plant_context)
+        depth, pair = _deepest_hand_penetration(scene, query)
+        if depth > config.collision_tolerance:
+            break
+        previous = float(offset)
+    for joint in gantry:
+        joint.set_translation(plant_context, 0.0)
+    return previous, depth, pair
+
+
 def _hand_joint_vector(plant, plant_context, hand_instance) -> np.ndarray:
     from dexdrake import hand
 
@@ -341,23 +377,38 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     X_WO[2, 3] += config.drop_clearance
     X_WG = X_WO @ X_OG
 
-    scene = _build_scene(obj, X_WO, X_WG, joints, config)
-    plant, diagram = scene.plant, scene.diagram
-    RigidTransform = scene.RigidTransform
-    context = diagram.CreateDefaultContext()
-    plant_context = plant.GetMyMutableContextFromRoot(context)
-    plant.SetFreeBodyPose(plant_context, scene.object_body, RigidTransform(X_WO))
-    for i, name in enumerate(hand.JOINT_NAMES):
-        joint = plant.GetJointByName(name, scene.hand_instance)
-        if joint.num_positions() == 1:
-            joint.set_angle(plant_context, float(joints[i]))
+    def prepare(X_WG):
+        scene = _build_scene(obj, X_WO, X_WG, joints, config)
+        context = scene.diagram.CreateDefaultContext()
+        plant_context = scene.plant.GetMyMutableContextFromRoot(context)
+        scene.plant.SetFreeBodyPose(plant_context, scene.object_body, scene.RigidTransform(X_WO))
+        for i, name in enumerate(hand.JOINT_NAMES):
+            joint = scene.plant.GetJointByName(name, scene.hand_instance)
+            if joint.num_positions() == 1:
+                joint.set_angle(plant_context, float(joints[i]))
+        return scene, context, plant_context
+
+    scene, context, plant_context = prepare(X_WG)
+    approach_offset = 0.0
 
     def result(outcome, final_joints, rise=0.0, translation=0.0, rotation=0.0, sim_time=0.0, note=""):
         return TrialResult(outcome=outcome, X_OG=X_OG.copy(), joints=joints.copy(),
                            final_joints=np.asarray(final_joints, dtype=float), object_rise=float(rise),
                            relative_motion_translation=float(translation),
                            relative_motion_rotation=float(rotation), sim_time=float(sim_time),
-                           wall_time=time.perf_counter() - start, note=note)
+                           wall_time=time.perf_counter() - start, note=note, approach_offset=approach_offset)
+
+    if config.approach_distance > 0.0:
+        approach_offset, depth, pair = _guarded_approach(scene, plant_context, X_WG, config)
+        if approach_offset is None:
+            approach_offset = config.approach_distance
+            return result("collision", joints, note=f"approach start pose collides, penetration {depth * 1000:.1f} mm: {pair}")
+        if approach_offset > 0.0:
+            X_WG = X_WG.copy()
+            X_WG[:3, 3] -= approach_offset * X_WG[:3, 0]
+            scene, context, plant_context = prepare(X_WG)
+    plant, diagram = scene.plant, scene.diagram
+    RigidTransform = scene.RigidTransform
 
     query = plant.get_geometry_query_input_port().Eval(plant_context)
     depth, pair = _deepest_hand_penetration(scene, query)
