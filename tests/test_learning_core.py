@@ -383,6 +383,14 @@ def test_checkpoint_round_trip(tmp_path):
     weight = ffh.decoder.rb1.fc1.weight
     torch.testing.assert_close(loaded_ffh.decoder.rb1.fc1.weight, weight.half().float())
     assert loaded_ffh.decoder.rb1.fc1.weight.dtype == torch.float32
+    # Only FFHNet's decoder is needed to generate: saved alone, it loads where an ffhnet is expected.
+    checkpoints.save_decoder(tmp_path / "ffh_decoder", loaded_ffh, half=True)
+    decoder = checkpoints.load(tmp_path / "ffh_decoder", expected_kind="ffhnet")
+    assert isinstance(decoder, DexGenerator) and decoder.checkpoint_metadata["source"] == "ffhnet-decoder"
+    torch.testing.assert_close(decoder.rb1.fc1.weight, weight.half().float())
+    with pytest.raises(checkpoints.CheckpointError, match="ffhnet"):
+        checkpoints.save(tmp_path / "plain_generator", DexGenerator(TINY_GENERATOR))
+        checkpoints.load(tmp_path / "plain_generator", expected_kind="ffhnet")
 
 
 def test_checkpoint_errors(tmp_path):

@@ -107,6 +107,18 @@ def save(directory, network: nn.Module, metadata: dict | None = None, half: bool
     return directory
 
 
+# metadata["source"] of a generator checkpoint holding an FFHNet cVAE's decoder (`save_decoder`).
+FFHNET_DECODER_SOURCE = "ffhnet-decoder"
+
+
+def save_decoder(directory, ffhnet: nn.Module, metadata: dict | None = None, half: bool = False) -> Path:
+    """Write only the decoder of an FFHGenerator (a DexGenerator; all inference needs, half the size)
+    as a "generator" checkpoint marked as FFHNet's; `load(directory, "ffhnet")` accepts it."""
+    meta = {**(ffhnet.checkpoint_metadata if hasattr(ffhnet, "checkpoint_metadata") else {}), **(metadata or {})}
+    meta["source"] = FFHNET_DECODER_SOURCE
+    return save(directory, ffhnet.decoder, metadata=meta, half=half)
+
+
 def read_config(directory) -> tuple[str, object, dict]:
     """(kind, config dataclass, metadata) of a checkpoint directory, without loading weights."""
     directory = Path(directory)
@@ -136,13 +148,15 @@ def load(directory, expected_kind: str | None = None, device: str | torch.device
     """The network stored in checkpoint `directory`, on `device`, in eval mode, float32.
 
     expected_kind: when given ("generator", "discriminator", "evaluator", "ffhnet"), a checkpoint of
-    another kind is an error.
+    another kind is an error, except that "ffhnet" also accepts an FFHNet decoder saved by
+    `save_decoder` (returned as its DexGenerator).
     """
     directory = Path(directory)
     if expected_kind is not None and expected_kind not in KINDS:
         raise ValueError(f"unknown expected_kind {expected_kind!r}; expected one of {sorted(KINDS)}")
     kind, config, metadata = read_config(directory)
-    if expected_kind is not None and kind != expected_kind:
+    decoder_only = kind == "generator" and metadata.get("source") == FFHNET_DECODER_SOURCE
+    if expected_kind is not None and kind != expected_kind and not (expected_kind == "ffhnet" and decoder_only):
         raise CheckpointError(f"{directory} holds a {kind} checkpoint, but a {expected_kind} was expected")
     weights_path = directory / WEIGHTS_FILE
     if not weights_path.is_file():
