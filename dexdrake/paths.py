@@ -28,16 +28,29 @@ def scenarios_dir() -> Path:
     return Path(str(importlib.resources.files("dexdrake.scenarios")))
 
 
+# ``pretrained://<name>`` names a checkpoint folder of the shipped model (``pretrained_dir() / name``:
+# generator, discriminator, evaluator, ffhnet), in scenarios and wherever a checkpoint path is taken.
+PRETRAINED_SCHEME = "pretrained://"
+
+
+def pretrained_dir() -> Path:
+    """The shipped model's folder, ``dexdrake/learning/pretrained`` (one checkpoint folder per network)."""
+    return Path(str(importlib.resources.files("dexdrake.learning"))) / "pretrained"
+
+
 def package_uri(relative_path: str) -> str:
     """``package://dexdrake/<relative_path>`` for a file inside ``models/sdf``."""
     return f"package://{PACKAGE_NAME}/{relative_path}"
 
 
 def resolve_package_uri(uri: str) -> Path:
-    """The file a ``package://dexdrake/...`` URI names; other strings are taken as plain paths."""
+    """The file a ``package://dexdrake/...`` or ``pretrained://...`` URI names; other strings are taken as
+    plain paths."""
     prefix = f"package://{PACKAGE_NAME}/"
     if uri.startswith(prefix):
         return sdf_dir() / uri[len(prefix):]
+    if uri.startswith(PRETRAINED_SCHEME):
+        return pretrained_dir() / uri[len(PRETRAINED_SCHEME):]
     return Path(uri)
 
 

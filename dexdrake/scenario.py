@@ -59,16 +59,18 @@ TABLE_TOP_FRAME = "table::table_top"
 class DexGan:
     """The DexGANGrasp generator (a trained cGAN generator checkpoint)."""
 
-    # Checkpoint folder (config.yaml + weights.pt): a path or package://dexdrake/...
-    checkpoint: str = "package://dexdrake/checkpoints/dexgan"
+    # Checkpoint folder (config.yaml + weights.pt): a path, package://dexdrake/... or pretrained://NAME
+    # (the shipped model, dexdrake/learning/pretrained/NAME; the default).
+    checkpoint: str = "pretrained://generator"
 
 
 @dc.dataclass
 class FFHNet:
     """The FFHNet baseline (a trained cVAE checkpoint; the decoder samples grasps)."""
 
-    # Checkpoint folder (config.yaml + weights.pt): a path or package://dexdrake/...
-    checkpoint: str = "package://dexdrake/checkpoints/ffhnet"
+    # Checkpoint folder (config.yaml + weights.pt): a path, package://dexdrake/... or pretrained://NAME
+    # (the shipped FFHNet decoder by default).
+    checkpoint: str = "pretrained://ffhnet"
 
 
 @dc.dataclass
@@ -80,7 +82,8 @@ class Heuristic:
 class EvaluatorConfig:
     """The learned grasp evaluator that ranks candidates."""
 
-    # Checkpoint folder of the DexEvaluator; null ranks by the generator's order (no evaluator).
+    # Checkpoint folder of the DexEvaluator (a path, package://dexdrake/... or pretrained://evaluator
+    # for the shipped one); null ranks by the generator's order (no evaluator).
     checkpoint: typing.Optional[str] = None
     # Candidates scoring below this success probability (0-1) are dropped.
     threshold: float = 0.5

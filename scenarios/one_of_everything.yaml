@@ -105,10 +105,10 @@ OneOfEverything:
       port: 502
       unit_id: 0
   grasping:
-    generator: !DexGan {checkpoint: package://dexdrake/checkpoints/dexgan}
+    generator: !DexGan {checkpoint: pretrained://generator}
     num_samples: 200
     evaluator:
-      checkpoint: package://dexdrake/checkpoints/evaluator
+      checkpoint: pretrained://evaluator
       threshold: 0.4
     affordance:
       task: hand over
