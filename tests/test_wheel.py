@@ -50,6 +50,8 @@ CHECK_SCRIPT = textwrap.dedent(
         "scenario_files": sorted(p.name for p in paths.scenarios_dir().glob("*.yaml")),
         "directives": (paths.sdf_dir() / "iiwa14_robotiq.dmd.yaml").is_file(),
         "scenarios_is_dir": paths.scenarios_dir().is_dir(),
+        "pretrained_files": sorted(str(p.relative_to(paths.pretrained_dir())) for p in paths.pretrained_dir().rglob("*")
+                                   if p.is_file()),
         "num_positions": plant.num_positions(iiwa),
         "num_actuators": plant.num_actuators(),
     }))
@@ -130,5 +132,9 @@ def test_installed_wheel_ships_models_and_parses_the_arm(tmp_path):
     assert expected_scenarios <= set(report["scenario_files"]), sorted(expected_scenarios)
     assert report["directives"]
     assert report["scenarios_is_dir"]
+    # The shipped model travels with the package (default model loading needs no checkout).
+    expected_pretrained = {str(path.relative_to(REPO_ROOT / "dexdrake/learning/pretrained"))
+                           for path in (REPO_ROOT / "dexdrake/learning/pretrained").rglob("*") if path.is_file()}
+    assert expected_pretrained <= set(report["pretrained_files"]), sorted(expected_pretrained - set(report["pretrained_files"]))
     assert report["num_positions"] == 7
     assert report["num_actuators"] == 7

@@ -1,0 +1,91 @@
+"""The shipped model (dexdrake/learning/pretrained/): it loads by default everywhere, and it has learnt.
+
+The learnt-behaviour checks use the committed test split (datasets/sim_test/, objects never trained on):
+the shipped generator must place its grasps far closer to the lifted grasps of each view than an
+untrained network does, and the shipped evaluator must rank lifted grasps above failed ones.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dexdrake.learning import checkpoints, dataset, metrics
+from dexdrake.learning.inference import FastEvaluator, GraspModel
+from dexdrake.learning.networks import DexGenerator
+from dexdrake.paths import pretrained_dir
+
+TEST_SPLIT = Path(__file__).resolve().parent.parent / "datasets" / "sim_test"
+SHIPPED = (("generator", "generator"), ("discriminator", "discriminator"), ("evaluator", "evaluator"),
+           ("ffhnet", "ffhnet"))
+
+
+@pytest.fixture(scope="module")
+def test_split():
+    return dataset.open_dataset(TEST_SPLIT)
+
+
+def test_shipped_checkpoints_load_small_and_say_how_they_were_made():
+    for folder, kind in SHIPPED:
+        network = checkpoints.load(pretrained_dir() / folder, expected_kind=kind)
+        assert network.config.bps_dim == 4096
+        assert network.checkpoint_metadata["dataset"] == "datasets/sim_train"
+        assert network.checkpoint_metadata["epoch"] >= 1
+    size = sum(path.stat().st_size for path in pretrained_dir().rglob("*") if path.is_file())
+    assert size < 70e6, f"the shipped model is {size / 1e6:.1f} MB"
+    model = GraspModel.from_directory()
+    assert model.pull_back_distance == 0.0  # trained on grasps stored where closing starts
+
+
+def test_generate_command_uses_the_shipped_model_without_flags(tmp_path, capsys):
+    from dexdrake.cli.main import main
+
+    rng = np.random.default_rng(0)
+    points = rng.normal(scale=0.03, size=(800, 3)) + np.array([0.0, 0.0, 0.6])
+    np.save(tmp_path / "cloud.npy", points)
+    assert main(["generate", "--cloud", str(tmp_path / "cloud.npy"), "--n", "20", "--json"]) == 0
+    grasps = json.loads(capsys.readouterr().out)["grasps"]
+    assert len(grasps) == 20
+    scores = [g["score"] for g in grasps]
+    assert scores == sorted(scores, reverse=True) and all(0.0 <= s <= 1.0 for s in scores)
+
+
+def test_shipped_generator_places_grasps_near_lifted_ones_of_unseen_objects(test_split):
+    items = metrics.items_from_objects(test_split.split("test", by_pose=True), max_items=60, seed=0)
+    shipped = checkpoints.load(pretrained_dir() / "generator", "generator")
+    torch.manual_seed(0)
+    untrained = DexGenerator().eval()
+    with torch.no_grad():
+        trained_result = metrics.evaluate_generator(shipped, items, num_samples=20, seed=0)
+        untrained_result = metrics.evaluate_generator(untrained, items, num_samples=20, seed=0)
+    assert trained_result.translation_mean < 0.5 * untrained_result.translation_mean
+    assert trained_result.rotation_mean < untrained_result.rotation_mean
+
+
+def test_shipped_generator_uses_its_latent():
+    """Different z, different grasps: the ranked methods choose among real alternatives."""
+    shipped = checkpoints.load(pretrained_dir() / "generator", "generator")
+    bps = torch.from_numpy(dataset.open_dataset(TEST_SPLIT).objects[0].view_bps[0].astype(np.float32))
+    with torch.no_grad():
+        sample = shipped.sample(bps.unsqueeze(0), 100, torch.Generator().manual_seed(0))
+    spread = sample.translation.std(dim=0).mean().item()
+    assert spread > 0.01, f"the generator ignores z: translations spread {spread * 1000:.1f} mm"
+
+
+def test_shipped_evaluator_ranks_lifted_above_failed_grasps_of_unseen_objects(test_split):
+    evaluator = FastEvaluator(checkpoints.load(pretrained_dir() / "evaluator", "evaluator"))
+    scores, labels = [], []
+    for record in test_split.split("test", by_pose=True):
+        if not record.num_views or not record.num_grasps:
+            continue
+        grasps = record.grasps().transformed(record.view_X_CO[0], frame="centroid")
+        logits = evaluator(torch.from_numpy(record.view_bps[0].astype(np.float32)),
+                           torch.from_numpy(grasps.rotations).float(), torch.from_numpy(grasps.translations).float())
+        scores.append(logits.numpy())
+        labels.append(record.positive_mask.astype(float))
+    auc = metrics.roc_auc(np.concatenate(scores), np.concatenate(labels))
+    assert auc > 0.6, auc
