@@ -42,6 +42,9 @@ def register(subparsers) -> None:
                         help="gan only: positives per item for the nearest/chamfer targets (default 16)")
     parser.add_argument("--samples-per-view", type=int, default=1,
                         help="gan and vae: items per view and epoch, each with its own positive grasp (default 1)")
+    parser.add_argument("--approach-negatives", type=float, default=0.0, metavar="FRACTION",
+                        help="evaluator only: share of the hard negatives made by pushing a lifted grasp 2-5 cm "
+                             "into the object along its approach axis (default 0, the paper's mix)")
     parser.add_argument("--mix-poses", action="store_true",
                         help="pair each view with grasps from every resting pose of its object, not only its own "
                              "(the default keeps a view with the grasps tried in the pose it shows)")
@@ -60,6 +63,10 @@ def run(args) -> int:
     from dexdrake.errors import DexdrakeError
     from dexdrake.learning import dataset, networks, training
 
+    if args.model != "evaluator" and args.approach_negatives:
+        raise DexdrakeError("--approach-negatives applies to `train evaluator` only")
+    if not 0.0 <= args.approach_negatives <= 1.0:
+        raise DexdrakeError(f"--approach-negatives must be a fraction in [0, 1], got {args.approach_negatives}")
     if args.model == "evaluator" and args.samples_per_view != 1:
         raise DexdrakeError("--samples-per-view applies to `train gan` and `train vae` only")
     if args.model != "gan":
@@ -96,7 +103,9 @@ def run(args) -> int:
         result = training.train_vae(dataset.GeneratorTrainingSet(objects, seed=args.seed, samples_per_view=args.samples_per_view), args.out, config, network_config,
                                     resume=args.resume, metadata=metadata)
     else:
-        result = training.train_evaluator(dataset.EvaluatorTrainingSet(objects, seed=args.seed), args.out, config,
+        mix = dataset.EvaluatorMix(approach_negative_fraction=args.approach_negatives)
+        metadata["approach_negative_fraction"] = args.approach_negatives
+        result = training.train_evaluator(dataset.EvaluatorTrainingSet(objects, seed=args.seed, mix=mix), args.out, config,
                                           networks.EvaluatorConfig(bps_dim=bps_dim, **widths), resume=args.resume, metadata=metadata)
     summary = {
         "model": args.model,

@@ -524,6 +524,12 @@ class EvaluatorMix:
     # and +-euler_shift (rad) in each of its roll, pitch, yaw, signs random.
     translation_shift: float = 0.03
     euler_shift: float = 0.6
+    # Share of the hard negatives made instead by pushing a positive *into* the object: forward along
+    # its approach axis (+x of G) by a distance uniform in `approach_push` (m). The executed failures
+    # hold almost no collisions (the sampler rejects penetrating candidates before executing them), so
+    # without these the evaluator never sees the generators' commonest error. 0 = the paper's mix.
+    approach_negative_fraction: float = 0.0
+    approach_push: tuple[float, float] = (0.02, 0.05)
     # Which executed outcomes count as failures (label 0).
     failure_outcomes: tuple[str, ...] = ("slipped", "dropped", "collision")
 
@@ -576,6 +582,12 @@ class EvaluatorTrainingSet(_TrainingSet):
             pick_fail = failures[rng.integers(0, len(failures), n_fail)] if n_fail else np.zeros(0, np.int64)
             pick_hard = positives[rng.integers(0, len(positives), n_hard)] if n_hard else np.zeros(0, np.int64)
             R_hard, p_hard = hard_negatives(record.grasp_rotations[pick_hard], record.grasp_translations[pick_hard], rng, self.mix)
+            if self.mix.approach_negative_fraction > 0 and n_hard:
+                pushed = rng.random(n_hard) < self.mix.approach_negative_fraction
+                R_pushed = record.grasp_rotations[pick_hard[pushed]].astype(np.float64)
+                depth = rng.uniform(*self.mix.approach_push, size=int(pushed.sum()))
+                R_hard[pushed] = R_pushed
+                p_hard[pushed] = record.grasp_translations[pick_hard[pushed]] + depth[:, None] * R_pushed[:, :, 0]
             picks = np.concatenate([pick_pos, pick_fail])
             columns["R_OG"] += [record.grasp_rotations[picks].astype(np.float64), R_hard]
             columns["p_OG"] += [record.grasp_translations[picks].astype(np.float64), p_hard]
