@@ -173,6 +173,26 @@ def test_evaluator_mix_and_hard_negatives():
     candidates = np.stack([euler_to_matrix(matrix_to_euler(R) + 0.6 * np.array(signs)) for signs in product((-1, 1), repeat=3)])
     assert np.all(np.min(geodesic_angle(candidates, R_hard[None]), axis=0) < 1e-6)  # one of the 8 sign choices
     assert np.all(geodesic_angle(R, R_hard) > 0.5)
+    # Approach-pushed negatives: the same rotation as a positive, moved 2-5 cm along its own +x (into
+    # the object); the paper's mix (fraction 0) stays as it was.
+    pushed = dataset.EvaluatorTrainingSet([record], seed=0, mix=dataset.EvaluatorMix(approach_negative_fraction=1.0))
+    items = pushed.batch(np.arange(len(pushed)))
+    positives = record.grasps(record.positive_mask).transformed(record.view_X_CO[0], frame="centroid")
+    hard = items["label"].numpy() == 0
+    assert int(hard.sum()) == 70
+    R_items = items["rotation"].numpy().reshape(-1, 3, 3)
+    X_CO = record.view_X_CO[pushed._columns["view"]]
+    # Back in the object frame, each pushed negative is a positive shifted along its approach axis.
+    R_O = np.einsum("nji,njk->nik", X_CO[:, :3, :3], R_items)
+    p_O = np.einsum("nji,nj->ni", X_CO[:, :3, :3], items["translation"].numpy() - X_CO[:, :3, 3])
+    matched = 0
+    for R_n, p_n in zip(R_O[hard], p_O[hard]):
+        same = np.flatnonzero(np.abs(record.grasp_rotations - R_n).max(axis=(1, 2)) < 1e-4)
+        if same.size:
+            depth = (p_n - record.grasp_translations[same]) @ R_n[:, 0]
+            lateral = np.linalg.norm(p_n - record.grasp_translations[same] - depth[:, None] * R_n[:, 0], axis=1)
+            matched += bool(np.any((depth > 0.0199) & (depth < 0.0501) & (lateral < 1e-4)))
+    assert len(positives) and matched == 40  # every hard negative (40 of 100); the 30 executed failures are not
 
 
 # ------------------------------------------------------------------------------------------------
