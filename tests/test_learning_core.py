@@ -353,11 +353,12 @@ def test_grasp_model_generate_frames_pull_back_and_filter():
     np.testing.assert_allclose(pull_back(np.eye(3)[None], np.zeros((1, 3))), [[-0.025, 0, 0]])
 
 
-def test_missing_pretrained_model_is_a_clear_error(tmp_path):
-    with pytest.raises(DexdrakeError, match="train"):
-        GraspModel.from_directory(None)
+def test_a_model_directory_without_checkpoints_is_a_clear_error(tmp_path):
+    # (The shipped default, from_directory(None), is tested in tests/test_pretrained.py.)
     with pytest.raises(DexdrakeError, match="generator/"):
         GraspModel.from_directory(tmp_path)
+    with pytest.raises(DexdrakeError, match="does not exist"):
+        GraspModel.from_directory(tmp_path / "nowhere")
 
 
 # -- checkpoints -------------------------------------------------------------------------------------

@@ -466,7 +466,8 @@ class GraspModel:
         directory = Path(model_dir) if model_dir is not None else PRETRAINED_DIR
         if model_dir is None and not (directory / GENERATOR_SUBDIR / checkpoints.CONFIG_FILE).is_file():
             raise DexdrakeError(
-                "no pretrained model is shipped yet (dexdrake/learning/pretrained/ is empty); train one with "
+                "the shipped model is missing from dexdrake/learning/pretrained/ (an incomplete install?); "
+                "reinstall dexdrake, or train one with "
                 "`dexdrake train gan` and `dexdrake train evaluator`, then pass --model DIR"
             )
         if not directory.is_dir():
