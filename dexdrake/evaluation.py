@@ -110,6 +110,12 @@ class EvaluationConfig:
     # 2 cm lift 77 % / 47 % of the time when placed, 80 % / 57 % with this approach (docs/training.md).
     approach_distance: float = 0.025
 
+    def lift_config(self):
+        """The LiftTrialConfig trials run with: `lift`, or the defaults with `approach_distance`."""
+        from dexdrake.datagen.lift_trial import LiftTrialConfig
+
+        return self.lift or LiftTrialConfig(approach_distance=self.approach_distance)
+
 
 # --- seeds and frames ----------------------------------------------------------------------------
 
@@ -237,7 +243,6 @@ class MethodSuite:
         self.directory, _ = model_directory(model_dir)
         needs = sorted({need for m in self.methods for need in METHOD_NEEDS[m]})
         self.networks = {}
-        self.pull_back = {}  # m per generator need: the checkpoint's (inference.pull_back_distance_of)
         self.bps_dim = None
         if needs:
             import torch
@@ -251,7 +256,6 @@ class MethodSuite:
                 module = checkpoints.load(self.directory / subdir, expected_kind=kind, device=self.config.device)
                 with torch.no_grad():  # local: a global switch would leak into the caller's training
                     self.networks[need] = fast[need](module)
-                self.pull_back[need] = inference.pull_back_distance_of(module)
                 bps_dim = module.config.bps_dim
                 if self.bps_dim is not None and bps_dim != self.bps_dim:
                     raise DexdrakeError(f"the checkpoints in {self.directory} expect different BPS sizes "
@@ -288,7 +292,7 @@ class MethodSuite:
         generator = torch.Generator(device=self.config.device).manual_seed(int(latent_seed))
         bps_tensor = torch.as_tensor(bps_vector, dtype=torch.float32, device=self.config.device).unsqueeze(0)
         sample = network.sample(bps_tensor, count, generator)
-        translations = pull_back(sample.rotation, sample.translation, self.pull_back[need])
+        translations = pull_back(sample.rotation, sample.translation, network.pull_back_distance)
         return GraspCandidates.unscored(sample.rotation.cpu().numpy(), translations.cpu().numpy(),
                                         sample.joints.cpu().numpy(), frame="centroid")
 
@@ -361,12 +365,12 @@ class MethodSuite:
 
 def run_trial(obj, suite: MethodSuite, seed: int, trial: int) -> list[dict]:
     """All of the suite's methods on one scene of `obj`: one record per method (JSON-ready dict)."""
-    from dexdrake.datagen.lift_trial import LiftTrialConfig, run_lift_trial
+    from dexdrake.datagen.lift_trial import run_lift_trial
 
     from dexdrake.learning.bps import PointCloudError
 
     config = suite.config
-    lift_config = config.lift or LiftTrialConfig(approach_distance=config.approach_distance)
+    lift_config = config.lift_config()
     scene = sample_scene(obj, seed, trial, config)
     records = []
     for method in suite.methods:
@@ -493,7 +497,7 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
     results = summarize(records, [obj.name for obj in objects], methods, seeds)
     results["trials_per_object"] = config.trials
     results["batch"] = config.batch
-    results["approach_distance_m"] = (config.lift.approach_distance if config.lift is not None else config.approach_distance)
+    results["approach_distance_m"] = config.lift_config().approach_distance
     results["model"] = "dexdrake/learning/pretrained (shipped default)" if model_dir is None else str(model_dir)
     results["wall_time_s"] = round(time.perf_counter() - start, 2)
     return results, records

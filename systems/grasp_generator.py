@@ -61,7 +61,8 @@ class GraspGenerator(LeafSystem):
     {checkpoint}`` (its cVAE's decoder) sample ``num_samples`` latents z ~ N(0, I) for the cloud's BPS in
     its centroid frame (camera axes, origin at the centroid), decode them, pull each palm back along its
     approach axis by the checkpoint's distance (0 for dexdrake-trained ones, whose data holds the poses
-    where closing starts; the paper's 2.5 cm otherwise; ``pull_back_distance`` overrides) and map them to the world with X_W_Centroid; ``!Heuristic {}`` samples
+    where closing starts; the paper's 2.5 cm otherwise; ``pull_back_distance`` overrides) and map them
+    to the world with X_W_Centroid; ``!Heuristic {}`` samples
     the surface-normal heuristic (`dexdrake.datagen.heuristic_sampler.sample_grasps_on_cloud`) on the
     world-frame cloud with its normals, avoiding the table at the perceived table height. Either way the
     random draws are seeded by ``seed`` on every computation, so the same cloud gives the same grasps.
@@ -83,7 +84,8 @@ class GraspGenerator(LeafSystem):
         self._device = device
         if isinstance(generator, (DexGan, FFHNet)):
             self._fast_generator = _load_generator(generator, device, base_dir)
-            self._pull_back = self._fast_generator.pull_back if pull_back_distance is None else float(pull_back_distance)
+            self._pull_back = (self._fast_generator.fast_generator.pull_back_distance if pull_back_distance is None
+                               else float(pull_back_distance))
         elif not isinstance(generator, Heuristic):
             raise DexdrakeError(
                 f"GraspGenerator: unknown generator {type(generator).__name__}; use !DexGan, !FFHNet or !Heuristic")
@@ -183,10 +185,9 @@ def _basis_for(bps_dim: int):
 class _FastSampler:
     """A FastGenerator plus its BPS size (what the system keeps: immutable after construction)."""
 
-    def __init__(self, fast_generator, bps_dim: int, pull_back: float):
+    def __init__(self, fast_generator, bps_dim: int):
         self.fast_generator = fast_generator
         self.bps_dim = bps_dim
-        self.pull_back = pull_back  # m, the checkpoint's (inference.pull_back_distance_of)
 
     def sample(self, features, num_samples, generator):
         return self.fast_generator.sample(features, num_samples, generator)
@@ -194,8 +195,8 @@ class _FastSampler:
 
 def _load_generator(config, device: str, base_dir) -> _FastSampler:
     """The FastGenerator of a !DexGan (kind "generator") or !FFHNet (kind "ffhnet": its decoder) checkpoint."""
-    from dexdrake.learning import checkpoints, networks
-    from dexdrake.learning.inference import FastGenerator, pull_back_distance_of
+    from dexdrake.learning import checkpoints
+    from dexdrake.learning.inference import FastGenerator
 
     path = resolve_checkpoint(config.checkpoint, base_dir)
     tag = "DexGan" if isinstance(config, DexGan) else "FFHNet"
@@ -205,7 +206,4 @@ def _load_generator(config, device: str, base_dir) -> _FastSampler:
             f"{'gan' if tag == 'DexGan' else 'vae'}`) or use `generator: !Heuristic {{}}`")
     expected = "generator" if tag == "DexGan" else "ffhnet"
     module = checkpoints.load(path, expected_kind=expected, device=device)
-    pull_back = pull_back_distance_of(module)
-    if isinstance(module, networks.FFHGenerator):
-        module = module.decoder
-    return _FastSampler(FastGenerator(module, "auto"), module.config.bps_dim, pull_back)
+    return _FastSampler(FastGenerator(module, "auto"), module.config.bps_dim)  # FFHNet: its decoder

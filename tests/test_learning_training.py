@@ -406,6 +406,9 @@ def test_cli_train_gan_and_metrics(tmp_path, capsys):
     assert generator.checkpoint_metadata["pull_back_distance"] == 0.0 == pull_back_distance_of(generator)
     evaluator = DexEvaluator(EvaluatorConfig(bps_dim=TOY.bps_dim, hidden_width=8, block_width=16))
     assert GraspModel(out / "generator", evaluator).pull_back_distance == 0.0
+    from dexdrake.learning.inference import FastGenerator
+
+    assert FastGenerator(generator).pull_back_distance == 0.0  # what evaluate and the Drake system use
     assert GraspModel(DexGenerator(generator.config), evaluator).pull_back_distance == PULL_BACK_DISTANCE
 
     code = main(["metrics", "--data", str(tmp_path / "tiny_dataset"), "--model", str(out), "--split", "test",

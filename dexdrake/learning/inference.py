@@ -271,6 +271,8 @@ class FastGenerator(_FastStack):
     """
 
     def __init__(self, module: nn.Module, precision: str = "float32"):
+        # m; read before an FFHNet is replaced by its decoder (the metadata is the checkpoint's)
+        pull_back_distance = pull_back_distance_of(module)
         if isinstance(module, networks.FFHGenerator):
             module = module.decoder
         if not isinstance(module, networks.DexGenerator):
@@ -288,6 +290,8 @@ class FastGenerator(_FastStack):
             self.register_buffer("head_weight_t", torch.cat([h.weight for h in heads]).t().float().contiguous())
             self.register_buffer("head_bias", torch.cat([h.bias for h in heads]).float().contiguous())
         self.config = config
+        # The pull-back (m) the grasps of this generator's checkpoint get before execution.
+        self.pull_back_distance = pull_back_distance
 
     @torch.inference_mode()
     def forward(self, bps, z: torch.Tensor, terms=None):
@@ -454,10 +458,8 @@ class GraspModel:
         self.bps_dim = generator_module.config.bps_dim
         self.fast = fast
         self.pull_back_distance = float(pull_back_distance)
-        self.precision = resolve_precision(precision, self.device) if fast else torch.float32
-        name = "bfloat16" if self.precision == torch.bfloat16 else "float32"
-        self.fast_generator = FastGenerator(generator_module, name) if fast else None
-        self.fast_evaluator = FastEvaluator(self.evaluator_module, name) if fast else None
+        self.fast_generator = FastGenerator(generator_module, precision) if fast else None
+        self.fast_evaluator = FastEvaluator(self.evaluator_module, precision) if fast else None
         self.basis = bps_module.default_basis() if self.bps_dim == bps_module.NUM_BASIS_POINTS else bps_module.make_basis(self.bps_dim)
 
     @classmethod
