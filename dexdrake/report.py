@@ -120,7 +120,9 @@ def bar_chart(results: dict, path) -> Path:
                    f"{len(seeds)} seed(s)", fontsize=9)
     figure.tight_layout()
     path = Path(path)
-    figure.savefig(path, format="png")
+    temporary = path.with_name(f".{path.name}.tmp")  # never a half-written chart
+    figure.savefig(temporary, format="png")
+    os.replace(temporary, path)
     return path
 
 

@@ -8,6 +8,13 @@ from __future__ import annotations
 
 import json
 
+from dexdrake.cli.arguments import int_range, seed
+
+# Upper bounds: a benchmark asks for a figure, not for the machine's memory.
+MAX_GRASPS = 100_000
+MAX_TRIALS = 10_000
+MAX_REPEATS = 10_000
+
 
 def _print_figures(figures: dict, as_json: bool) -> None:
     if as_json:
@@ -47,22 +54,22 @@ def register(subparsers) -> None:
     inference = benchmarks.add_parser(
         "inference", help="BPS encoding + generating N grasps + scoring them, on this machine's CPU threads"
     )
-    inference.add_argument("--n", type=int, default=1000, help="grasps generated per cloud (default 1000)")
-    inference.add_argument("--repeats", type=int, default=30, help="timed repetitions; the median is shown")
+    inference.add_argument("--n", type=int_range(1, MAX_GRASPS), default=1000, help="grasps generated per cloud (default 1000)")
+    inference.add_argument("--repeats", type=int_range(1, MAX_REPEATS), default=30, help="timed repetitions; the median is shown")
     inference.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto",
                            help="per-sample products of the fast path (default auto: bfloat16 on AMX CPUs)")
     inference.add_argument("--json", action="store_true", help="print the figures as JSON")
     inference.set_defaults(handler=_bench_inference)
 
     trials = benchmarks.add_parser("trials", help="floating-hand lift trials per second per core")
-    trials.add_argument("--n", type=int, default=20, help="trials to time (default 20)")
-    trials.add_argument("--seed", type=int, default=0, help="seed for the sampled grasps")
+    trials.add_argument("--n", type=int_range(1, MAX_TRIALS), default=20, help="trials to time (default 20)")
+    trials.add_argument("--seed", type=seed, default=0, help="seed for the sampled grasps")
     trials.add_argument("--json", action="store_true", help="print the figures as JSON")
     trials.set_defaults(handler=_bench_trials)
 
     pipeline = benchmarks.add_parser("pipeline", help="depth image -> planned trajectory, by stage")
-    pipeline.add_argument("--n", type=int, default=400, help="grasp candidates generated (default 400)")
-    pipeline.add_argument("--repeats", type=int, default=5, help="timed repetitions; the median is shown")
-    pipeline.add_argument("--seed", type=int, default=0, help="scenario / sampling seed")
+    pipeline.add_argument("--n", type=int_range(1, MAX_GRASPS), default=400, help="grasp candidates generated (default 400)")
+    pipeline.add_argument("--repeats", type=int_range(1, MAX_REPEATS), default=5, help="timed repetitions; the median is shown")
+    pipeline.add_argument("--seed", type=seed, default=0, help="scenario / sampling seed")
     pipeline.add_argument("--json", action="store_true", help="print the figures as JSON")
     pipeline.set_defaults(handler=_bench_pipeline)

@@ -9,6 +9,12 @@ from __future__ import annotations
 
 import sys
 
+from dexdrake.cli.arguments import check_output_dir, float_range, int_range, positive_int, seed
+
+# More trials or grasps than this per object and call is a typo, not a benchmark.
+MAX_TRIALS = 100_000
+MAX_BATCH = 100_000
+
 
 def register(subparsers) -> None:
     from dexdrake.evaluation import METHODS
@@ -23,11 +29,11 @@ def register(subparsers) -> None:
                         help="library object names or OBJ/STL/URDF/SDF files (default: the test split)")
     parser.add_argument("--methods", "--method", nargs="+", default=None, metavar="METHOD", dest="methods",
                         help="methods to evaluate (default: every method whose checkpoints are found)")
-    parser.add_argument("--trials", type=int, default=20, help="trials per object and seed (default 20)")
-    parser.add_argument("--seed", type=int, default=None, help="one seed (default 0)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+    parser.add_argument("--trials", type=int_range(1, MAX_TRIALS), default=20, help="trials per object and seed (default 20)")
+    parser.add_argument("--seed", type=seed, default=None, help="one seed, 0 to 2**32-1 (default 0)")
+    parser.add_argument("--seeds", type=seed, nargs="+", default=None,
                         help="several seeds: each is run and the report gives the mean and spread")
-    parser.add_argument("--batch", type=int, default=200,
+    parser.add_argument("--batch", type=int_range(1, MAX_BATCH), default=200,
                         help="grasps generated per trial for the ranked (+evaluator/+discriminator) methods (default 200)")
     parser.add_argument("--model", default=None, metavar="DIR",
                         help="model directory with generator/, discriminator/, evaluator/, ffhnet/ (and cgan/generator/ "
@@ -37,14 +43,15 @@ def register(subparsers) -> None:
                         help="also report MAGD and coverage of the learned generators on a dataset split (needs --data)")
     parser.add_argument("--data", default=None, metavar="DIR", help="dataset directory for --metrics")
     parser.add_argument("--metrics-split", default="test", help="dataset split for --metrics (default test)")
-    parser.add_argument("--metrics-samples", type=int, default=100, help="grasps generated per view for --metrics (default 100)")
-    parser.add_argument("--metrics-items", type=int, default=None, help="views used for --metrics (default: all)")
-    parser.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    parser.add_argument("--metrics-samples", type=int_range(1, MAX_BATCH), default=100, help="grasps generated per view for --metrics (default 100)")
+    parser.add_argument("--metrics-items", type=positive_int, default=None, help="views used for --metrics (default: all)")
+    parser.add_argument("--workers", type=int_range(1, 256), default=1, help="worker processes (default 1)")
     parser.add_argument("--device", default="cpu", help="torch device of the learned models (default cpu)")
-    parser.add_argument("--approach-distance", type=float, default=0.025, metavar="M",
+    parser.add_argument("--approach-distance", type=float_range(0.0, 0.1), default=0.025, metavar="M",
                         help="guarded approach: the hand starts this far behind each grasp and moves in until "
                              "just before contact (default 0.025, the paper's pull-back; 0 places it at the grasp)")
-    parser.add_argument("--time-step", type=float, default=None, help="lift-trial plant time step in s (default 0.002)")
+    parser.add_argument("--time-step", type=float_range(0.0, 0.01, low_open=True), default=None,
+                        help="lift-trial plant time step in s, in (0, 0.01] (default 0.002)")
     parser.add_argument("--report", default=None, metavar="DIR",
                         help="write sim_benchmark.json, per_object.md, per_object.csv, trials.csv and success.png here")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -62,23 +69,17 @@ def run(args) -> int:
     if args.seed is not None and args.seeds is not None:
         raise DexdrakeError("pass either --seed S or --seeds S1 S2 ..., not both")
     seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
-    if args.workers < 1:
-        raise DexdrakeError(f"--workers must be at least 1, got {args.workers}")
     if args.metrics and args.data is None:
         raise DexdrakeError("--metrics compares against a dataset's lifted grasps; pass --data DIR")
-    if args.metrics_samples < 1:
-        raise DexdrakeError(f"--metrics-samples must be at least 1, got {args.metrics_samples}")
     if args.device.startswith("cuda"):
         import torch
 
         if not torch.cuda.is_available():
             raise DexdrakeError(f"--device {args.device}: CUDA is not available here; use --device cpu")
-    if not 0.0 <= args.approach_distance <= 0.1:
-        raise DexdrakeError(f"--approach-distance must be in [0, 0.1] m, got {args.approach_distance}")
+    if args.report is not None:  # before the evaluation, not after it
+        check_output_dir(args.report, what="--report", allow_existing=True)
     lift = LiftTrialConfig(approach_distance=args.approach_distance)
     if args.time_step is not None:
-        if not 0 < args.time_step <= 0.01:
-            raise DexdrakeError(f"--time-step must be in (0, 0.01] s, got {args.time_step}")
         lift = dc.replace(lift, time_step=args.time_step)
     if args.methods is None:
         methods = evaluation.available_methods(args.model)

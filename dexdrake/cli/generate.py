@@ -10,9 +10,9 @@ import json
 import sys
 from pathlib import Path
 
-from dexdrake.errors import DexdrakeError
-
-CLOUD_SUFFIXES = (".npy", ".ply", ".pcd")
+from dexdrake.cli.arguments import fraction, int_range, positive_int, seed
+from dexdrake.cloud_io import CLOUD_SUFFIXES, load_cloud  # noqa: F401 - load_cloud is this module's API too
+from dexdrake.learning.grasps import MAX_GRASPS_PER_CLOUD
 
 
 def register(subparsers) -> None:
@@ -23,51 +23,24 @@ def register(subparsers) -> None:
         "(in the cloud file's frame, metres/radians).",
     )
     parser.add_argument("--cloud", required=True, help="segmented object cloud: .npy (P, 3), .ply or .pcd, metres")
-    parser.add_argument("--n", type=int, default=100, help="number of grasps to sample (default 100)")
+    parser.add_argument("--n", type=int_range(1, MAX_GRASPS_PER_CLOUD), default=100,
+                        help=f"number of grasps to sample, 1 to {MAX_GRASPS_PER_CLOUD} (default 100)")
     parser.add_argument(
         "--model", default=None, help="model directory with generator/ and evaluator/ checkpoints (default: the shipped one)"
     )
-    parser.add_argument("--seed", type=int, default=0, help="seed for the latent samples (default 0)")
-    parser.add_argument("--threshold", type=float, default=None, help="keep grasps with score >= this (default: all)")
-    parser.add_argument("--top-k", type=int, default=None, help="print at most this many grasps (default: all)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed for the latent samples, 0 to 2**32-1 (default 0)")
+    parser.add_argument("--threshold", type=fraction, default=None,
+                        help="keep grasps with score (a probability) >= this, in [0, 1] (default: all)")
+    parser.add_argument("--top-k", type=positive_int, default=None, help="print at most this many grasps (default: all)")
     parser.add_argument("--precision", choices=("auto", "float32", "bfloat16"), default="auto",
                         help="per-sample network products (default auto: bfloat16 on CPUs with AMX, else float32)")
     parser.add_argument("--json", action="store_true", help='print {"grasps": [...]} as JSON on stdout')
     parser.set_defaults(handler=run)
 
 
-def load_cloud(path) -> "np.ndarray":  # noqa: F821
-    """(P, 3) float64 points from a .npy, .ply or .pcd file; DexdrakeError for missing or unreadable files."""
-    import numpy as np  # noqa: PLC0415
-
-    path = Path(path)
-    if not path.is_file():
-        raise DexdrakeError(f"point cloud file {path} does not exist")
-    suffix = path.suffix.lower()
-    if suffix not in CLOUD_SUFFIXES:
-        raise DexdrakeError(f"unsupported point cloud file {path.name}: use one of {', '.join(CLOUD_SUFFIXES)}")
-    if suffix == ".npy":
-        try:
-            points = np.load(path, allow_pickle=False)
-        except (ValueError, OSError) as error:
-            raise DexdrakeError(f"cannot read {path} as a numpy array: {error}") from None
-        if points.ndim != 2 or points.shape[1] < 3:
-            raise DexdrakeError(f"{path} holds an array of shape {points.shape}; expected (P, 3) xyz points")
-        return np.asarray(points[:, :3], dtype=np.float64)
-    import open3d as o3d  # noqa: PLC0415
-
-    cloud = o3d.io.read_point_cloud(str(path))
-    points = np.asarray(cloud.points, dtype=np.float64)
-    if points.shape[0] == 0:
-        raise DexdrakeError(f"{path} has no points (or open3d could not parse it)")
-    return points
-
-
 def run(args) -> int:
     from dexdrake.learning.inference import GraspModel  # noqa: PLC0415
 
-    if args.n < 1:
-        raise DexdrakeError(f"--n must be at least 1, got {args.n}")
     points = load_cloud(args.cloud)
     model = GraspModel.from_directory(args.model, precision=args.precision)
     result = model.generate(points, args.n, seed=args.seed, frame="cloud")

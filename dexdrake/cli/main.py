@@ -2,7 +2,12 @@
 
 Each command module defines ``register(subparsers)``, which adds its parser and sets ``handler`` to a
 function ``(args) -> int``. Command modules import heavy libraries (pydrake, torch) inside their
-handlers, so ``dexdrake --help`` stays fast. A `DexdrakeError` becomes one line on stderr and exit 2.
+handlers, so ``dexdrake --help`` stays fast.
+
+Bad input ends with one line on stderr, ``dexdrake COMMAND: error: ...`` naming the problem, and exit
+status 2: a value argparse rejects (the types in `dexdrake.cli.arguments`), a `DexdrakeError` from the
+library, or a request too large for this machine's memory. Warnings are one line each too
+(``dexdrake COMMAND: warning: ...``), on stderr, so ``--json`` output on stdout stays valid.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 
 from dexdrake.errors import DexdrakeError
 
@@ -34,21 +40,32 @@ COMMAND_MODULES = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (the usage is one `--help` away); sub-parsers inherit it."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message}; see `{self.prog} --help`\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="dexdrake",
         description="Learned dexterous grasping (DexGANGrasp) with a Kuka iiwa and a Robotiq 3F hand in Drake.",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(f"dexdrake.cli.{name}")
-        except ModuleNotFoundError as error:
-            if error.name == f"dexdrake.cli.{name}":
-                continue  # command not built yet
-            raise
-        module.register(subparsers)
+        # Every listed command must import: a renamed or missing module is a bug to see, not a command
+        # that silently vanishes from `--help`.
+        importlib.import_module(f"dexdrake.cli.{name}").register(subparsers)
     return parser
+
+
+def _one_line_warnings(command: str):
+    def show(message, category, filename, lineno, file=None, line=None):
+        text = " ".join(str(message).split())
+        print(f"dexdrake {command}: warning: {text}", file=sys.stderr if file is None else file)
+
+    return show
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,9 +75,16 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return int(args.handler(args) or 0)
+        with warnings.catch_warnings():
+            warnings.showwarning = _one_line_warnings(args.command)
+            return int(args.handler(args) or 0)
     except DexdrakeError as error:
-        print(f"dexdrake {args.command}: error: {error}", file=sys.stderr)
+        print(f"dexdrake {args.command}: error: {' '.join(str(error).split())}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        # The arguments asked for more than this machine holds (the commands bound what they can).
+        print(f"dexdrake {args.command}: error: out of memory; ask for less (a smaller --n, --batch or "
+              "--batch-size)", file=sys.stderr)
         return 2
     except BrokenPipeError:
         # The reader went away (`dexdrake objects --json | head`): not an error of ours.

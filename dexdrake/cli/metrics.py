@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+from dexdrake.cli.arguments import int_range, positive_int, seed
+
 # Sub-directories of a training --out directory that hold a generator, in the order they are tried.
 GENERATOR_DIRECTORIES = ("generator", "ffhnet")
 
@@ -18,9 +20,9 @@ def register(subparsers) -> None:
     parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards)")
     parser.add_argument("--model", required=True, help="a generator/ffhnet checkpoint, or a training --out directory")
     parser.add_argument("--split", default="test", help="dataset split (default: test)")
-    parser.add_argument("--n", type=int, default=100, help="generated grasps per evaluation item (default 100)")
-    parser.add_argument("--items", type=int, default=None, help="evaluate this many random views (default: all)")
-    parser.add_argument("--seed", type=int, default=0, help="seed for the latents and the item choice")
+    parser.add_argument("--n", type=int_range(1, 100_000), default=100, help="generated grasps per evaluation item (default 100)")
+    parser.add_argument("--items", type=positive_int, default=None, help="evaluate this many random views (default: all)")
+    parser.add_argument("--seed", type=seed, default=0, help="seed for the latents and the item choice")
     parser.add_argument("--mix-poses", action="store_true",
                         help="compare with the lifted grasps of every resting pose of the object, not only the view's own")
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
@@ -46,8 +48,6 @@ def run(args) -> int:
     from dexdrake.errors import DexdrakeError
     from dexdrake.learning import checkpoints, dataset, metrics
 
-    if args.n < 1:
-        raise DexdrakeError("--n must be at least 1")
     path = resolve_generator(Path(args.model))
     kind, _, _ = checkpoints.read_config(path)
     if kind not in ("generator", "ffhnet"):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+from dexdrake.cli.arguments import positive_float
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -15,6 +17,8 @@ def register(subparsers) -> None:
                         help="only the training or the test objects (default: both)")
     parser.add_argument("--object", dest="objects", action="append", default=None, metavar="NAME_OR_FILE",
                         help="describe only this library object or file (repeatable)")
+    parser.add_argument("--scale", type=positive_float, default=None,
+                        help="object files only: multiply the files' coordinates by this (0.001 for millimetres)")
     parser.add_argument("--json", action="store_true", help="print {\"objects\": [...]} as JSON on stdout")
     parser.set_defaults(handler=run)
 
@@ -23,10 +27,15 @@ def run(args) -> int:
     from dexdrake.objects import get_object, list_objects
 
     if args.objects:
-        models = [get_object(text) for text in args.objects]
+        options = {} if args.scale is None else {"scale": args.scale}
+        models = [get_object(text, **options) for text in args.objects]
         if args.split:
             models = [m for m in models if m.split == args.split]
     else:
+        if args.scale is not None:
+            from dexdrake.errors import DexdrakeError
+
+            raise DexdrakeError("--scale applies to object files given with --object FILE")
         models = list_objects(args.split)
     rows = [model.summary() for model in models]
     if args.json:

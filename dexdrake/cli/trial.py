@@ -5,6 +5,11 @@ from __future__ import annotations
 import json
 import sys
 
+from dexdrake.cli.arguments import float_range, int_range, positive_float, seed
+
+# Trials per command: each takes about 0.25 s and its plan a few kB.
+MAX_TRIALS = 100_000
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -16,9 +21,14 @@ def register(subparsers) -> None:
                         help="a library object name (see `dexdrake objects`) or an OBJ/STL/URDF/SDF file")
     parser.add_argument("--grasps", choices=("heuristic",), default="heuristic",
                         help="where the grasps come from (default: heuristic)")
-    parser.add_argument("--n", type=int, default=10, help="number of trials (default: 10)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed; same seed, same trials (default: 0)")
-    parser.add_argument("--time-step", type=float, default=None, help="plant time step in s (default: 0.002)")
+    parser.add_argument("--n", type=int_range(1, MAX_TRIALS), default=10, help="number of trials (default: 10)")
+    parser.add_argument("--seed", type=seed, default=0,
+                        help="random seed, 0 to 2**32-1; same seed, same trials (default: 0)")
+    parser.add_argument("--time-step", type=float_range(0.0, 0.01, low_open=True), default=None,
+                        help="plant time step in s, in (0, 0.01] (default: 0.002)")
+    parser.add_argument("--scale", type=positive_float, default=None,
+                        help="object files only: multiply the file's coordinates by this (0.001 for a file in "
+                             "millimetres; default 1)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     parser.set_defaults(handler=run)
 
@@ -33,14 +43,10 @@ def run(args) -> int:
     from dexdrake.errors import DexdrakeError
     from dexdrake.objects import get_object
 
-    if args.n < 1:
-        raise DexdrakeError(f"--n must be at least 1, got {args.n}")
     config = LiftTrialConfig()
     if args.time_step is not None:
-        if not 0 < args.time_step <= 0.01:
-            raise DexdrakeError(f"--time-step must be in (0, 0.01] s, got {args.time_step}")
         config = dc.replace(config, time_step=args.time_step)
-    obj = get_object(args.object)
+    obj = get_object(args.object, **({} if args.scale is None else {"scale": args.scale}))
     planned = plan_heuristic_trials(obj, args.n, args.seed)
     if not planned:
         raise DexdrakeError(f"the heuristic sampler found no feasible grasp on {obj.name!r} (is it wider "

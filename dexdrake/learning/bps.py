@@ -29,8 +29,10 @@ from dexdrake.errors import DexdrakeError
 NUM_BASIS_POINTS = 4096
 BASIS_RADIUS = 0.2  # metres
 BASIS_SEED = 13
-# Fewer points than this cannot describe a shape: error.
+# Fewer points than this cannot describe a shape: error. Points closer than DISTINCT_RESOLUTION (m) count
+# as one, so one point repeated 2000 times is still one point.
 MIN_POINTS = 50
+DISTINCT_RESOLUTION = 1e-4
 # Fewer points than this still work but the BPS gets coarse: warning.
 FEW_POINTS = 200
 # More than this fraction of points outside the basis ball: error; more than OUTSIDE_WARN: warning.
@@ -90,6 +92,12 @@ def _as_cloud(points, what: str = "point cloud") -> np.ndarray:
             f"{what} has only {cloud.shape[0]} points (at least {MIN_POINTS} needed); "
             "move the camera closer or check the segmentation"
         )
+    distinct = _distinct_points(cloud)
+    if distinct < MIN_POINTS:
+        raise PointCloudError(
+            f"{what} has {cloud.shape[0]} points but only {distinct} distinct ones (at least {MIN_POINTS} needed); "
+            "check the segmentation or the file"
+        )
     if cloud.shape[0] < FEW_POINTS:
         warnings.warn(
             f"{what} has only {cloud.shape[0]} points (fewer than {FEW_POINTS}); grasps may be poor",
@@ -99,13 +107,26 @@ def _as_cloud(points, what: str = "point cloud") -> np.ndarray:
     return cloud
 
 
+def _distinct_points(cloud: np.ndarray) -> int:
+    """The number of distinct points (at DISTINCT_RESOLUTION), or a lower bound >= MIN_POINTS.
+
+    A strided sample of 256 points answers for almost every real cloud in ~50 us; only clouds whose sample
+    repeats points are counted in full.
+    """
+    step = max(1, cloud.shape[0] // 256)
+    sample = np.unique(np.round(cloud[::step] / DISTINCT_RESOLUTION), axis=0).shape[0]
+    if sample >= MIN_POINTS:
+        return sample
+    return int(np.unique(np.round(cloud / DISTINCT_RESOLUTION), axis=0).shape[0])
+
+
 def check_centred(cloud: np.ndarray, radius: float = BASIS_RADIUS, what: str = "point cloud") -> None:
     """Error when most points lie outside the basis ball, warnings when some do or the centroid is off."""
     distances = np.linalg.norm(cloud, axis=1)
     outside = float(np.mean(distances > radius))
     if outside > OUTSIDE_ERROR:
         raise PointCloudError(
-            f"{outside:.0%} of the {what}'s points are farther than {radius} m from the origin "
+            f"{outside:.0%} of the {what}'s points are farther than {radius:.3g} m from the origin "
             f"(max {distances.max():.3g}); the BPS needs a cloud in metres, centred on its centroid "
             "(use bps.centroid_frame) and smaller than the basis ball"
         )

@@ -18,6 +18,9 @@ import dataclasses as dc
 import numpy as np
 
 NUM_JOINTS = 12
+# The most grasps generated for one cloud in one call: 100,000 take about 0.3 GB of activations and 2 s on
+# 2 CPU cores with the shipped model (1 GB peak for the whole process); more is refused, not swapped.
+MAX_GRASPS_PER_CLOUD = 100_000
 
 
 @dc.dataclass(frozen=True)

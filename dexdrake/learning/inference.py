@@ -35,7 +35,7 @@ from torch.nn import functional as F
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning import bps as bps_module
 from dexdrake.learning import checkpoints, networks
-from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.learning.grasps import MAX_GRASPS_PER_CLOUD, GraspCandidates
 from dexdrake.learning.rotations import rotation_6d_to_matrix
 
 # The paper pulls each generated palm back along its approach axis (+x of the grasp frame) by this (m);
@@ -473,7 +473,8 @@ class GraspModel:
                 "`dexdrake train gan` and `dexdrake train evaluator`, then pass --model DIR"
             )
         if not directory.is_dir():
-            raise DexdrakeError(f"model directory {directory} does not exist; pass a directory with generator/ and evaluator/")
+            problem = "is a file" if directory.exists() else "does not exist"
+            raise DexdrakeError(f"model directory {directory} {problem}; pass a directory with generator/ and evaluator/")
         for sub in (GENERATOR_SUBDIR, EVALUATOR_SUBDIR):
             if not (directory / sub).is_dir():
                 raise DexdrakeError(f"model directory {directory} has no {sub}/ checkpoint; it needs generator/ and evaluator/")
@@ -522,6 +523,9 @@ class GraspModel:
         num_samples = int(num_samples)
         if num_samples < 1:
             raise DexdrakeError(f"the number of grasps must be at least 1, got {num_samples}")
+        if num_samples > MAX_GRASPS_PER_CLOUD:
+            raise DexdrakeError(f"at most {MAX_GRASPS_PER_CLOUD} grasps per cloud and call, got {num_samples}; "
+                                "call generate again for more (another seed)")
         bps, X_F_Centroid, from_cloud = self._bps_and_frame(cloud_or_bps)
         generator = torch.Generator(device=self.device)
         if seed is None:

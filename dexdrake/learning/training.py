@@ -126,6 +126,8 @@ class TrainingConfig:
                 f"training needs epochs >= 0, batch_size >= 2 (batch norm) and checkpoint_every >= 1; got "
                 f"{self.epochs}, {self.batch_size}, {self.checkpoint_every}"
             )
+        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise DexdrakeError(f"training needs a finite learning rate > 0, got {self.learning_rate}")
         self.betas = tuple(float(b) for b in self.betas)
         if self.distance_target not in DISTANCE_TARGETS:
             raise DexdrakeError(

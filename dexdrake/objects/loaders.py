@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import logging
 import re
-import warnings
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
@@ -27,7 +26,7 @@ from dexdrake.errors import DexdrakeError
 from dexdrake.objects.cache import write_obj
 from dexdrake.objects.inertia import MassProperties, composite
 from dexdrake.objects.model import (DEFAULT_MU_DYNAMIC, DEFAULT_MU_STATIC, ObjectModel, Part,
-                                    ObjectSizeWarning, sanitize_name)
+                                    sanitize_name)
 from dexdrake.objects.shapes import Primitive, box, capsule, convex, cylinder, ellipsoid, pose, sphere
 
 logger = logging.getLogger(__name__)
@@ -41,7 +40,7 @@ DEFAULT_USER_DENSITY = 500.0
 INERTIA_TOLERANCE = 3.0
 # Smallest volume (m³) an object may have: 1 cm³.
 MIN_VOLUME = 1e-6
-# Larger than this (m) in every direction suggests millimetres or centimetres.
+# Larger than this (m) in every direction means millimetres or centimetres: an error naming the scale.
 UNIT_WARNING_SIZE = 1.5
 
 USER_COLOR = (0.7, 0.55, 0.35, 1.0)
@@ -68,18 +67,23 @@ def load_object_file(path, *, density: float = DEFAULT_USER_DENSITY, scale: floa
     options = dict(mu_static=mu_static, mu_dynamic=mu_dynamic)
     if extension in MESH_EXTENSIONS:
         model = _load_mesh_object(path, object_name, density, scale, options)
-    elif extension == ".urdf":
-        model = _load_model_object(path, object_name, density, scale, options, _read_urdf(path))
     else:
-        model = _load_model_object(path, object_name, density, scale, options, _read_sdf(path))
-    _warn_about_size(model)
+        try:
+            data = _read_urdf(path) if extension == ".urdf" else _read_sdf(path)
+        except (ValueError, TypeError) as error:  # float() of a missing or non-numeric attribute
+            raise DexdrakeError(f"{path.name}: a value in the file is not a number ({error}); fix the file") from None
+        model = _load_model_object(path, object_name, density, scale, options, data)
+    _check_size(model, scale)
     return model
 
 
-def _warn_about_size(model: ObjectModel) -> None:
+def _check_size(model: ObjectModel, scale: float) -> None:
+    """A model larger than `UNIT_WARNING_SIZE` in every direction is in the wrong units: an error, since
+    every trial on it would be meaningless; one wider than the hand's span only warns."""
     if min(model.size) > UNIT_WARNING_SIZE:
-        warnings.warn(f"object {model.name!r} is {np.round(model.size, 2).tolist()} m: is the file in "
-                      f"millimetres? pass scale=0.001", ObjectSizeWarning, stacklevel=3)
+        hint = (0.001 if min(model.size) > 10 * UNIT_WARNING_SIZE else 0.01) * scale
+        raise DexdrakeError(f"object {model.name!r} is {np.round(model.size, 2).tolist()} m: is the file in "
+                            f"millimetres or centimetres? pass scale={hint:g} (--scale {hint:g} on the command line)")
     model.warn_if_too_large()
 
 
@@ -152,9 +156,21 @@ class _ModelData:
         self.collisions, self.inertial, self.file_mass = collisions, inertial, file_mass
 
 
+# Drake's own model files (and the manipulation course's) use `drake:` elements without declaring the
+# namespace; Drake's parser accepts them, and so does this one.
+DRAKE_NAMESPACE = "http://drake.mit.edu"
+_ROOT_TAG = re.compile(rb"<(sdf|robot)(?=[\s>/])")
+
+
 def _parse_xml(path: Path) -> ElementTree.Element:
     try:
-        return ElementTree.parse(str(path)).getroot()
+        text = path.read_bytes()
+    except OSError as error:
+        raise DexdrakeError(f"cannot read {path}: {error.strerror}") from None
+    if b"drake:" in text and b"xmlns:drake" not in text:
+        text = _ROOT_TAG.sub(lambda match: match.group(0) + f' xmlns:drake="{DRAKE_NAMESPACE}"'.encode(), text, count=1)
+    try:
+        return ElementTree.fromstring(text)
     except ElementTree.ParseError as error:
         raise DexdrakeError(f"{path.name} is not valid XML ({error}); fix the file") from None
 
@@ -270,7 +286,10 @@ def _child_float(element, tag: str, path: Path, default: float | None = None) ->
         if default is None:
             raise DexdrakeError(f"{path.name}: <{element.tag}> needs <{tag}>")
         return default
-    return float(child.text)
+    value = float(child.text)
+    if not np.isfinite(value):
+        raise DexdrakeError(f"{path.name}: <{element.tag}><{tag}> is {child.text.strip()!r}; give a finite number")
+    return value
 
 
 def _read_sdf(path: Path) -> _ModelData:
