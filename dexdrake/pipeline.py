@@ -83,7 +83,7 @@ def BuildPipeline(scenario, *, meshcat=None) -> Pipeline:
 
     label = target_render_label(station) if camera.label else None
     object_cloud = ObjectCloud.AddToBuilder(builder=builder, camera_config=camera, station=station,
-                                            config=getattr(grasping, "perception", None), target_label=label,
+                                            camera_name=grasping.camera, config=getattr(grasping, "perception", None), target_label=label,
                                             seed=scenario.random_seed)
     cloud_port = object_cloud.GetOutputPort("object_cloud")
     generator = GraspGenerator.AddToBuilder(builder=builder, grasping=grasping, seed=scenario.random_seed,

@@ -13,6 +13,7 @@ random (``!UniformVector``); they are sampled with ``random_seed``.
 
 
 import dataclasses as dc
+import difflib
 import re
 import types
 import typing
@@ -83,9 +84,10 @@ class EvaluatorConfig:
     """The learned grasp evaluator that ranks candidates."""
 
     # Checkpoint folder of the DexEvaluator (a path, package://dexdrake/... or pretrained://evaluator
-    # for the shipped one); null ranks by the generator's order (no evaluator).
+    # for the shipped one); null ranks by a geometric score instead (systems/grasp_ranker.py), with that
+    # score's own threshold (`threshold` below is then not used).
     checkpoint: typing.Optional[str] = None
-    # Candidates scoring below this success probability (0-1) are dropped.
+    # With a checkpoint: candidates scoring below this success probability (0-1) are dropped.
     threshold: float = 0.5
 
 
@@ -206,7 +208,8 @@ def _default_objects() -> list[SceneObject]:
 
 
 def _default_plant_config() -> MultibodyPlantConfig:
-    # SAP with point contact: stable with this hand and fast (ANCHORS §3).
+    # SAP with point contact: stable with the Robotiq 3F's many small contacts and the fastest
+    # combination measured for the lift trials (docs/trials.md).
     return MultibodyPlantConfig(time_step=0.002, discrete_contact_approximation="sap", contact_model="point")
 
 
@@ -386,11 +389,74 @@ def check_scenario(scenario: Scenario) -> None:
             f"scenario: grasping.camera '{scenario.grasping.camera}' is not a camera "
             f"(cameras: {', '.join(scenario.cameras)})"
         )
+    _check_values(scenario)
+
+
+# Seeds are unsigned 32-bit integers (Drake's RandomGenerator, numpy and torch all take them).
+MAX_SEED = 2**32 - 1
+# The default of CameraConfig.name: a camera whose name was not set.
+_DEFAULT_CAMERA_NAME = CameraConfig().name
+
+
+def _check_values(scenario: Scenario) -> None:
+    """Values Drake would reject deep inside the build (or accept and misbehave on), named by their key."""
+    if not 0 <= scenario.random_seed <= MAX_SEED:
+        raise DexdrakeError(f"scenario: random_seed must be an integer in [0, {MAX_SEED}], got {scenario.random_seed}")
+    if not (np.isfinite(scenario.simulation_duration) and scenario.simulation_duration >= 0):
+        raise DexdrakeError(f"scenario: simulation_duration must be a finite number >= 0 s, got "
+                            f"{scenario.simulation_duration}")
+    plant = scenario.plant_config
+    if not (np.isfinite(plant.time_step) and plant.time_step >= 0):
+        raise DexdrakeError(f"scenario: plant_config.time_step must be >= 0 s (0: continuous), got {plant.time_step}")
+    _check_drake_config("plant_config", lambda: _try_plant_config(plant))
+    simulator = scenario.simulator_config
+    for key in ("max_step_size", "accuracy"):
+        value = getattr(simulator, key)
+        if not (np.isfinite(value) and value > 0):
+            raise DexdrakeError(f"scenario: simulator_config.{key} must be a number > 0, got {value}")
+    if not (np.isfinite(simulator.target_realtime_rate) and simulator.target_realtime_rate >= 0):
+        raise DexdrakeError(f"scenario: simulator_config.target_realtime_rate must be >= 0 (0: as fast as possible), "
+                            f"got {simulator.target_realtime_rate}")
+    _check_drake_config("simulator_config", lambda: _try_simulator_config(simulator))
     for name, camera in scenario.cameras.items():
-        if camera.name != name:
-            camera.name = name  # the dict key names the camera and its ports
-    if scenario.simulation_duration < 0:
-        raise DexdrakeError(f"scenario: simulation_duration must be >= 0 s, got {scenario.simulation_duration}")
+        # The dict key names the camera and its ports; a different explicit name would be ignored.
+        if camera.name not in (name, _DEFAULT_CAMERA_NAME):
+            raise DexdrakeError(f"scenario: cameras.{name}.name is '{camera.name}', but the key names the camera; "
+                                f"drop 'name' or set it to '{name}'")
+        _check_drake_config(f"cameras.{name}", camera.MakeCameras)
+    grasping = scenario.grasping
+    if grasping.num_samples < 1:
+        raise DexdrakeError(f"scenario: grasping.num_samples must be >= 1, got {grasping.num_samples}")
+    threshold = grasping.evaluator.threshold
+    if not 0.0 <= threshold <= 1.0:
+        raise DexdrakeError(f"scenario: grasping.evaluator.threshold must be a probability in [0, 1], got {threshold}")
+    if grasping.affordance.num_nearest < 1:
+        raise DexdrakeError(f"scenario: grasping.affordance.num_nearest must be >= 1, got {grasping.affordance.num_nearest}")
+    if not (np.isfinite(grasping.lift_success_height) and grasping.lift_success_height > 0):
+        raise DexdrakeError(f"scenario: grasping.lift_success_height must be a number > 0 m, got "
+                            f"{grasping.lift_success_height}")
+
+
+def _check_drake_config(key: str, attempt) -> None:
+    """Runs ``attempt`` (a cheap use of a Drake config) and turns Drake's complaint into one line naming ``key``."""
+    try:
+        attempt()
+    except (RuntimeError, ValueError, TypeError) as error:
+        raise DexdrakeError(f"scenario: {key}: {_one_line(error)}") from None
+
+
+def _try_plant_config(config: MultibodyPlantConfig) -> None:
+    from pydrake.multibody.plant import AddMultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+
+    AddMultibodyPlant(config, DiagramBuilder())
+
+
+def _try_simulator_config(config: SimulatorConfig) -> None:
+    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    ApplySimulatorConfig(config, Simulator(ConstantVectorSource([0.0])))
 
 
 def _check_model_file(url: str) -> None:
@@ -481,8 +547,17 @@ def _field_types(schema) -> dict[str, object] | None:
 
 
 def _is_single_scenario(data: dict) -> bool:
+    """True when the file is one scenario, False when its top-level keys name scenarios.
+
+    A file of named scenarios maps each name to a mapping; a file with any Scenario field at the top, or
+    any top-level value that is not a mapping, is one scenario (so a typo'd key is reported as an unknown
+    key, not taken as a scenario name).
+    """
     fields = _field_types(Scenario)
-    return all(key in fields for key in data)
+    if any(key in fields for key in data):
+        return True
+    return not all(value is None or isinstance(value, dict) or
+                   (isinstance(value, _Tagged) and isinstance(value.value, dict)) for value in data.values())
 
 
 def _check_against_schema(data, schema, where: str) -> None:
@@ -516,14 +591,21 @@ def _check_value(value, schema, where: str, path: str) -> None:
         if options and _field_types(options[0]) is not None:
             _check_value(value, options[0], where, path)  # an untagged value is the first option
         return
-    if origin in (list, tuple) and args and isinstance(value, list):
+    if origin in (list, tuple) and args:
+        if not isinstance(value, list):
+            raise DexdrakeError(f"{where}: '{path}' must be a list (- item lines or [...]), got {_shown(value)}")
         for i, item in enumerate(value):
             _check_value(item, args[0], where, f"{path}[{i}]")
         return
-    if origin is dict and len(args) == 2 and isinstance(value, dict):
+    if origin is dict and len(args) == 2:
+        if not isinstance(value, dict):
+            raise DexdrakeError(f"{where}: '{path}' must be a mapping (key: value lines or {{...}}), got {_shown(value)}")
         for key, item in value.items():
             if key != "<<":
                 _check_value(item, args[1], where, _join(path, key))
+        return
+    if schema in (int, float, bool):
+        _check_scalar(value, schema, where, path)
         return
     fields = _field_types(schema)
     if fields is None:
@@ -531,12 +613,46 @@ def _check_value(value, schema, where: str, path: str) -> None:
     if isinstance(value, _Tagged):
         value = value.value
     if not isinstance(value, dict):
+        if value is not None and path and dc.is_dataclass(schema):
+            raise DexdrakeError(f"{where}: '{path}' must be a mapping of {', '.join(fields)}; got {_shown(value)}")
         return
     for key, item in value.items():
         if key == "<<":
             continue
         if key not in fields:
+            close = difflib.get_close_matches(str(key), list(fields), n=1)
+            hint = f"did you mean '{close[0]}'? " if close else ""
             raise DexdrakeError(
-                f"{where}: unknown key '{_join(path, key)}' (valid keys there: {', '.join(fields)})"
+                f"{where}: unknown key '{_join(path, key)}' ({hint}valid keys there: {', '.join(fields)})"
             )
         _check_value(item, fields[key], where, _join(path, key))
+
+
+def _shown(value) -> str:
+    if isinstance(value, _Tagged):
+        return f"a !{value.tag} value"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _check_scalar(value, schema, where: str, path: str) -> None:
+    """An int / float / bool field given a value of another kind: name the key (Drake's message does not)."""
+    if isinstance(value, _Tagged):
+        raise DexdrakeError(f"{where}: '{path}' must be a {schema.__name__}, got {_shown(value)}")
+    if schema is bool:
+        if not isinstance(value, bool):
+            raise DexdrakeError(f"{where}: '{path}' must be true or false, got {_shown(value)}")
+        return
+    if isinstance(value, bool) or isinstance(value, (list, dict)) or value is None:
+        raise DexdrakeError(f"{where}: '{path}' must be {'an integer' if schema is int else 'a number'}, "
+                            f"got {_shown(value)}")
+    if isinstance(value, str):
+        try:
+            int(value) if schema is int else float(value)  # Drake's loader reads '1e-3' and '.nan' too
+        except ValueError:
+            if not (schema is float and value.strip().lower() in (".nan", ".inf", "-.inf", "+.inf")):
+                raise DexdrakeError(f"{where}: '{path}' must be {'an integer' if schema is int else 'a number'}, "
+                                    f"got {_shown(value)}") from None
+        return
+    if schema is int and isinstance(value, float):
+        raise DexdrakeError(f"{where}: '{path}' must be an integer, got {_shown(value)}")

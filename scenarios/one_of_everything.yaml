@@ -131,3 +131,7 @@ OneOfEverything:
     publish_contacts: false
     publish_proximity: true
     publish_inertia: false
+
+# Every field at its default (the dataclass defaults in dexdrake/scenario.py), smoke-tested like the
+# others: the defaults alone build and simulate (Drake hardware_sim keeps the same check).
+Defaults: {}
