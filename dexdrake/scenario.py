@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 from pydrake.common.schema import Transform
 from pydrake.common.yaml import yaml_load_typed
+from pydrake.lcm import DrakeLcmParams
 from pydrake.manipulation import IiwaDriver
 from pydrake.multibody.parsing import (
     AddDirectives,
@@ -147,6 +148,34 @@ class GraspingConfig:
     device: str = "cpu"
     # Success: the target rose at least this high (m) above its resting pose and stayed in the hand.
     lift_success_height: float = 0.15
+
+
+# ----------------------------------------------------------------------------------------------------
+# Hardware (MakeStation(..., hardware=True), `dexdrake run --hardware`, `dexdrake sim-hardware`).
+
+# Drake's default LCM URL, written out: ttl=0 keeps every message on this machine.
+DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
+
+
+def _default_lcm_buses() -> dict[str, DrakeLcmParams]:
+    return {"default": DrakeLcmParams(lcm_url=DEFAULT_LCM_URL)}
+
+
+@dc.dataclass
+class HardwareConfig:
+    """How the hardware interface talks to the robot; ignored in simulation."""
+
+    # Seconds to wait for the first IIWA_STATUS, camera images and hand status before giving up.
+    connect_timeout: float = 10.0
+    # A run stops when no new IIWA_STATUS came for more than this many status periods (the
+    # IiwaDriver's lcm_status_period, 5 ms on the robot).
+    iiwa_status_timeout_periods: float = 3.0
+    # Cameras fed from a recorded replay directory (dexdrake.hardware.camera_replay) instead of LCM:
+    # camera name -> directory (relative to the scenario file). The others subscribe to
+    # DRAKE_RGBD_CAMERA_IMAGES_<name> (lcmt_image_array) on their CameraConfig.lcm_bus.
+    camera_replay: dict[str, str] = dc.field(default_factory=dict)
+    # Wall-clock seconds a hardware run may take after planning before it stops anyway.
+    max_execution_time: float = 60.0
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -275,6 +304,11 @@ class Scenario:
     grasping: GraspingConfig = dc.field(default_factory=GraspingConfig)
     # Meshcat visualization settings (used only when a Meshcat is given).
     visualization: VisualizationConfig = dc.field(default_factory=VisualizationConfig)
+    # LCM buses by name (Drake's DrakeLcmParams): what IiwaDriver.lcm_bus and CameraConfig.lcm_bus name;
+    # hardware and sim-hardware only. Every URL should keep ttl=0 unless the robot is on another machine.
+    lcm_buses: dict[str, DrakeLcmParams] = dc.field(default_factory=_default_lcm_buses)
+    # The hardware interface's settings (timeouts, replayed cameras); hardware only.
+    hardware: HardwareConfig = dc.field(default_factory=HardwareConfig)
 
     def target_index(self) -> int:
         """The index in `objects` of the object to pick."""
@@ -472,6 +506,9 @@ def _resolve_object_files(scenario: Scenario, base_dir: Path | None) -> None:
     if base_dir is None:
         return
     grasping = scenario.grasping
+    for name, directory in scenario.hardware.camera_replay.items():
+        if not Path(directory).is_absolute() and (base_dir / directory).exists():
+            scenario.hardware.camera_replay[name] = str(base_dir / directory)
     for holder in (grasping.generator, grasping.evaluator):
         checkpoint = getattr(holder, "checkpoint", None)
         if checkpoint and "://" not in checkpoint and not Path(checkpoint).is_absolute() \

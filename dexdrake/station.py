@@ -20,7 +20,13 @@ port                           dir     meaning
 ``body_poses``                 out     the plant's body poses (sim only: controller-side ground truth)
 ``query_object``               out     the scene graph's QueryObject (for IK collision checks)
 ``plant_state``                out     the plant's full state [q, v] (sim only)
+``faults``                     out     one line (str): "" while all is well, else what stopped the robot
 =============================  ======  ===========================================================
+
+``MakeStation(scenario, hardware=True)`` builds the hardware interface instead
+(`dexdrake.hardware.interface`): the same ports, talking to the real robot; there ``body_poses``,
+``plant_state`` and ``query_object`` come from the scenario's plant posed from the measured joints
+(a model, not a simulation) and ``faults`` reports stale status, refused commands and hand faults.
 
 With one iiwa driver and one hand driver the prefixes are ``iiwa`` and ``hand``; further drivers of the
 same kind use their model instance name as the prefix. The label image's values are MultibodyPlant
@@ -61,27 +67,77 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
         scenario: a loaded `Scenario`.
         meshcat: a pydrake ``Meshcat`` to visualize in (``scenario.visualization``); None adds no
             visualizer (and starts no server).
-        hardware: True will build the hardware interface (iiwa over LCM, Robotiq 3F over Modbus TCP)
-            with the same ports; not written yet.
+        hardware: True builds the hardware interface (iiwa over LCM, Robotiq 3F over Modbus TCP, cameras
+            over LCM or a replay) with the same ports, from the scenario's ``model_drivers``,
+            ``lcm_buses``, ``cameras`` and ``hardware``; nothing connects before the diagram is
+            initialized.
 
     Returns:
-        The Diagram. Its subsystem "plant" is the MultibodyPlant, "scene_graph" the SceneGraph;
-        ``station_objects(station)`` lists the placed objects.
+        The Diagram. ``station_plant(station)`` is its MultibodyPlant (in simulation also the subsystem
+        "plant"; "scene_graph" is the SceneGraph); ``station_objects(station)`` lists the placed objects.
 
     Raises:
-        DexdrakeError: hardware=True (not yet), a model file or object that cannot be loaded, a driver
-            for a model that is not in the plant, a camera on a frame that does not exist.
+        DexdrakeError: a model file or object that cannot be loaded, a driver for a model that is not in
+            the plant, a camera on a frame that does not exist; on hardware also an unknown LCM bus or a
+            bad camera replay.
     """
     if hardware:
-        raise DexdrakeError(
-            "MakeStation(hardware=True): the hardware interface is not written yet; run in simulation"
-        )
-    from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
+        from dexdrake.hardware.interface import MakeHardwareInterface
+
+        return MakeHardwareInterface(scenario, meshcat=meshcat)
     from pydrake.multibody.plant import AddMultibodyPlant
     from pydrake.systems.framework import DiagramBuilder
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
+    placed = build_station_plant(plant, scenario)
+    controller_plants = _add_drivers(builder, plant, scenario)
+    for name, camera in scenario.cameras.items():
+        _add_camera(builder, plant, scene_graph, name, camera)
+
+    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
+    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
+    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
+    _export_no_faults(builder)
+
+    visualization_lcm = None
+    if meshcat is not None:
+        from pydrake.lcm import DrakeLcm
+        from pydrake.visualization import ApplyVisualizationConfig
+
+        # In-process LCM: the Meshcat visualizer needs no network; nothing listens to the messages.
+        # The station must keep it alive (the LCM publisher systems only refer to it).
+        visualization_lcm = DrakeLcm("memq://")
+        ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat, lcm=visualization_lcm)
+
+    station = builder.Build()
+    station.set_name("station")
+    station.dexdrake_objects = placed
+    station.dexdrake_plant = plant
+    # The iiwa drivers refer to their controller plants; the station keeps them alive.
+    station.dexdrake_controller_plants = controller_plants
+    station.dexdrake_visualization_lcm = visualization_lcm
+    return station
+
+
+def station_objects(station) -> list[PlacedObject]:
+    """The objects MakeStation placed in ``station``, in scenario order."""
+    return list(getattr(station, "dexdrake_objects", []))
+
+
+def station_plant(station):
+    """The MultibodyPlant of a station from MakeStation: the simulated plant, or on hardware the model
+    plant the interface poses from the measured joints (same bodies, same indices)."""
+    plant = getattr(station, "dexdrake_plant", None)
+    return plant if plant is not None else station.GetSubsystemByName("plant")
+
+
+def build_station_plant(plant, scenario: Scenario) -> list[PlacedObject]:
+    """Adds the scenario's models and objects to ``plant`` (registered with its SceneGraph, not yet
+    finalized), applies the drivers' gains and the initial positions, finalizes it and places the objects.
+    The simulated station and the hardware interface both build their plant here, so body indices agree."""
+    from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
+
     parser = Parser(plant)
     register_package(parser)
     try:
@@ -98,38 +154,16 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
 
             ApplyRobotiq3FGains(plant, instance, driver)
     plant.Finalize()
-
-    placed = _place_objects(plant, scenario, object_instances)
-    controller_plants = _add_drivers(builder, plant, scenario)
-    for name, camera in scenario.cameras.items():
-        _add_camera(builder, plant, scene_graph, name, camera)
-
-    builder.ExportOutput(plant.get_body_poses_output_port(), "body_poses")
-    builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
-    builder.ExportOutput(plant.get_state_output_port(), "plant_state")
-
-    visualization_lcm = None
-    if meshcat is not None:
-        from pydrake.lcm import DrakeLcm
-        from pydrake.visualization import ApplyVisualizationConfig
-
-        # In-process LCM: the Meshcat visualizer needs no network; nothing listens to the messages.
-        # The station must keep it alive (the LCM publisher systems only refer to it).
-        visualization_lcm = DrakeLcm("memq://")
-        ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat, lcm=visualization_lcm)
-
-    station = builder.Build()
-    station.set_name("station")
-    station.dexdrake_objects = placed
-    # The iiwa drivers refer to their controller plants; the station keeps them alive.
-    station.dexdrake_controller_plants = controller_plants
-    station.dexdrake_visualization_lcm = visualization_lcm
-    return station
+    return _place_objects(plant, scenario, object_instances)
 
 
-def station_objects(station) -> list[PlacedObject]:
-    """The objects MakeStation placed in ``station``, in scenario order."""
-    return list(getattr(station, "dexdrake_objects", []))
+def _export_no_faults(builder) -> None:
+    """The simulated station's ``faults`` port: always "" (the hardware interface reports real ones)."""
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.primitives import ConstantValueSource
+
+    source = builder.AddNamedSystem("no_faults", ConstantValueSource(AbstractValue.Make("")))
+    builder.ExportOutput(source.get_output_port(), "faults")
 
 
 # ----------------------------------------------------------------------------------------------------

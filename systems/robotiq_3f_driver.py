@@ -54,8 +54,9 @@ class Robotiq3FDriver:
     """Driver config for a Robotiq 3F hand (an entry of ``Scenario.model_drivers``, tag ``!Robotiq3FDriver``).
 
     In simulation the fingers close adaptively (``systems.adaptive_hand_controller``) at the commanded
-    speed and squeeze with the commanded force; on hardware (not yet) the same ``hand.command`` /
-    ``hand.state`` ports talk Modbus TCP to the hand.
+    speed and squeeze with the commanded force; on hardware (``MakeStation(..., hardware=True)``) the same
+    ``hand.command`` / ``hand.state`` ports talk Modbus TCP to the hand at ``hostname:port``
+    (``dexdrake.systems.robotiq_3f_modbus_driver``).
     """
 
     # Seconds between driver updates (request ramp, status debounce); the real hand reports at ~100 Hz.
@@ -82,6 +83,14 @@ class Robotiq3FDriver:
     port: int = 502
     # Hardware only: the Modbus unit id (the manual says 2; most drivers send 0).
     unit_id: int = 0
+    # Hardware only: seconds a Modbus transaction may take before it counts as failed.
+    modbus_timeout: float = 0.1
+    # Hardware only: first wait (s) before reconnecting after a failure; it doubles up to reconnect_delay_max.
+    reconnect_delay: float = 0.1
+    # Hardware only: the longest wait (s) between reconnection attempts.
+    reconnect_delay_max: float = 2.0
+    # Hardware only: seconds the activation (rACT = 1 until gIMC = 3) may take before it is a fault.
+    activation_timeout: float = 15.0
 
 
 def make_command(position, speed=255, force=255, mode: int = 0) -> np.ndarray:

@@ -1,0 +1,37 @@
+"""`FaultCollector`: the first non-empty fault line of several, as the station's ``faults`` port."""
+
+from __future__ import annotations
+
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+
+class FaultCollector(LeafSystem):
+    """Joins one-line fault strings ("" = no fault) into the first non-empty one.
+
+    .. pydrake_system::
+
+        name: FaultCollector
+        input_ports:
+        - <name> (one per source, in the order given)
+        output_ports:
+        - faults
+
+    Inputs are abstract ``str`` values; ``faults`` is the first non-empty input in port order, or ""
+    (an unconnected input counts as ""). Recomputed when an input changes.
+    """
+
+    def __init__(self, names):
+        super().__init__()
+        self._ports = [self.DeclareAbstractInputPort(name, AbstractValue.Make("")) for name in names]
+        self.DeclareAbstractOutputPort("faults", lambda: AbstractValue.Make(""), self._calc,
+                                       prerequisites_of_calc={self.all_input_ports_ticket()})
+
+    def _calc(self, context, output):
+        for port in self._ports:
+            if port.HasValue(context):
+                value = port.Eval(context)
+                if value:
+                    output.set_value(value)
+                    return
+        output.set_value("")
