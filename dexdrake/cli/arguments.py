@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 from pathlib import Path
 
 from dexdrake.errors import DexdrakeError
@@ -85,6 +86,32 @@ seed.__name__ = "seed"
 positive_float = float_range(0.0, low_open=True)
 # A probability or a fraction, in [0, 1].
 fraction = float_range(0.0, 1.0)
+
+
+_DEVICE = re.compile(r"^(cpu|cuda|mps|xpu)(:\d+)?$")
+
+
+def device(text: str) -> str:
+    """A torch device name: cpu, cuda, cuda:N (mps, xpu); whether it exists is checked when it is used."""
+    if not _DEVICE.match(text):
+        raise argparse.ArgumentTypeError(f"unknown torch device {text!r}; use cpu, cuda or cuda:N")
+    return text
+
+
+def check_device(name: str) -> None:
+    """`DexdrakeError` unless the torch device ``name`` exists here (imports torch; call it in a handler)."""
+    import torch  # noqa: PLC0415
+
+    kind, _, index = name.partition(":")
+    if kind == "cuda":
+        if not torch.cuda.is_available():
+            raise DexdrakeError(f"--device {name}: CUDA is not available here; use --device cpu")
+        if index and int(index) >= torch.cuda.device_count():
+            raise DexdrakeError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+    elif kind != "cpu":
+        backend = getattr(torch.backends, kind, None)
+        if backend is None or not backend.is_available():
+            raise DexdrakeError(f"--device {name}: not available here; use --device cpu")
 
 
 def check_output_dir(path, *, what: str, force: bool = False, allow_existing: bool = False) -> Path:

@@ -1,7 +1,8 @@
-"""`dexdrake bench {inference,trials,pipeline}`: latency and throughput figures (benchmarks, not tests).
+"""`dexdrake bench {inference,trials,hand,pipeline}`: latency and throughput figures (benchmarks, not tests).
 
 Each benchmark is a function in the library (dexdrake.learning.benchmark, dexdrake.datagen.benchmark,
-dexdrake.pipeline_benchmark); this module only parses arguments and prints the dict it returns.
+dexdrake.datagen.hand_calibration, dexdrake.pipeline_benchmark); this module only parses arguments and
+prints the dict it returns.
 """
 
 from __future__ import annotations
@@ -36,7 +37,14 @@ def _bench_inference(args) -> int:
 def _bench_trials(args) -> int:
     from dexdrake.datagen.benchmark import trials_benchmark
 
-    _print_figures(trials_benchmark(num_trials=args.n, seed=args.seed), args.json)
+    _print_figures(trials_benchmark(num_trials=args.n, seed=args.seed, contact=args.contact), args.json)
+    return 0
+
+
+def _bench_hand(args) -> int:
+    from dexdrake.datagen.hand_calibration import hand_benchmark
+
+    _print_figures(hand_benchmark(), args.json)
     return 0
 
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import sys
 
-from dexdrake.cli.arguments import check_output_dir, float_range, int_range, positive_int, seed
+from dexdrake.cli.arguments import check_device, check_output_dir, device, float_range, int_range, positive_int, seed
 
 # More trials or grasps than this per object and call is a typo, not a benchmark.
 MAX_TRIALS = 100_000
@@ -46,7 +46,7 @@ def register(subparsers) -> None:
     parser.add_argument("--metrics-samples", type=int_range(1, MAX_BATCH), default=100, help="grasps generated per view for --metrics (default 100)")
     parser.add_argument("--metrics-items", type=positive_int, default=None, help="views used for --metrics (default: all)")
     parser.add_argument("--workers", type=int_range(1, 256), default=1, help="worker processes (default 1)")
-    parser.add_argument("--device", default="cpu", help="torch device of the learned models (default cpu)")
+    parser.add_argument("--device", type=device, default="cpu", help="torch device of the learned models (default cpu)")
     parser.add_argument("--approach-distance", type=float_range(0.0, 0.1), default=0.025, metavar="M",
                         help="guarded approach: the hand starts this far behind each grasp and moves in until "
                              "just before contact (default 0.025, the paper's pull-back; 0 places it at the grasp)")
@@ -71,11 +71,7 @@ def run(args) -> int:
     seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
     if args.metrics and args.data is None:
         raise DexdrakeError("--metrics compares against a dataset's lifted grasps; pass --data DIR")
-    if args.device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise DexdrakeError(f"--device {args.device}: CUDA is not available here; use --device cpu")
+    check_device(args.device)
     if args.report is not None:  # before the evaluation, not after it
         check_output_dir(args.report, what="--report", allow_existing=True)
     lift = LiftTrialConfig(approach_distance=args.approach_distance)

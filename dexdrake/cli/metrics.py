@@ -6,7 +6,7 @@ import json
 import sys
 from pathlib import Path
 
-from dexdrake.cli.arguments import int_range, positive_int, seed
+from dexdrake.cli.arguments import check_device, device, int_range, positive_int, seed
 
 # Sub-directories of a training --out directory that hold a generator, in the order they are tried.
 GENERATOR_DIRECTORIES = ("generator", "ffhnet")
@@ -25,7 +25,7 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=seed, default=0, help="seed for the latents and the item choice")
     parser.add_argument("--mix-poses", action="store_true",
                         help="compare with the lifted grasps of every resting pose of the object, not only the view's own")
-    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    parser.add_argument("--device", type=device, default="cpu", help="torch device (default cpu)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     parser.set_defaults(handler=run)
 
@@ -48,6 +48,7 @@ def run(args) -> int:
     from dexdrake.errors import DexdrakeError
     from dexdrake.learning import checkpoints, dataset, metrics
 
+    check_device(args.device)
     path = resolve_generator(Path(args.model))
     kind, _, _ = checkpoints.read_config(path)
     if kind not in ("generator", "ffhnet"):

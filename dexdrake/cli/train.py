@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 import sys
 
-from dexdrake.cli.arguments import check_output_dir, fraction, int_range, positive_float, positive_int, seed
+from dexdrake.cli.arguments import check_device, check_output_dir, device, fraction, int_range, positive_float, positive_int, seed
 
 # Per model: (epochs, batch size) defaults from the paper / FFHNet's released settings.
 DEFAULTS = {"gan": (60, 32), "vae": (40, 5000), "evaluator": (30, 1024)}
@@ -34,7 +34,7 @@ def register(subparsers) -> None:
     parser.add_argument("--batch-size", type=int_range(2), default=None, help="batch size (default: gan 32, vae 5000, evaluator 1024)")
     parser.add_argument("--seed", type=seed, default=0,
                         help="seed for weights, data order and latents, 0 to 2**32-1 (default 0)")
-    parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
+    parser.add_argument("--device", type=device, default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     parser.add_argument("--lr", type=positive_float, default=1e-4, help="Adam learning rate (default 1e-4)")
     parser.add_argument("--checkpoint-every", type=positive_int, default=5, help="save checkpoints every N epochs (default 5)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
@@ -66,8 +66,6 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
-    import torch
-
     from dexdrake.errors import DexdrakeError
     from dexdrake.learning import dataset, networks, training
 
@@ -81,8 +79,7 @@ def run(args) -> int:
                             ("--latent-samples", args.latent_samples is not None)):
             if given:
                 raise DexdrakeError(f"{flag} applies to `train gan` only")
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise DexdrakeError(f"--device {args.device}: CUDA is not available here; use --device cpu")
+    check_device(args.device)
     if args.resume and args.force:
         raise DexdrakeError("pass --resume (continue the run in --out) or --force (overwrite it), not both")
     default_epochs, default_batch = DEFAULTS[args.model]

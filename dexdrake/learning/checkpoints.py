@@ -167,9 +167,14 @@ def load(directory, expected_kind: str | None = None, device: str | torch.device
         raise CheckpointError(f"{weights_path} cannot be read as a state dict: {error}") from None
     if not isinstance(state, dict):
         raise CheckpointError(f"{weights_path} does not hold a state dict")
+    bad = [name for name, tensor in state.items()
+           if isinstance(tensor, torch.Tensor) and tensor.is_floating_point() and not bool(torch.isfinite(tensor).all())]
+    if bad:
+        raise CheckpointError(f"{weights_path} holds NaN or inf values ({len(bad)} tensors, e.g. {bad[0]}); "
+                              "the run diverged or the file is damaged: use an earlier checkpoint or re-train")
     network_class = KINDS[kind][0]
     network = network_class(config)
-    state = {name: (t.float() if t.is_floating_point() else t) for name, t in state.items()}
+    state = {name: (t.float() if isinstance(t, torch.Tensor) and t.is_floating_point() else t) for name, t in state.items()}
     try:
         network.load_state_dict(state, strict=True)
     except RuntimeError as error:
