@@ -44,19 +44,21 @@ class Pipeline:
     target: object
 
 
-def BuildPipeline(scenario, *, meshcat=None) -> Pipeline:
+def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline:
     """The station of ``scenario`` plus every grasp system, wired (see the module docstring).
 
     Args:
         scenario: a loaded `dexdrake.scenario.Scenario` (its objects need a target).
         meshcat: a pydrake Meshcat; when given the station draws the scene in it
             (ApplyVisualizationConfig with ``scenario.visualization``).
+        hardware: build the station as the hardware interface (`dexdrake.station.MakeStation`); the
+            rest of the diagram is the same.
     """
     from pydrake.systems.framework import DiagramBuilder
 
     from dexdrake.errors import DexdrakeError
     from dexdrake.planning import PlannerOptions
-    from dexdrake.station import MakeStation, station_objects
+    from dexdrake.station import MakeStation, station_objects, station_plant
     from dexdrake.systems.affordance_filter import AffordanceFilter
     from dexdrake.systems.approach_planner import ApproachPlanner, planning_scene_for_station
     from dexdrake.systems.grasp_generator import GraspGenerator
@@ -74,11 +76,11 @@ def BuildPipeline(scenario, *, meshcat=None) -> Pipeline:
         raise DexdrakeError(f"scenario: camera '{grasping.camera}' has depth: false; the pipeline needs depth")
 
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat))
+    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, hardware=hardware))
     target = next((item for item in station_objects(station) if item.target), None)
     if target is None:
         raise DexdrakeError("scenario: no objects on the table; add one under 'objects' to pick it")
-    plant = station.GetSubsystemByName("plant")
+    plant = station_plant(station)
     p_W_base = plant.GetFrameByName("iiwa_link_0").CalcPoseInWorld(plant.CreateDefaultContext()).translation()
 
     label = target_render_label(station) if camera.label else None
@@ -115,7 +117,7 @@ def _eval(system, port_name: str, root_context):
     return system.GetOutputPort(port_name).Eval(system.GetMyContextFromRoot(root_context))
 
 
-def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20) -> dict:
+def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20, hardware: bool = False) -> dict:
     """Runs ``scenario`` end to end: perception, generation, ranking, planning, execution, lift check.
 
     Args:
@@ -130,17 +132,44 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20) -> dict:
         candidate had pre-grasp, grasp and lift IK solutions), ``timings_ms`` (perception, generation,
         ranking, planning, execution: wall ms), ``message`` (one line). "no reachable grasp: ..." when
         planning found nothing: a result, not an exception.
+
+    With ``hardware`` the station is the hardware interface: the simulator runs at real time (rate 1),
+    `dexdrake.hardware.interface.connect` waits for the robot first, the real-time clock restarts after
+    the stages at t = 0, execution ends at DONE / FAILED (a fault from the station: stale status, a
+    refused command, the hand) or after ``hardware.max_execution_time`` wall seconds, and the hand's
+    link is closed at the end. Success there is the station model's estimate (the target held by the
+    hand, by its object-detection status, while the arm lifted).
     """
+    pipeline = BuildPipeline(scenario, meshcat=meshcat, hardware=hardware)
+    try:
+        return _run(scenario, pipeline, meshcat, num_candidates_drawn, hardware)
+    finally:
+        if hardware:
+            from dexdrake.hardware.interface import close
+
+            close(pipeline.station)
+
+
+def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool) -> dict:
     from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
     from dexdrake.systems.grasp_sequencer import Phase
 
-    pipeline = BuildPipeline(scenario, meshcat=meshcat)
     diagram = pipeline.diagram
     simulator = Simulator(diagram)
     ApplySimulatorConfig(scenario.simulator_config, simulator)
     context = simulator.get_mutable_context()
-    simulator.Initialize()
+    clock = None
+    if hardware:
+        from dexdrake.hardware.interface import connect
+        from dexdrake.hardware.realtime import RealTimeClock
+
+        # Real time, paced in Python so that the hand's Modbus thread keeps running.
+        simulator.set_target_realtime_rate(0.0)
+        connect(pipeline.station, simulator)
+        clock = RealTimeClock(simulator)
+    else:
+        simulator.Initialize()
 
     # Each stage once, in order, at t = 0: the caches keep the results for the planner's first event.
     timings = {}
@@ -155,6 +184,9 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20) -> dict:
     ranked = _eval(pipeline.ranker, "ranked_grasps", context)
     timings["ranking"] = 1e3 * (time.perf_counter() - started)
 
+    if hardware:
+        # The stages took wall time the robot did not wait for: restart the real-time clock here.
+        clock.reset()
     # The planner's first periodic event (t = 0) plans from the cached ranking; step past it.
     started = time.perf_counter()
     simulator.AdvanceTo(1e-3)
@@ -173,11 +205,20 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20) -> dict:
         # The sequencer starts the motion at its first periodic event after the plan (<= 0.05 s).
         end_time = context.get_time() + 0.05 + plan.trajectory.end_time + END_MARGIN
         end_time = max(end_time, scenario.simulation_duration)
-        while context.get_time() < end_time:
-            simulator.AdvanceTo(min(context.get_time() + ADVANCE_CHUNK, end_time))
+        wall_end = time.monotonic() + scenario.hardware.max_execution_time
+        while context.get_time() < end_time or hardware:
+            if hardware:
+                clock.advance_to(context.get_time() + ADVANCE_CHUNK)
+            else:
+                simulator.AdvanceTo(min(context.get_time() + ADVANCE_CHUNK, end_time))
             phase = Phase(int(_eval(pipeline.sequencer, "phase", context)[0]))
             if phase in (Phase.DONE, Phase.FAILED):
                 break
+            if hardware and time.monotonic() > wall_end:
+                break
+    elif hardware:
+        # No motion: still let the faults port and the hand settle for one chunk.
+        clock.advance_to(context.get_time() + ADVANCE_CHUNK)
     timings["execution"] = 1e3 * (time.perf_counter() - started)
     if meshcat is not None:
         diagram.ForcedPublish(context)
@@ -191,6 +232,9 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20) -> dict:
                  "joints": np.asarray(plan.hand_joints).round(6).tolist(),
                  "score": float(ranked.scores[index]), "index": index}
     message = _message(cloud, generator_status, generated, ranked, plan, phase, lift, context.get_time())
+    if phase == Phase.FAILED and plan is not None and plan.success:
+        reason = _eval(pipeline.sequencer, "status", context).reason
+        message = f"stopped: {reason} (sequencer FAILED at t = {context.get_time():.2f} s)"
     return {
         "success": bool(lift.success and plan is not None and plan.success),
         "object": pipeline.target.name,

@@ -100,7 +100,9 @@ class ApproachPlanner(LeafSystem):
             station: the station diagram (its subsystem "plant" and output "body_poses" place the
                 objects), or None to plan with the scene's default object poses.
         """
-        station_plant = station.GetSubsystemByName("plant") if station is not None else None
+        from dexdrake.station import station_plant as plant_of
+
+        station_plant = plant_of(station) if station is not None else None
         planner = builder.AddNamedSystem(name, ApproachPlanner(scene, options, station_plant=station_plant,
                                                                plan_time=plan_time, period=period))
         if grasps_port is not None:

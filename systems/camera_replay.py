@@ -24,9 +24,9 @@ class CameraReplay(LeafSystem):
 
     ``depth_image`` is an ImageDepth32F in metres, ``label_image`` an ImageLabel16I; frame
     ``floor(t * fps)`` of the recording at time t (s), the last frame after the end. ``X_WB`` is the
-    pose of the camera's parent body that puts the camera at the recorded X_WC given its mounting
-    ``X_BC`` (the scenario camera's ``X_PB``), so consumers that compose X_WB · X_BC (the station's
-    ``<camera>.X_WC`` convention) see the recorded pose. Outputs depend on time only.
+    pose of the camera's sensor body B that puts the depth camera at the recorded X_WC given its
+    mounting ``X_BC`` (the scenario camera's ``X_BD``), so consumers that compose X_WB · X_BC (the
+    station's ``<camera>.X_WC`` convention, an RgbdSensor's body pose) see the recorded pose. Outputs depend on time only.
     """
 
     def __init__(self, replay: Replay, X_BC: RigidTransform):

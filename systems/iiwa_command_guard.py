@@ -10,12 +10,13 @@ from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from dexdrake import arm
 
-# Discrete state layout: [have_status, armed, latched, last_utime, last_new_wall, q_out(7), q_prev(7), v_out(7)].
-_HAVE, _ARMED, _LATCHED, _UTIME, _WALL = range(5)
-_Q_OUT = slice(5, 12)
-_Q_PREV = slice(12, 19)
-_V_OUT = slice(19, 26)
-_SIZE = 26
+# Discrete state layout: [have_status, armed, latched, last_utime, last_new_wall, last_check_wall, q_out(7),
+# q_prev(7), v_out(7)].
+_HAVE, _ARMED, _LATCHED, _UTIME, _WALL, _CHECK = range(6)
+_Q_OUT = slice(6, 13)
+_Q_PREV = slice(13, 20)
+_V_OUT = slice(20, 27)
+_SIZE = 27
 
 
 def _empty_status():
@@ -45,7 +46,8 @@ class IiwaCommandGuard(LeafSystem):
 
     Every ``period`` s (the status period) a periodic event checks, in order: that a status arrived at
     all; that a new one (a changed ``utime``) arrived within ``timeout_periods`` periods of wall-clock
-    time (Drake's iiwa status comes every 5 ms); and that the target is within every
+    time (Drake's iiwa status comes every 5 ms; when this event itself ran late by more than that, the
+    window restarts: a stalled controller is not a stale robot); and that the target is within every
     joint's position limits and moves no faster than its velocity limit (``velocity_limits``, rad/s)
     over the period. The first failure latches: from then on ``position`` is the last measured position
     (no new targets are sent) and ``fault`` says why, naming the joint for a refused command. Before the
@@ -92,6 +94,7 @@ class IiwaCommandGuard(LeafSystem):
         x = np.zeros(_SIZE)
         if status.num_joints == arm.NUM_JOINTS:
             x[_HAVE], x[_UTIME], x[_WALL] = 1.0, float(status.utime), self._clock()
+            x[_CHECK] = x[_WALL]
             x[_Q_OUT] = x[_Q_PREV] = self._measured(status)
             fault = ""
         else:
@@ -118,6 +121,11 @@ class IiwaCommandGuard(LeafSystem):
             state.get_mutable_abstract_state(self._fault_index).set_value("iiwa: no IIWA_STATUS received yet")
             return EventStatus.Succeeded()
         measured = self._measured(status)
+        if x[_HAVE] and now - x[_CHECK] > self._timeout:
+            # This process itself did not run for a while (its messages were not read meanwhile):
+            # the robot gets a fresh window from now rather than a verdict on our own stall.
+            x[_WALL] = now
+        x[_CHECK] = now
         if not x[_HAVE] or float(status.utime) != x[_UTIME]:
             if not x[_HAVE]:
                 x[_Q_OUT] = x[_Q_PREV] = measured

@@ -149,7 +149,9 @@ class LiftCheck(LeafSystem):
                      name: str = "lift_check") -> "LiftCheck":
         """Adds a LiftCheck for the station's object; connects the station's body_poses and ``phase_port``
         (the GraspSequencer's phase) when given."""
-        plant = station.GetSubsystemByName("plant")
+        from dexdrake.station import station_plant
+
+        plant = station_plant(station)
         check = builder.AddNamedSystem(name, LiftCheck.from_plant(plant, object_body_name, object_model_name, options,
                                                                   period=period))
         builder.Connect(station.GetOutputPort("body_poses"), check.GetInputPort("body_poses"))

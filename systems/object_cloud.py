@@ -168,9 +168,9 @@ def target_render_label(station) -> int | None:
 
     ``station``: a diagram from `dexdrake.station.MakeStation` (its subsystem "plant").
     """
-    from dexdrake.station import station_objects
+    from dexdrake.station import station_objects, station_plant
 
-    plant = station.GetSubsystemByName("plant")
+    plant = station_plant(station)
     for item in station_objects(station):
         if item.target:
             body = plant.GetBodyByName(item.body_name, plant.GetModelInstanceByName(item.model_name))

@@ -11,7 +11,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from dexdrake import arm, hand
-from dexdrake.systems.robotiq_3f_driver import CONTACT_CLOSING, STATUS_INDEX, STATUS_SIZE
+from dexdrake.systems.robotiq_3f_driver import CONTACT_CLOSING, MOVING, STATUS_INDEX, STATUS_SIZE
 
 # At least this many of the fingers A, B, C must report contact while closing (gDT = 2) for the hand to hold.
 HOLDING_FINGERS = 2
@@ -47,14 +47,17 @@ class StationModel(LeafSystem):
     (rad, rad/s), the hand joints from the positions in ``hand.state`` (gPO*, through
     ``dexdrake.hand.command_to_joints``). Free objects stay at their scenario poses, except the target
     while the hand holds it: from the periodic event (every ``period`` s) at which at least two fingers
-    report contact while closing (gDT = 2) the target moves with the palm, and when that ends it stays
-    where it was (it was dropped, or released). That estimate is abstract state. ``body_poses`` (X_WB of
+    report contact while closing (gDT = 2) the target moves with the palm, until fewer than two are in
+    contact or still closing (they reached their request: the object is gone, or the hand opens); then
+    it stays where it was. That estimate is abstract state. ``body_poses`` (X_WB of
     every body), ``plant_state`` ([q, v], the simulated station's size) and ``geometry_pose`` (for the
-    SceneGraph) follow; ``<camera>.X_WB`` is the pose of a camera's parent body.
+    SceneGraph) follow; ``<camera>.X_WB`` is the pose of a camera's sensor body B (its parent body's pose
+    composed with the fixed ``X_PB`` given per camera in ``camera_bodies``), as the simulated station's
+    ``<camera>.X_WC`` (an RgbdSensor's body pose) is.
     """
 
     def __init__(self, plant, *, iiwa_instance, hand_instance, target_body_index: int | None,
-                 camera_bodies: dict[str, int] | None = None, period: float = 0.01):
+                 camera_bodies: dict | None = None, period: float = 0.01):
         super().__init__()
         self._plant = plant
         self._iiwa = iiwa_instance
@@ -80,10 +83,11 @@ class StationModel(LeafSystem):
         self.DeclareVectorOutputPort("plant_state", BasicVector(plant.num_multibody_states()), self._calc_plant_state)
         self.DeclareAbstractOutputPort("geometry_pose", lambda: AbstractValue.Make(FramePoseVector()),
                                        self._calc_geometry_pose)
-        for name, body_index in (camera_bodies or {}).items():
+        for name, (body_index, X_PB) in (camera_bodies or {}).items():
             self.DeclareAbstractOutputPort(
                 f"{name}.X_WB", lambda: AbstractValue.Make(RigidTransform()),
-                lambda context, output, b=int(body_index): output.set_value(self._posed(context)[b]))
+                lambda context, output, b=int(body_index), X=RigidTransform(X_PB):
+                    output.set_value(self._posed(context)[b] @ X))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
 
     # -- the model --------------------------------------------------------------------------------
@@ -93,10 +97,18 @@ class StationModel(LeafSystem):
         counts = [state[STATUS_INDEX[f"gPO{a}"]] for a in "ABCS"]
         return hand.command_to_joints(*counts)
 
-    def _fingers_holding(self, context) -> bool:
+    def _fingers_holding(self, context, holding: bool) -> bool:
+        """Starts holding when two fingers report contact while closing (gDT = 2); keeps holding while two
+        are still in contact or moving (a finger that moves on while closing has not lost the object
+        yet); stops when that is no longer so (fingers at their request: the object is gone; or
+        opening)."""
         state = np.asarray(self._hand_port.Eval(context), dtype=float)
-        contacts = sum(int(round(state[STATUS_INDEX[f"gDT{a}"]])) == CONTACT_CLOSING for a in "ABC")
-        return bool(state[STATUS_INDEX["gACT"]] == 1 and contacts >= HOLDING_FINGERS)
+        detection = [int(round(state[STATUS_INDEX[f"gDT{a}"]])) for a in "ABC"]
+        if state[STATUS_INDEX["gACT"]] != 1:
+            return False
+        if not holding:
+            return sum(d == CONTACT_CLOSING for d in detection) >= HOLDING_FINGERS
+        return sum(d in (CONTACT_CLOSING, MOVING) for d in detection) >= HOLDING_FINGERS
 
     def _set_context(self, context, estimate: _Estimate | None = None):
         plant, scratch = self._plant, self._scratch
@@ -121,7 +133,7 @@ class StationModel(LeafSystem):
         if self._target is None:
             return EventStatus.DidNothing()
         estimate = context.get_abstract_state(self._estimate_index).get_value()
-        holding = self._fingers_holding(context)
+        holding = self._fingers_holding(context, estimate.X_PO is not None)
         if (estimate.X_PO is not None) == holding:
             return EventStatus.DidNothing()
         poses = self._posed(context)

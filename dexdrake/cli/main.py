@@ -37,6 +37,7 @@ COMMAND_MODULES = (
     "evaluate",
     "metrics",
     "bench",
+    "sim_hardware",
 )
 
 

@@ -36,11 +36,15 @@ def register(subparsers) -> None:
                         help="serve Meshcat (the URL goes to stderr) and keep it up after the run until Ctrl-C")
     parser.add_argument("--html", metavar="FILE", default=None, help="save a static Meshcat recording of the run")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    parser.add_argument("--hardware", action="store_true",
+                        help="drive the real robot (iiwa over LCM, Robotiq 3F over Modbus TCP, cameras over LCM "
+                        "or a replay) as the scenario's model_drivers, lcm_buses and hardware say, instead of "
+                        "simulating; `dexdrake sim-hardware` stands in for the robot")
     parser.set_defaults(handler=handle)
 
 
-def handle(args) -> int:
-    from dexdrake.errors import DexdrakeError
+def load_scenario_arguments(args):
+    """The scenario of the SCENARIO / --scenario_name / --scenario_text arguments (run and sim-hardware)."""
     from dexdrake.scenario import DEFAULT_SCENARIO_NAME, LoadScenario, default_scenario_file
 
     filename = args.scenario
@@ -48,7 +52,13 @@ def handle(args) -> int:
     if filename is None:
         filename = default_scenario_file()
         scenario_name = scenario_name or DEFAULT_SCENARIO_NAME
-    scenario = LoadScenario(filename=filename, scenario_name=scenario_name, scenario_text=args.scenario_text)
+    return LoadScenario(filename=filename, scenario_name=scenario_name, scenario_text=args.scenario_text)
+
+
+def handle(args) -> int:
+    from dexdrake.errors import DexdrakeError
+
+    scenario = load_scenario_arguments(args)
 
     meshcat = None
     if args.meshcat or args.html:
@@ -58,7 +68,7 @@ def handle(args) -> int:
         print(f"dexdrake run: Meshcat at {meshcat.web_url()}", file=sys.stderr)
         # Recorded either way: the live page can replay the run (its Animation controls).
         meshcat.StartRecording()
-    result = run_scenario(scenario, meshcat=meshcat)
+    result = run_scenario(scenario, meshcat=meshcat, hardware=getattr(args, "hardware", False))
     if meshcat is not None:
         meshcat.StopRecording()
         meshcat.PublishRecording()
@@ -87,15 +97,19 @@ def handle(args) -> int:
     return 0 if result["success"] or result["message"].startswith("no grasp pipeline") else 1
 
 
-def run_scenario(scenario, *, meshcat=None) -> dict:
+def run_scenario(scenario, *, meshcat=None, hardware: bool = False) -> dict:
     """Runs ``scenario`` end to end and returns the result dict (`RESULT_KEYS`).
 
     Uses the grasp pipeline (``dexdrake.pipeline.run``) when it is installed, else simulates the station
-    alone (`simulate_station`).
+    alone (`simulate_station`). ``hardware`` runs the pipeline against the hardware interface.
     """
     import importlib
     import importlib.util
 
+    if hardware:
+        from dexdrake.pipeline import run
+
+        return run(scenario, meshcat=meshcat, hardware=True)
     if importlib.util.find_spec("dexdrake.pipeline") is not None:
         pipeline = importlib.import_module("dexdrake.pipeline")
         return pipeline.run(scenario, meshcat=meshcat)

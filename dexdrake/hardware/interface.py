@@ -149,9 +149,10 @@ def MakeHardwareInterface(scenario, meshcat=None):
     camera_bodies, camera_mounts = {}, {}
     for name, camera in scenario.cameras.items():
         frame = _frame(plant, camera.X_PB.base_frame or "world", f"cameras.{name}.X_PB.base_frame")
-        camera_bodies[name] = int(frame.body().index())
         X_FB = camera.X_PB.GetDeterministicValue() if camera.X_PB.IsDeterministic() else camera.X_PB.Mean()
-        camera_mounts[name] = RigidTransform(frame.GetFixedPoseInBodyFrame()) @ X_FB
+        camera_bodies[name] = (int(frame.body().index()), RigidTransform(frame.GetFixedPoseInBodyFrame()) @ X_FB)
+        camera_mounts[name] = camera.X_BD.GetDeterministicValue() if camera.X_BD.IsDeterministic() \
+            else camera.X_BD.Mean()
     model = builder.AddNamedSystem("station_model", StationModel(
         plant, iiwa_instance=plant.GetModelInstanceByName(iiwa_name),
         hand_instance=plant.GetModelInstanceByName(hand_name), target_body_index=target_index,
