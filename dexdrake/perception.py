@@ -14,7 +14,7 @@ The pipeline (`segment_object_cloud`), all in numpy plus open3d for RANSAC, DBSC
 4. pick the target: with a label image and the target's label, the points of that label; otherwise
    DBSCAN clusters and the one whose centroid is nearest (horizontally) to the workspace centre;
 5. estimate normals (open3d, oriented toward the camera: a single view only sees surfaces facing it,
-   so these are outward normals), and the centroid frame (ANCHORS §1): origin at the cloud's centroid,
+   so these are outward normals), and the centroid frame (as DexGANGrasp's released code): origin at the cloud's centroid,
    axes of the camera frame, ``X_W_Centroid = X_WC · X_C_Centroid``.
 
 A scene where nothing is left after a step gives a `SegmentedCloud` with empty arrays and a ``status``

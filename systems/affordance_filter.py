@@ -13,7 +13,8 @@ from dexdrake.errors import DexdrakeError
 from dexdrake.learning.grasps import GraspCandidates
 from dexdrake.perception import SegmentedCloud
 
-# The paper's k and its crop of the part points around the object centroid (ANCHORS §1, step 4).
+# DexAfford-Prompt's step 4: keep the k grasps nearest the part's points (the paper's k), after cropping
+# the part points to a box around the object centroid.
 DEFAULT_NUM_NEAREST = 30
 PART_CROP_HALF_WIDTH = 0.2  # m
 

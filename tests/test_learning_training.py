@@ -437,7 +437,7 @@ def test_cli_train_gan_and_metrics(tmp_path, capsys):
 
 
 def _reference_gan_step(strategy, batch, noise):
-    """The GAN step written plainly (docs/training.md, ANCHORS §1): no frozen discriminator weights in
+    """The GAN step written plainly (docs/training.md, the paper's update order): no frozen discriminator weights in
     the generator step, the optimisers the strategy was given."""
     generator, discriminator = strategy.networks["generator"], strategy.networks["discriminator"]
     optimiser_g, optimiser_d = strategy.optimisers["generator"], strategy.optimisers["discriminator"]

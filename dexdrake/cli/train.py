@@ -1,7 +1,10 @@
 """`dexdrake train {gan,vae,evaluator}`: train a model from a dataset directory (docs/dataset.md).
 
 Writes checkpoints under --out (generator/ + discriminator/, ffhnet/ or evaluator/), metrics.csv and
-training_state.pt for --resume. An --out that already holds files is refused before training starts,
+training_state.pt for --resume. The settings are a recipe (`dexdrake.learning.recipes`): the model's
+defaults, then ``--config FILE`` (a recipe YAML; ``configs/pretrained.yaml`` is the shipped model's),
+``--config_text`` overrides, then the flags given here; the resolved recipe is stored in every
+checkpoint's metadata (``recipe``). An --out that already holds files is refused before training starts,
 unless --resume (continue that run) or --force (overwrite it). Defaults are the paper's settings (Adam at
 1e-4; DexGANGrasp's and FFHNet's released epochs and batch sizes) except the GAN's distance target:
 chamfer by default, `--distance-target paired` for the paper's (docs/training.md).
@@ -13,51 +16,71 @@ import json
 import sys
 
 from dexdrake.cli.arguments import check_device, check_output_dir, device, fraction, int_range, positive_float, positive_int, seed
+from dexdrake.learning.recipes import DISTANCE_TARGETS, MODEL_DEFAULTS, MODELS
 
-# Per model: (epochs, batch size) defaults from the paper / FFHNet's released settings.
-DEFAULTS = {"gan": (60, 32), "vae": (40, 5000), "evaluator": (30, 1024)}
+# Command-line flag -> recipe key, for the flags that set recipe values (argparse dest -> key).
+RECIPE_FLAGS = {
+    "split": "split", "epochs": "epochs", "batch_size": "batch_size", "seed": "seed", "lr": "learning_rate",
+    "checkpoint_every": "checkpoint_every", "distance_losses": "distance_losses", "distance_target": "distance_target",
+    "latent_samples": "latent_samples", "positives_per_item": "positives_per_item",
+    "samples_per_view": "samples_per_view", "approach_negatives": "approach_negatives", "mix_poses": "mix_poses",
+    "hidden_width": "hidden_width", "block_width": "block_width", "threads": "threads",
+}
 
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "train", help="train the DexGAN generator, the FFHNet cVAE or the evaluator from a dataset",
-        description="Train a model on a dataset written by `dexdrake datagen` (docs/dataset.md).",
+        description="Train a model on a dataset written by `dexdrake datagen` (docs/dataset.md). Settings come from "
+                    "the model's defaults, then --config FILE, then --config_text, then the flags below.",
     )
-    parser.add_argument("model", choices=sorted(DEFAULTS), help="gan (DexGenerator + discriminator), vae (FFHNet), evaluator")
+    defaults = ", ".join(f"{model} {epochs}" for model, (epochs, _) in MODEL_DEFAULTS.items())
+    batches = ", ".join(f"{model} {batch}" for model, (_, batch) in MODEL_DEFAULTS.items())
+    parser.add_argument("model", choices=MODELS, help="gan (DexGenerator + discriminator), vae (FFHNet), evaluator")
     parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards)")
     parser.add_argument("--out", required=True,
                         help="output directory for checkpoints and metrics.csv (new or empty, unless --resume or --force)")
     parser.add_argument("--force", action="store_true",
                         help="train into a non-empty --out, overwriting an earlier run's checkpoints there")
-    parser.add_argument("--split", default="train", help="dataset split to train on (default: train)")
-    parser.add_argument("--epochs", type=positive_int, default=None, help="epochs (default: gan 60, vae 40, evaluator 30)")
-    parser.add_argument("--batch-size", type=int_range(2), default=None, help="batch size (default: gan 32, vae 5000, evaluator 1024)")
-    parser.add_argument("--seed", type=seed, default=0,
+    parser.add_argument("--config", default=None, metavar="FILE",
+                        help="a training recipe YAML (one recipe, or named ones; e.g. configs/pretrained.yaml)")
+    parser.add_argument("--config_name", default=None, metavar="NAME",
+                        help="which named recipe of --config (default: the one that trains this model)")
+    parser.add_argument("--config_text", default=None, metavar="YAML",
+                        help="recipe overrides applied after --config, e.g. '{epochs: 5, learning_rate: 5.0e-4}'")
+    parser.add_argument("--split", default=None, help="dataset split to train on (default: train)")
+    parser.add_argument("--epochs", type=positive_int, default=None, help=f"epochs (default: {defaults})")
+    parser.add_argument("--batch-size", type=int_range(2), default=None, help=f"batch size (default: {batches})")
+    parser.add_argument("--seed", type=seed, default=None,
                         help="seed for weights, data order and latents, 0 to 2**32-1 (default 0)")
     parser.add_argument("--device", type=device, default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
-    parser.add_argument("--lr", type=positive_float, default=1e-4, help="Adam learning rate (default 1e-4)")
-    parser.add_argument("--checkpoint-every", type=positive_int, default=5, help="save checkpoints every N epochs (default 5)")
+    parser.add_argument("--lr", type=positive_float, default=None, help="Adam learning rate (default 1e-4)")
+    parser.add_argument("--checkpoint-every", type=positive_int, default=None,
+                        help="save checkpoints every N epochs (default 5)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
-    parser.add_argument("--no-distance-losses", action="store_true", help="gan only: the vanilla cGAN ablation")
+    parser.add_argument("--no-distance-losses", dest="distance_losses", action="store_const", const=False, default=None,
+                        help="gan only: the vanilla cGAN ablation")
     parser.add_argument(
-        "--distance-target", choices=("paired", "nearest", "chamfer"), default=None,
+        "--distance-target", choices=DISTANCE_TARGETS, default=None,
         help="gan only: what the distance losses compare generated grasps with (default chamfer; "
              "paired = the paper's objective, see docs/training.md)",
     )
     parser.add_argument("--latent-samples", type=positive_int, default=None,
                         help="gan only: latents per BPS row per step (default 4 for chamfer, else 1)")
-    parser.add_argument("--positives-per-item", type=positive_int, default=16,
+    parser.add_argument("--positives-per-item", type=positive_int, default=None,
                         help="gan only: positives per item for the nearest/chamfer targets (default 16)")
-    parser.add_argument("--samples-per-view", type=positive_int, default=1,
+    parser.add_argument("--samples-per-view", type=positive_int, default=None,
                         help="gan and vae: items per view and epoch, each with its own positive grasp (default 1)")
-    parser.add_argument("--approach-negatives", type=fraction, default=0.0, metavar="FRACTION",
+    parser.add_argument("--approach-negatives", type=fraction, default=None, metavar="FRACTION",
                         help="evaluator only: share of the hard negatives made by pushing a lifted grasp 2-5 cm "
                              "into the object along its approach axis (default 0, the paper's mix)")
-    parser.add_argument("--mix-poses", action="store_true",
+    parser.add_argument("--mix-poses", action="store_const", const=True, default=None,
                         help="pair each view with grasps from every resting pose of its object, not only its own "
                              "(the default keeps a view with the grasps tried in the pose it shows)")
-    parser.add_argument("--hidden-width", type=int_range(1, 65536), default=256, help="residual block hidden width (default 256)")
-    parser.add_argument("--block-width", type=int_range(1, 65536), default=512, help="residual block output width (default 512)")
+    parser.add_argument("--hidden-width", type=int_range(1, 65536), default=None,
+                        help="residual block hidden width (default 256)")
+    parser.add_argument("--block-width", type=int_range(1, 65536), default=None,
+                        help="residual block output width (default 512)")
     parser.add_argument("--threads", type=int_range(1, 1024), default=None,
                         help="torch CPU threads for the run (default: torch's own; 1 is fastest on a busy machine)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -67,59 +90,54 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from dexdrake.errors import DexdrakeError
-    from dexdrake.learning import dataset, networks, training
+    from dexdrake.learning import dataset, networks, recipes, training
 
-    if args.model != "evaluator" and args.approach_negatives:
-        raise DexdrakeError("--approach-negatives applies to `train evaluator` only")
-    if args.model == "evaluator" and args.samples_per_view != 1:
-        raise DexdrakeError("--samples-per-view applies to `train gan` and `train vae` only")
-    if args.model != "gan":
-        for flag, given in (("--no-distance-losses", args.no_distance_losses),
-                            ("--distance-target", args.distance_target is not None),
-                            ("--latent-samples", args.latent_samples is not None)):
-            if given:
-                raise DexdrakeError(f"{flag} applies to `train gan` only")
+    recipe = recipes.load_recipe(args.model, filename=args.config, name=args.config_name, text=args.config_text,
+                                 overrides={key: getattr(args, dest) for dest, key in RECIPE_FLAGS.items()})
     check_device(args.device)
     if args.resume and args.force:
         raise DexdrakeError("pass --resume (continue the run in --out) or --force (overwrite it), not both")
-    default_epochs, default_batch = DEFAULTS[args.model]
     config = training.TrainingConfig(
-        epochs=default_epochs if args.epochs is None else args.epochs,
-        batch_size=default_batch if args.batch_size is None else args.batch_size,
-        seed=args.seed, device=args.device, learning_rate=args.lr, checkpoint_every=args.checkpoint_every,
-        distance_losses=not args.no_distance_losses, progress=not args.no_progress,
-        distance_target=args.distance_target or "chamfer", latent_samples=args.latent_samples,
-        positives_per_item=args.positives_per_item, num_threads=args.threads,
+        epochs=recipe.epochs, batch_size=recipe.batch_size, seed=recipe.seed, device=args.device,
+        learning_rate=recipe.learning_rate, checkpoint_every=recipe.checkpoint_every,
+        distance_losses=recipe.distance_losses, progress=not args.no_progress,
+        distance_target=recipe.distance_target, latent_samples=recipe.latent_samples,
+        positives_per_item=recipe.positives_per_item, num_threads=recipe.threads,
     )
     data = dataset.open_dataset(args.data)
-    objects = data.split(args.split, by_pose=not args.mix_poses)
+    objects = data.split(recipe.split, by_pose=not recipe.mix_poses)
     # Inputs first, then the output, then the work: an earlier run's weights are not overwritten without a word.
     check_output_dir(args.out, what="--out", force=args.force, allow_existing=args.resume)
-    widths = {"hidden_width": args.hidden_width, "block_width": args.block_width}
-    metadata = {"dataset": str(args.data), "split": args.split, "views_paired_by_pose": not args.mix_poses}
+    widths = {"hidden_width": recipe.hidden_width, "block_width": recipe.block_width}
+    metadata = {"dataset": str(args.data), "split": recipe.split, "views_paired_by_pose": not recipe.mix_poses,
+                "recipe": recipe.to_dict()}
     bps_dim = data.bps_dim
     if args.model == "gan":
         result = training.train_gan(
-            dataset.GeneratorTrainingSet(objects, seed=args.seed, samples_per_view=args.samples_per_view,
+            dataset.GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=recipe.samples_per_view,
                                          positives_per_item=config.positives_per_item), args.out, config,
             networks.GeneratorConfig(bps_dim=bps_dim, **widths), networks.DiscriminatorConfig(bps_dim=bps_dim, **widths),
             resume=args.resume, metadata=metadata,
         )
     elif args.model == "vae":
-        network_config = networks.FFHNetConfig(generator=networks.GeneratorConfig(bps_dim=bps_dim, **widths), bps_dim=bps_dim, **widths)
-        result = training.train_vae(dataset.GeneratorTrainingSet(objects, seed=args.seed, samples_per_view=args.samples_per_view), args.out, config, network_config,
-                                    resume=args.resume, metadata=metadata)
+        network_config = networks.FFHNetConfig(generator=networks.GeneratorConfig(bps_dim=bps_dim, **widths),
+                                               bps_dim=bps_dim, **widths)
+        result = training.train_vae(
+            dataset.GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=recipe.samples_per_view),
+            args.out, config, network_config, resume=args.resume, metadata=metadata)
     else:
-        mix = dataset.EvaluatorMix(approach_negative_fraction=args.approach_negatives)
-        metadata["approach_negative_fraction"] = args.approach_negatives
-        result = training.train_evaluator(dataset.EvaluatorTrainingSet(objects, seed=args.seed, mix=mix), args.out, config,
-                                          networks.EvaluatorConfig(bps_dim=bps_dim, **widths), resume=args.resume, metadata=metadata)
+        mix = dataset.EvaluatorMix(approach_negative_fraction=recipe.approach_negatives)
+        metadata["approach_negative_fraction"] = recipe.approach_negatives
+        result = training.train_evaluator(dataset.EvaluatorTrainingSet(objects, seed=recipe.seed, mix=mix), args.out,
+                                          config, networks.EvaluatorConfig(bps_dim=bps_dim, **widths),
+                                          resume=args.resume, metadata=metadata)
     summary = {
         "model": args.model,
         "out": str(args.out),
         "epochs_completed": result.epochs_completed,
         "checkpoints": sorted(str(result.out_dir / name) for name in result.networks if (result.out_dir / name).is_dir()),
         "last_epoch_metrics": result.history[-1] if result.history else {},
+        "recipe": recipe.to_dict(),
     }
     if args.json:
         print(json.dumps(summary, indent=2))

@@ -54,7 +54,7 @@ def make_basis(n_points: int = NUM_BASIS_POINTS, radius: float = BASIS_RADIUS, s
     """(n_points, 3) basis points uniform in the ball of `radius` metres; the defaults give the paper's basis.
 
     Same recipe and random stream as ``np.random.seed(13)`` then normal directions and uniform radii
-    (ANCHORS §1), but through a private ``RandomState`` so the global numpy state is not touched.
+    (DexGANGrasp's released code), but through a private ``RandomState`` so the global numpy state is not touched.
     """
     random_state = np.random.RandomState(seed)
     directions = random_state.normal(size=[n_points, 3])
@@ -180,7 +180,7 @@ def _basis_tensor(basis_bytes: bytes, count: int):
 def nearest_distances(points: np.ndarray, queries: np.ndarray, backend: str = "auto") -> np.ndarray:
     """(Q,) distance from each query point to its nearest neighbour among `points`; float64 or float32.
 
-    backend: "open3d" (fastest here, ANCHORS §4), "scipy" (cKDTree), or "auto" (open3d when importable).
+    backend: "open3d" (its KD-tree is the fastest measured here), "scipy" (cKDTree), or "auto" (open3d when importable).
     """
     if backend not in ("auto", "open3d", "scipy"):
         raise ValueError(f"unknown nearest-neighbour backend {backend!r}; use auto, open3d or scipy")

@@ -5,7 +5,7 @@ file, then ``os.replace``), so a reader never sees half a shard. Each shard hold
 
 - per object: executed grasps, the pose X_OG of the grasp frame G (palm_link_robotiq, +x = approach) in
   the object frame O as rotation R_OG (3, 3) + translation p_OG (3,) in metres, the 12 joints (rad,
-  ANCHORS §2 order) and the outcome (lifted / slipped / dropped / collision);
+  dexdrake.hand.JOINT_NAMES order, the paper's) and the outcome (lifted / slipped / dropped / collision);
 - per view: the BPS feature vector (bps_dim,) of the segmented partial cloud in its centroid frame C,
   the object's pose X_CO (4, 4) in that centroid frame (so X_CG = X_CO · X_OG), and the camera pose
   X_WCamera (4, 4) in the world (table) frame W (NaN when unknown);
@@ -514,7 +514,8 @@ class GeneratorTrainingSet(_TrainingSet):
 
 @dc.dataclass(frozen=True)
 class EvaluatorMix:
-    """How the evaluator's examples of one object are composed (ANCHORS §1)."""
+    """How the evaluator's examples of one object are composed (the paper's mix of lifted positives, executed
+    failures and perturbed hard negatives, plus optional approach-pushed negatives)."""
 
     # Fractions of lifted grasps, executed failures and hard negatives (perturbed positives).
     positive_fraction: float = 0.3

@@ -423,7 +423,7 @@ class GraspModel:
 
     generator / evaluator: a module, or a checkpoint directory (see `checkpoints`). `fast` uses the
     folded per-cloud path (FastGenerator / FastEvaluator); `fast=False` runs the modules in eval mode.
-    `pull_back_distance` (m), applied before scoring (ANCHORS §1 order): None takes the generator
+    `pull_back_distance` (m), applied before scoring (the paper's order: generate, pull back, score): None takes the generator
     checkpoint's own (`pull_back_distance_of`: 0 for dexdrake-trained ones, else the paper's 2.5 cm).
     `precision` of the fast path's per-sample products: "auto" (bfloat16 on a CPU with AMX, else
     float32), "float32" or "bfloat16" (see `_FastStack`).

@@ -1,6 +1,7 @@
 """DexGANGrasp's networks (DexGenerator, DexDiscriminator, DexEvaluator) and the FFHNet cVAE baseline.
 
-Everything is built from fully connected residual blocks (ANCHORS §1). Tensor contract (B = batch;
+Everything is built from fully connected residual blocks (as DexGANGrasp's and FFHNet's
+released code). Tensor contract (B = batch;
 all inputs are expressed in the centroid frame of the object's point cloud, metres and radians):
 
     DexGenerator.forward      bps (B, 4096), z (B, 5)
@@ -46,7 +47,7 @@ class GeneratorConfig:
     hidden_width: int = 256
     # Output width of every residual block.
     block_width: int = 512
-    # Number of hand joints predicted (the paper's 12, ANCHORS §2 order).
+    # Number of hand joints predicted (the paper's 12, dexdrake.hand.JOINT_NAMES order).
     num_joints: int = 12
 
 
@@ -112,7 +113,7 @@ class FFHNetConfig:
 
 
 def init_weights(module: nn.Module) -> None:
-    """ANCHORS §1 initialisation: Linear Xavier-normal (gain 0.02), bias 0; BatchNorm weight N(1, 0.02), bias 0."""
+    """DexGANGrasp's released initialisation: Linear Xavier-normal (gain 0.02), bias 0; BatchNorm weight N(1, 0.02), bias 0."""
     for child in module.modules():
         if isinstance(child, nn.Linear):
             nn.init.xavier_normal_(child.weight, gain=INIT_GAIN)

@@ -13,7 +13,7 @@ returns the same kind):
 
 The 6-D representation (Zhou et al. 2019) is two 3-vectors ``a1 = r6[..., 0:3]`` and
 ``a2 = r6[..., 3:6]``, the first two columns of the matrix before orthonormalisation. Gram-Schmidt
-(ANCHORS §1): ``x = a1 / |a1|``, ``z = normalize(x × a2)``, ``y = z × x``, ``R = [x y z]`` (columns).
+(as DexGANGrasp's released code): ``x = a1 / |a1|``, ``z = normalize(x × a2)``, ``y = z × x``, ``R = [x y z]`` (columns).
 """
 
 from __future__ import annotations

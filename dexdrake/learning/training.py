@@ -1,4 +1,4 @@
-"""Training: one loop, three small strategies (DexGAN, FFHNet cVAE, DexEvaluator), ANCHORS §1 exactly.
+"""Training: one loop, three small strategies (DexGAN, FFHNet cVAE, DexEvaluator), as the paper trains them.
 
     train_gan(data, out_dir=None, config=TrainingConfig(), ...)        -> TrainingResult
     train_vae(data, out_dir=None, config=TrainingConfig(), ...)        -> TrainingResult
@@ -72,7 +72,8 @@ METRICS_FILE = "metrics.csv"
 
 @dc.dataclass
 class TrainingConfig:
-    """Optimisation settings shared by the three trainers (defaults: the paper's, ANCHORS §1, except the
+    """Optimisation settings shared by the three trainers (defaults: the paper's, Adam 1e-4,
+    betas (0.9, 0.999), weight decay 5e-4, except the
     GAN's distance target, see `distance_target` and docs/training.md)."""
 
     # Passes over the training set.

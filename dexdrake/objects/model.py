@@ -15,6 +15,7 @@ import warnings
 import numpy as np
 import trimesh
 
+from dexdrake import hand
 from dexdrake.errors import DexdrakeError
 from dexdrake.objects.inertia import MassProperties, composite
 from dexdrake.objects.shapes import Primitive
@@ -25,8 +26,6 @@ DEFAULT_MU_STATIC = 0.9
 DEFAULT_MU_DYNAMIC = 0.8
 # The narrowest grip the hand's fingertips can hold reliably (m).
 MIN_GRASP_WIDTH = 0.015
-# Used only when dexdrake.hand (which owns the hand's span) cannot be imported.
-_FALLBACK_HAND_SPAN = 0.14
 # Surface faces whose centroid is deeper than this inside another primitive are buried (m).
 _BURIED_DEPTH = 5e-4
 
@@ -39,12 +38,8 @@ class ObjectSizeWarning(UserWarning):
 
 
 def hand_span() -> float:
-    """Widest object (m) the Robotiq 3F closes around (``dexdrake.hand.SPAN``)."""
-    try:
-        from dexdrake.hand import SPAN
-    except ImportError:
-        return _FALLBACK_HAND_SPAN
-    return float(SPAN)
+    """Widest object (m) the Robotiq 3F closes around (``dexdrake.hand.SPAN``, the one place it is defined)."""
+    return float(hand.SPAN)
 
 
 def sanitize_name(text: str) -> str:

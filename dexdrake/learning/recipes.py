@@ -1,0 +1,220 @@
+"""Training recipes: the settings of one `dexdrake train` run as data (YAML), loaded in layers.
+
+A recipe file (``configs/*.yaml``) holds either one recipe (its top-level keys are `TrainingRecipe`
+fields) or several named ones (each top-level key a name, e.g. one per folder of a model directory).
+`load_recipe` reads, in order: the defaults of this module (the model's own epochs and batch size), the
+file's recipe (``name``, or the one whose ``model`` is the requested model), ``text`` (YAML overrides,
+e.g. ``"{epochs: 5}"``), then ``overrides`` (the command-line flags that were given). The resolved
+recipe (`TrainingRecipe.to_dict`) is stored in every checkpoint's metadata under ``recipe``, so a
+checkpoint says how it was made.
+
+Unknown keys, values of the wrong type or range, and Python-object YAML tags are a `DexdrakeError` with
+one line naming the key. Pure Python + PyYAML: no pydrake, no torch.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import difflib
+import math
+import typing
+from pathlib import Path
+
+import yaml
+
+from dexdrake.errors import DexdrakeError
+
+MODELS = ("gan", "vae", "evaluator")
+# Per model: (epochs, batch size) when a recipe does not set them (the paper's / FFHNet's released settings).
+MODEL_DEFAULTS = {"gan": (60, 32), "vae": (40, 5000), "evaluator": (30, 1024)}
+DISTANCE_TARGETS = ("paired", "nearest", "chamfer")
+MAX_SEED = 2**32 - 1
+
+
+@dc.dataclass
+class TrainingRecipe:
+    """One training run: which trainer, on which split, with which optimisation and network settings."""
+
+    # The trainer: gan (DexGenerator + discriminator), vae (the FFHNet cVAE) or evaluator (DexEvaluator).
+    model: str = "gan"
+    # Dataset split to train on.
+    split: str = "train"
+    # Passes over the training set; null: the model's default (gan 60, vae 40, evaluator 30).
+    epochs: typing.Optional[int] = None
+    # Items per step (>= 2, batch norm); null: the model's default (gan 32, vae 5000, evaluator 1024).
+    batch_size: typing.Optional[int] = None
+    # Seed for the weights, the data order and the latents (0 to 2**32 - 1).
+    seed: int = 0
+    # Adam's learning rate.
+    learning_rate: float = 1e-4
+    # Save the checkpoints every this many epochs (and after the last).
+    checkpoint_every: int = 5
+    # gan only: the distance losses on (false: the vanilla cGAN of the ablation).
+    distance_losses: bool = True
+    # gan only: what the distance losses compare with: paired (the paper's), nearest or chamfer (default).
+    distance_target: str = "chamfer"
+    # gan only: latents per BPS row per step; null: 4 for chamfer, else 1.
+    latent_samples: typing.Optional[int] = None
+    # gan only: positives per item for the nearest / chamfer targets.
+    positives_per_item: int = 16
+    # gan and vae: items per view and epoch, each with its own positive grasp.
+    samples_per_view: int = 1
+    # evaluator only: share (0-1) of the hard negatives made by pushing a lifted grasp into the object.
+    approach_negatives: float = 0.0
+    # Pair each view with the grasps of every resting pose of its object (false: only its own pose's).
+    mix_poses: bool = False
+    # Residual block hidden width.
+    hidden_width: int = 256
+    # Residual block output width.
+    block_width: int = 512
+    # Torch CPU threads for the run; null: torch's own.
+    threads: typing.Optional[int] = None
+
+    def resolved(self) -> "TrainingRecipe":
+        """The same recipe with the model's defaults filled in where it says null."""
+        epochs, batch_size = MODEL_DEFAULTS[self.model]
+        return dc.replace(self, epochs=epochs if self.epochs is None else self.epochs,
+                          batch_size=batch_size if self.batch_size is None else self.batch_size)
+
+    def to_dict(self) -> dict:
+        return dc.asdict(self)
+
+
+# Fields that only one trainer reads, with the trainers that read them and the command-line flag.
+_ONLY_FOR = {
+    "distance_losses": (("gan",), "--no-distance-losses"),
+    "distance_target": (("gan",), "--distance-target"),
+    "latent_samples": (("gan",), "--latent-samples"),
+    "samples_per_view": (("gan", "vae"), "--samples-per-view"),
+    "approach_negatives": (("evaluator",), "--approach-negatives"),
+}
+
+
+def check_recipe(recipe: TrainingRecipe, where: str = "recipe") -> None:
+    """Ranges and cross-field rules; `DexdrakeError` naming the key (and its command-line flag)."""
+    if recipe.model not in MODELS:
+        raise DexdrakeError(f"{where}: model must be one of {', '.join(MODELS)}, got {recipe.model!r}")
+    positive = ("epochs", "checkpoint_every", "positives_per_item", "samples_per_view", "hidden_width",
+                "block_width", "latent_samples", "threads")
+    for key in positive:
+        value = getattr(recipe, key)
+        if value is not None and value < 1:
+            raise DexdrakeError(f"{where}: {key} must be >= 1, got {value}")
+    if recipe.batch_size is not None and recipe.batch_size < 2:
+        raise DexdrakeError(f"{where}: batch_size must be >= 2 (batch norm), got {recipe.batch_size}")
+    if not 0 <= recipe.seed <= MAX_SEED:
+        raise DexdrakeError(f"{where}: seed must be in [0, {MAX_SEED}], got {recipe.seed}")
+    if not (math.isfinite(recipe.learning_rate) and recipe.learning_rate > 0):
+        raise DexdrakeError(f"{where}: learning_rate must be a finite number > 0, got {recipe.learning_rate}")
+    if not 0.0 <= recipe.approach_negatives <= 1.0:
+        raise DexdrakeError(f"{where}: approach_negatives must be a fraction in [0, 1], got {recipe.approach_negatives}")
+    if recipe.distance_target not in DISTANCE_TARGETS:
+        raise DexdrakeError(f"{where}: distance_target must be one of {', '.join(DISTANCE_TARGETS)}, "
+                            f"got {recipe.distance_target!r}")
+    defaults = TrainingRecipe()
+    for key, (models, flag) in _ONLY_FOR.items():
+        if recipe.model not in models and getattr(recipe, key) != getattr(defaults, key):
+            applies = " and ".join(f"`train {m}`" for m in models)
+            raise DexdrakeError(f"{flag} applies to {applies} only ({where}: {key})")
+
+
+def load_recipe(model: str, *, filename=None, name: str | None = None, text: str | None = None,
+                overrides: dict | None = None) -> TrainingRecipe:
+    """The resolved recipe for training ``model``: defaults, then the file's recipe, ``text``, ``overrides``.
+
+    name: which named recipe of the file; None takes the file itself when its keys are recipe fields,
+    else its recipe whose ``model`` is ``model`` (an error unless exactly one is).
+    """
+    if model not in MODELS:
+        raise DexdrakeError(f"unknown model {model!r}; use one of {', '.join(MODELS)}")
+    values: dict = {"model": model}
+    if filename is not None:
+        path = Path(filename)
+        data = _read(path.read_text() if path.is_file() else None, f"recipe file {path}")
+        body, where = _pick(data, model, name, path)
+        values.update(_checked(body, where))
+    elif name is not None:
+        raise DexdrakeError("--config_name needs --config FILE")
+    if text:
+        values.update(_checked(_read(text, "--config_text") or {}, "--config_text"))
+    values.update({key: value for key, value in (overrides or {}).items() if value is not None})
+    if values["model"] != model:
+        raise DexdrakeError(f"the recipe trains a {values['model']!r} model, but `train {model}` was asked for; "
+                            "pick the matching --config_name or command")
+    recipe = TrainingRecipe(**values)
+    check_recipe(recipe)
+    return recipe.resolved()
+
+
+def recipe_names(filename) -> list[str]:
+    """The recipe names of a file of named recipes; [] when the file is one recipe."""
+    data = _read(Path(filename).read_text(), f"recipe file {filename}")
+    return [] if _is_single(data) else list(data)
+
+
+def _read(text: str | None, where: str):
+    if text is None:
+        raise DexdrakeError(f"{where} does not exist; pass an existing YAML file")
+    try:
+        data = yaml.safe_load(text)  # safe: Python-object tags are refused, never run
+    except yaml.YAMLError as error:
+        raise DexdrakeError(f"{where} is not valid YAML: {' '.join(str(error).split())}") from None
+    if data is not None and not isinstance(data, dict):
+        raise DexdrakeError(f"{where} must be a YAML mapping of recipe keys, got {type(data).__name__}")
+    return data or {}
+
+
+def _fields() -> dict[str, object]:
+    hints = typing.get_type_hints(TrainingRecipe)
+    return {field.name: hints[field.name] for field in dc.fields(TrainingRecipe)}
+
+
+def _is_single(data: dict) -> bool:
+    fields = _fields()
+    return any(key in fields for key in data) or not all(isinstance(v, dict) for v in data.values())
+
+
+def _pick(data: dict, model: str, name: str | None, path: Path) -> tuple[dict, str]:
+    if name is not None:
+        if _is_single(data) or name not in data:
+            names = ", ".join(map(str, data)) if not _is_single(data) else "none: it is one recipe"
+            raise DexdrakeError(f"{path}: no recipe named '{name}' (the file has: {names})")
+        return data[name], f"{path} recipe '{name}'"
+    if _is_single(data):
+        return data, str(path)
+    matching = [key for key, body in data.items() if body.get("model", "gan") == model]
+    if len(matching) != 1:
+        raise DexdrakeError(f"{path} holds recipes {', '.join(map(str, data))}; {len(matching)} of them train a "
+                            f"{model!r} model: pick one with --config_name NAME")
+    return data[matching[0]], f"{path} recipe '{matching[0]}'"
+
+
+def _checked(data: dict, where: str) -> dict:
+    """The keys and scalar types of ``data`` against `TrainingRecipe`; `DexdrakeError` naming the key."""
+    fields = _fields()
+    out = {}
+    for key, value in data.items():
+        if key not in fields:
+            close = difflib.get_close_matches(str(key), list(fields), n=1)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise DexdrakeError(f"{where}: unknown key '{key}' ({hint}valid keys: {', '.join(fields)})")
+        schema = fields[key]
+        options = [a for a in typing.get_args(schema) if a is not type(None)] or [schema]
+        kind = options[0]
+        if value is None and type(None) in typing.get_args(schema):
+            out[key] = None
+            continue
+        if kind is float and isinstance(value, str):
+            try:
+                value = float(value)  # YAML 1.1 reads 5e-4 (no dot) as a string
+            except ValueError:
+                pass
+        ok = (isinstance(value, bool) if kind is bool else
+              isinstance(value, int) and not isinstance(value, bool) if kind is int else
+              isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else
+              isinstance(value, str))
+        if not ok:
+            expected = {bool: "true or false", int: "an integer", float: "a number", str: "a string"}[kind]
+            raise DexdrakeError(f"{where}: '{key}' must be {expected}, got {value!r}")
+        out[key] = float(value) if kind is float else value
+    return out

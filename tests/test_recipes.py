@@ -1,0 +1,73 @@
+"""Training recipes: YAML in layers (file, --config_text, flags), strict keys, stored in the checkpoints."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning import checkpoints, dataset, toy
+from dexdrake.learning.recipes import TrainingRecipe, load_recipe, recipe_names
+
+SHIPPED = Path(__file__).resolve().parents[1] / "configs" / "pretrained.yaml"
+
+
+def test_the_shipped_recipes_load_and_match_the_shipped_checkpoints():
+    from dexdrake.paths import pretrained_dir
+
+    assert recipe_names(SHIPPED) == ["generator", "evaluator", "ffhnet", "cgan"]
+    generator = load_recipe("gan", filename=SHIPPED, name="generator")
+    _, _, metadata = checkpoints.read_config(pretrained_dir() / "generator")
+    assert (generator.distance_target, generator.latent_samples, generator.split, generator.seed) == (
+        metadata["distance_target"], metadata["latent_samples"], metadata["split"], metadata["seed"])
+    assert generator.learning_rate == 5e-4 and generator.epochs == 30 and generator.batch_size == 32
+    evaluator = load_recipe("evaluator", filename=SHIPPED)  # the file's one evaluator recipe
+    assert evaluator.batch_size == 256 and evaluator.epochs == 30
+    ffhnet = load_recipe("vae", filename=SHIPPED)
+    assert ffhnet.batch_size == 32 and ffhnet.samples_per_view == 2
+    assert not load_recipe("gan", filename=SHIPPED, name="cgan").distance_losses
+
+
+def test_layers_defaults_file_text_flags(tmp_path):
+    path = tmp_path / "recipe.yaml"
+    path.write_text("model: gan\nepochs: 7\nlearning_rate: 3e-4\nseed: 4\n")
+    assert load_recipe("gan").epochs == 60 and load_recipe("evaluator").batch_size == 1024  # model defaults
+    recipe = load_recipe("gan", filename=path, text="{epochs: 9}", overrides={"seed": 5, "batch_size": None})
+    assert (recipe.epochs, recipe.learning_rate, recipe.seed, recipe.batch_size) == (9, 3e-4, 5, 32)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("{epoch: 3}", "unknown key 'epoch' (did you mean 'epochs'?"),
+    ("{epochs: three}", "'epochs' must be an integer"),
+    ("{learning_rate: -1.0}", "learning_rate must be a finite number > 0"),
+    ("{learning_rate: .nan}", "learning_rate must be a finite number > 0"),
+    ("{seed: -1}", "seed must be in [0, 4294967295]"),
+    ("{batch_size: 1}", "batch_size must be >= 2"),
+    ("{distance_target: closest}", "distance_target must be one of"),
+    ("{approach_negatives: 0.5}", "--approach-negatives applies to `train evaluator` only"),
+    ("{model: vae}", "the recipe trains a 'vae' model"),
+    ("{epochs: !!python/object/apply:os.system [echo]}", "not valid YAML"),
+    ("[1, 2]", "must be a YAML mapping"),
+])
+def test_bad_recipes_name_the_key(text, message):
+    with pytest.raises(DexdrakeError) as error:
+        load_recipe("gan", text=text)
+    assert message in str(error.value)
+
+
+def test_cli_trains_from_a_recipe_and_stores_it(tmp_path, capsys):
+    from dexdrake.cli.main import main
+
+    config = toy.ToyConfig(bps_dim=64, grasp_faces=("+z",), grasps_per_face=4)
+    dataset.DatasetWriter(tmp_path / "data", generator_version="toy").write_shard(
+        "all", toy.make_toy_objects(2, num_views=2, seed=1, config=config))
+    recipe = tmp_path / "recipe.yaml"
+    recipe.write_text("tiny:\n  model: evaluator\n  epochs: 3\n  batch_size: 4\n  hidden_width: 8\n  block_width: 16\n")
+    code = main(["train", "evaluator", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "run"),
+                 "--config", str(recipe), "--config_text", "{epochs: 2}", "--seed", "3", "--no-progress", "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["epochs_completed"] == 2 and summary["recipe"]["seed"] == 3
+    stored = checkpoints.load(tmp_path / "run" / "evaluator", "evaluator").checkpoint_metadata["recipe"]
+    assert stored == {**TrainingRecipe(model="evaluator").to_dict(), "epochs": 2, "batch_size": 4, "seed": 3,
+                      "hidden_width": 8, "block_width": 16}
