@@ -466,6 +466,18 @@ def _check_values(scenario: Scenario) -> None:
         raise DexdrakeError(f"scenario: grasping.evaluator.threshold must be a probability in [0, 1], got {threshold}")
     if grasping.affordance.num_nearest < 1:
         raise DexdrakeError(f"scenario: grasping.affordance.num_nearest must be >= 1, got {grasping.affordance.num_nearest}")
+    if not re.match(r"^(cpu|cuda|mps|xpu)(:\d+)?$", grasping.device):
+        raise DexdrakeError(f"scenario: grasping.device must be a torch device (cpu, cuda, cuda:N), got '{grasping.device}'")
+    uses_a_network = not isinstance(grasping.generator, Heuristic) or grasping.evaluator.checkpoint is not None
+    if grasping.device.startswith("cuda") and uses_a_network:
+        import torch  # only for a CUDA device that a learned network will use
+
+        if not torch.cuda.is_available():
+            raise DexdrakeError(f"scenario: grasping.device is '{grasping.device}' but CUDA is not available here; "
+                                "use cpu")
+    period = scenario.visualization.publish_period
+    if not (np.isfinite(period) and period > 0):
+        raise DexdrakeError(f"scenario: visualization.publish_period must be > 0 s, got {period}")
     if not (np.isfinite(grasping.lift_success_height) and grasping.lift_success_height > 0):
         raise DexdrakeError(f"scenario: grasping.lift_success_height must be a number > 0 m, got "
                             f"{grasping.lift_success_height}")

@@ -253,6 +253,12 @@ CASES = [
     ("run-override-not-yaml", ["run", "--scenario_text", "{random_seed: [}"], "--scenario_text", None),
     ("run-override-wrong-type", ["run", "--scenario_text", "{grasping: {num_samples: 1.5}}"], "grasping.num_samples", None),
     ("run-unknown-scenario-name", ["run", "--scenario_name", "Nope"], "Nope", None),
+    ("run-device-unknown", ["run", "--scenario_text", "{grasping: {device: banana}}"], "grasping.device", None),
+    ("run-publish-period-negative", ["run", "--scenario_text", "{visualization: {publish_period: -1}}"],
+     "visualization.publish_period", None),
+    ("run-simulator-realtime-negative", ["run", "--scenario_text", "{simulator_config: {target_realtime_rate: -1}}"],
+     "simulator_config.target_realtime_rate", None),
+    ("run-millimetre-object", ["run", "--scenario_text", "{objects: [{name: '{d}/millimetres.obj'}]}"], "--scale", None),
     ("no-such-command", ["frobnicate"], "frobnicate", None),
 ]
 
