@@ -234,6 +234,12 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
     message = _message(cloud, generator_status, generated, ranked, plan, phase, lift, context.get_time())
     if phase == Phase.FAILED and plan is not None and plan.success:
         reason = _eval(pipeline.sequencer, "status", context).reason
+        if hardware:
+            # One device's fault often comes with another's (a dead robot process drops both links):
+            # hold a moment and report every fault the station has then.
+            clock.advance_to(context.get_time() + ADVANCE_CHUNK)
+            reason = pipeline.station.GetOutputPort("faults").Eval(
+                pipeline.station.GetMyContextFromRoot(context)) or reason
         message = f"stopped: {reason} (sequencer FAILED at t = {context.get_time():.2f} s)"
     return {
         "success": bool(lift.success and plan is not None and plan.success),

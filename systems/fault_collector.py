@@ -1,4 +1,4 @@
-"""`FaultCollector`: the first non-empty fault line of several, as the station's ``faults`` port."""
+"""`FaultCollector`: the non-empty fault lines of several sources, joined, as the station's ``faults`` port."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ class FaultCollector(LeafSystem):
         output_ports:
         - faults
 
-    Inputs are abstract ``str`` values; ``faults`` is the first non-empty input in port order, or ""
-    (an unconnected input counts as ""). Recomputed when an input changes.
+    Inputs are abstract ``str`` values; ``faults`` joins the non-empty ones in port order with "; ", or
+    is "" (an unconnected input counts as ""). Recomputed when an input changes.
     """
 
     def __init__(self, names):
@@ -28,10 +28,5 @@ class FaultCollector(LeafSystem):
                                        prerequisites_of_calc={self.all_input_ports_ticket()})
 
     def _calc(self, context, output):
-        for port in self._ports:
-            if port.HasValue(context):
-                value = port.Eval(context)
-                if value:
-                    output.set_value(value)
-                    return
-        output.set_value("")
+        values = [port.Eval(context) for port in self._ports if port.HasValue(context)]
+        output.set_value("; ".join(value for value in values if value))

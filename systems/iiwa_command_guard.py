@@ -49,7 +49,8 @@ class IiwaCommandGuard(LeafSystem):
     time (Drake's iiwa status comes every 5 ms; when this event itself ran late by more than that, the
     window restarts: a stalled controller is not a stale robot); and that the target is within every
     joint's position limits and moves no faster than its velocity limit (``velocity_limits``, rad/s)
-    over the period. The first failure latches: from then on ``position`` is the last measured position
+    over the period (a target within one period's motion of the measured position is a hold and always
+    passes). The first failure latches: from then on ``position`` is the last measured position
     (no new targets are sent) and ``fault`` says why, naming the joint for a refused command. Before the
     first periodic event ``position`` is the measured position of the status.
     """
@@ -143,7 +144,9 @@ class IiwaCommandGuard(LeafSystem):
                     f"iiwa: command refused: {name} position {q[j]:.3f} rad is outside its limits "
                     f"[{self._lower[j]:.3f}, {self._upper[j]:.3f}]; holding the last measured position"))
             speed = abs(q[j] - q_previous[j]) / self._period
-            if speed > self._velocity_limits[j] * (1.0 + 1e-6):
+            # A target where the arm already is (a hold after a stop) moves nothing: never refused.
+            holding = abs(q[j] - measured[j]) <= self._velocity_limits[j] * self._period
+            if speed > self._velocity_limits[j] * (1.0 + 1e-6) and not holding:
                 return self._latch(state, x, measured, (
                     f"iiwa: command refused: {name} would move at {speed:.2f} rad/s, above its limit "
                     f"{self._velocity_limits[j]:.2f} rad/s; holding the last measured position"))

@@ -53,11 +53,6 @@ def test_exported_port_names(default_scenario):
     assert station.GetOutputPort("hand.state").size() == STATUS_SIZE
 
 
-def test_hardware_is_not_yet(default_scenario):
-    with pytest.raises(DexdrakeError, match="not written yet"):
-        _station(default_scenario, hardware=True)
-
-
 def test_iiwa_holds_its_position(default_scenario):
     from pydrake.systems.analysis import Simulator
 

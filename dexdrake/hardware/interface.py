@@ -228,7 +228,20 @@ def connect(station, simulator) -> None:
     activation. Raises `DexdrakeError` naming what did not come.
     """
     info = station.dexdrake_hardware
-    simulator.Initialize()
+    try:
+        simulator.Initialize()
+    except RuntimeError as error:
+        close(station)
+        message = " ".join(str(error).split())
+        if "Timed out without receiving any message" not in message:
+            raise
+        channel = message.split("on channel ", 1)[-1].split(" ", 1)[0]
+        if channel == IIWA_STATUS_CHANNEL:
+            raise DexdrakeError(f"hardware: no IIWA_STATUS on {info['iiwa_url'] or 'the default LCM URL'} within "
+                                f"{info['connect_timeout']:g} s; is the robot driver (or `dexdrake sim-hardware`) "
+                                "running?") from None
+        raise DexdrakeError(f"hardware: nothing on {channel} within {info['connect_timeout']:g} s; is the camera "
+                            "driver (or `dexdrake sim-hardware`) publishing?") from None
     root = simulator.get_mutable_context()
     context = station.GetMyMutableContextFromRoot(root)
     guard = info["guard"]
