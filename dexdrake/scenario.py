@@ -442,6 +442,12 @@ def _check_values(scenario: Scenario) -> None:
     plant = scenario.plant_config
     if not (np.isfinite(plant.time_step) and plant.time_step >= 0):
         raise DexdrakeError(f"scenario: plant_config.time_step must be >= 0 s (0: continuous), got {plant.time_step}")
+    # Drake aborts on these (DRAKE_DEMAND) instead of throwing: check them here.
+    for key, low, strict in (("penetration_allowance", 0.0, True), ("stiction_tolerance", 0.0, True),
+                             ("sap_near_rigid_threshold", 0.0, False)):
+        value = getattr(plant, key)
+        if not (np.isfinite(value) and (value > low if strict else value >= low)):
+            raise DexdrakeError(f"scenario: plant_config.{key} must be {'>' if strict else '>='} {low:g}, got {value}")
     _check_drake_config("plant_config", lambda: _try_plant_config(plant))
     simulator = scenario.simulator_config
     for key in ("max_step_size", "accuracy"):
