@@ -16,6 +16,7 @@ not fit the architecture give a `DexdrakeError` that names the problem.
 from __future__ import annotations
 
 import dataclasses as dc
+import os
 from pathlib import Path
 
 import torch
@@ -95,15 +96,21 @@ def save(directory, network: nn.Module, metadata: dict | None = None, half: bool
         if half and tensor.is_floating_point():
             tensor = tensor.half()
         state[name] = tensor.clone().contiguous()
-    torch.save(state, directory / WEIGHTS_FILE)
     document = {
         "kind": kind,
         "format_version": FORMAT_VERSION,
         "config": _config_to_dict(network.config),
         "metadata": dict(metadata or {}),
     }
-    with open(directory / CONFIG_FILE, "w", encoding="utf-8") as stream:
+    # Each file is written beside its final name and moved there: an interrupted save leaves the earlier
+    # checkpoint, never a half-written one.
+    temporary = directory / f".{WEIGHTS_FILE}.tmp"
+    torch.save(state, temporary)
+    os.replace(temporary, directory / WEIGHTS_FILE)
+    temporary = directory / f".{CONFIG_FILE}.tmp"
+    with open(temporary, "w", encoding="utf-8") as stream:
         yaml.safe_dump(document, stream, sort_keys=False)
+    os.replace(temporary, directory / CONFIG_FILE)
     return directory
 
 
