@@ -20,8 +20,6 @@ import math
 import typing
 from pathlib import Path
 
-import yaml
-
 from dexdrake.errors import DexdrakeError
 
 MODELS = ("gan", "vae", "evaluator")
@@ -153,6 +151,8 @@ def recipe_names(filename) -> list[str]:
 
 
 def _read(text: str | None, where: str):
+    import yaml  # here: `dexdrake --help` imports this module for the model names
+
     if text is None:
         raise DexdrakeError(f"{where} does not exist; pass an existing YAML file")
     try:
