@@ -31,7 +31,9 @@ so every command is a distinct in-limit configuration and ``joints_to_command`` 
 it differs from the publisher by at most about 4 deg on joint_1, 12 deg on joint_2 (near p = 240,
 where the publisher already saturates at 90 deg) and 2 deg on the scissor. Under contact the
 real linkage adapts (a blocked phalanx lets the next one keep closing); a simulation approximates that
-with the per-joint effort caps of the SDF (EFFORT_LIMITS).
+with the per-joint effort caps of the SDF (EFFORT_LIMITS), sized so that the full force request gives
+the datasheet's 60 N at the distal pad (``force_fraction`` maps the force byte, ``closing_rate`` the
+speed byte onto the datasheet's figures, DATASHEET_*).
 
 This module imports pydrake only inside the functions that take a plant, so learning code may use
 its constants.
@@ -96,6 +98,38 @@ for _array in (LOWER_LIMITS, UPPER_LIMITS, EFFORT_LIMITS, VELOCITY_LIMITS):
     _array.setflags(write=False)
 
 COMMAND_MAX = 255.0
+
+# What the Robotiq 3F's datasheet states (instruction manual, 2008-2014 edition; specification sheet),
+# the figures `dexdrake bench hand` measures the simulated hand against (tests/test_hand_calibration.py):
+# grip force at the fingertip per finger over the force byte (0 = 15 N, 255 = 60 N; 0 is not zero
+# force), fingertip closing speed over the speed byte (m/s), payload (kg) in a fingertip and in an
+# encompassing grip, and the friction of the rubber pads.
+DATASHEET_FINGERTIP_FORCE = (15.0, 60.0)
+DATASHEET_CLOSING_SPEED = (0.022, 0.110)
+DATASHEET_PAYLOAD = {"fingertip": 2.5, "encompassing": 10.0}
+DATASHEET_PAD_FRICTION = 1.0
+# Length (m) of the path a fingertip (finger_*_tip) travels over the full contact-free stroke, command
+# 0 -> 255, by forward kinematics (tests/test_hand.py checks it); 0.81-0.97 mm per count along the way.
+FINGERTIP_STROKE = 0.2201
+# Squeezing torque at force byte 0 as a fraction of the torque at 255: the datasheet's 15 N of 60 N.
+MIN_FORCE_FRACTION = DATASHEET_FINGERTIP_FORCE[0] / DATASHEET_FINGERTIP_FORCE[1]
+
+
+def force_fraction(force_byte) -> np.ndarray | float:
+    """Fraction in [MIN_FORCE_FRACTION, 1] of each joint's effort cap (EFFORT_LIMITS) that squeezes at
+    a force request of ``force_byte`` (0..255, floats accepted), linear like the datasheet's
+    15-60 N. The caps are sized so that 1 gives the datasheet's 60 N at the distal pad."""
+    value = np.clip(np.asarray(force_byte, dtype=float), 0.0, COMMAND_MAX) / COMMAND_MAX
+    return MIN_FORCE_FRACTION + (1.0 - MIN_FORCE_FRACTION) * value
+
+
+def closing_rate(speed_byte) -> np.ndarray | float:
+    """Command counts per second that a speed request of ``speed_byte`` (0..255, floats accepted)
+    moves a finger's drive by: the datasheet's fingertip speed (22-110 mm/s, linear in the byte)
+    divided by the fingertip's mean travel per count (FINGERTIP_STROKE / 255)."""
+    value = np.clip(np.asarray(speed_byte, dtype=float), 0.0, COMMAND_MAX) / COMMAND_MAX
+    low, high = DATASHEET_CLOSING_SPEED
+    return (low + (high - low) * value) * COMMAND_MAX / FINGERTIP_STROKE
 # Finger command where joint_1 reaches its limit and joint_2 starts closing (the publisher's 140).
 COMMAND_JOINT_2_START = 140.0
 # joint_3 at full close (the publisher's -55 deg).

@@ -31,14 +31,16 @@ class AdaptiveHandControllerConfig:
     # PD damping of every finger and scissor joint (N·m·s/rad); stiffness / damping is the tracking
     # time constant's inverse, torque_limit / damping the free closing speed cap (rad/s).
     damping: float = 0.4
-    # Fraction in [0, 1] of each joint's SDF effort limit used to squeeze (the real hand's force
-    # setting: 0 ~ 15 N, 1 ~ 60 N per finger). The PD torque never exceeds the SDF effort limit.
+    # Force request in [0, 1] (the force byte / 255). Blocked joints squeeze with
+    # ``hand.force_fraction`` of their SDF effort limit: the datasheet's 15 N (0) to 60 N (1) per finger
+    # at the distal pad. The PD torque never exceeds the SDF effort limit.
     force: float = 1.0
-    # The smallest squeezing fraction ``force`` maps to (the real hand's 15 N of 60 N).
-    min_force_fraction: float = 0.25
+    # The squeezing fraction that force 0 maps to (the datasheet's 15 N of 60 N).
+    min_force_fraction: float = hand.MIN_FORCE_FRACTION
     # How fast the command "drive" moves toward the requested command (counts per second; 255 counts
-    # is the full closing stroke). Limits the finger speed as the real hand's speed setting does.
-    closing_speed: float = 400.0
+    # is the full closing stroke). The default is the datasheet's fastest fingertip speed, 110 mm/s
+    # (``hand.closing_rate(255)``, about 127 counts/s); ``hand.closing_rate`` maps any speed byte.
+    closing_speed: float = float(hand.closing_rate(255))
     # A joint lagging its contact-free target by more than this (rad) counts as blocked; the lag
     # beyond it is passed on to the next phalanx of the same finger.
     blocked_lag: float = 0.1

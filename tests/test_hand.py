@@ -238,11 +238,34 @@ def test_collision_filters_spare_only_contacts_between_fingers(scene):
     for a in geometries("finger_1_link_3"):
         for b in geometries("finger_middle_link_3") + geometries("finger_2_link_2"):
             assert not inspector.CollisionFiltered(a, b)
-    # The fingers collide with the world: friction mu = 1.0 on every hand geometry.
+    # The fingers collide with the world: pad friction mu = 1.2 on every hand geometry, which Drake's
+    # combination rule 2ab / (a + b) makes about 1.0 against an object's default 0.9 / 0.8.
+    from dexdrake.objects.model import DEFAULT_MU_DYNAMIC, DEFAULT_MU_STATIC
+
     for body in ["palm"] + [link for links in hand.FINGER_LINKS.values() for link in links]:
         for geometry in geometries(body):
-            props = inspector.GetProximityProperties(geometry)
-            assert props.GetProperty("material", "coulomb_friction").static_friction() == pytest.approx(1.0)
+            friction = inspector.GetProximityProperties(geometry).GetProperty("material", "coulomb_friction")
+            for pad, other in ((friction.static_friction(), DEFAULT_MU_STATIC),
+                               (friction.dynamic_friction(), DEFAULT_MU_DYNAMIC)):
+                assert 2 * pad * other / (pad + other) == pytest.approx(hand.DATASHEET_PAD_FRICTION, abs=0.05)
+
+
+def test_fingertip_stroke_and_the_datasheet_maps(scene):
+    """FINGERTIP_STROKE is the fingertip's path over the full stroke (forward kinematics); the force
+    and speed maps hit the datasheet's ends."""
+    plant, instance, context = scene.plant, scene.instance, scene.plant_context
+    tip = plant.GetFrameByName(hand.FINGERTIP_FRAMES["finger_1"], instance)
+    G = plant.GetFrameByName(hand.GRASP_FRAME, instance)
+    points = []
+    for count in np.arange(256.0):
+        hand.set_joint_positions(plant, context, instance, hand.command_to_joints(count, count, count, hand.SCISSOR_BASIC))
+        points.append(tip.CalcPose(context, G).translation())
+    stroke = np.linalg.norm(np.diff(points, axis=0), axis=1).sum()
+    assert stroke == pytest.approx(hand.FINGERTIP_STROKE, abs=1e-3)
+    assert hand.force_fraction(0) == pytest.approx(15.0 / 60.0)
+    assert hand.force_fraction(255) == pytest.approx(1.0)
+    assert hand.closing_rate(255) * hand.FINGERTIP_STROKE / 255 == pytest.approx(0.110)
+    assert hand.closing_rate(0) * hand.FINGERTIP_STROKE / 255 == pytest.approx(0.022)
 
 
 def test_plant_order_helpers_round_trip(scene):

@@ -72,8 +72,15 @@ def register(subparsers) -> None:
     trials = benchmarks.add_parser("trials", help="floating-hand lift trials per second per core")
     trials.add_argument("--n", type=int_range(1, MAX_TRIALS), default=20, help="trials to time (default 20)")
     trials.add_argument("--seed", type=seed, default=0, help="seed for the sampled grasps")
+    trials.add_argument("--contact", choices=("point", "hydroelastic"), default="point",
+                        help="contact model of the timed trial (default point; hydroelastic is the validation reference)")
     trials.add_argument("--json", action="store_true", help="print the figures as JSON")
     trials.set_defaults(handler=_bench_trials)
+
+    hand_parser = benchmarks.add_parser(
+        "hand", help="the simulated Robotiq 3F against its datasheet: fingertip force, closing speed, payload, pad friction")
+    hand_parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    hand_parser.set_defaults(handler=_bench_hand)
 
     pipeline = benchmarks.add_parser("pipeline", help="depth image -> planned trajectory, by stage")
     pipeline.add_argument("--n", type=int_range(1, MAX_GRASPS), default=400, help="grasp candidates generated (default 400)")

@@ -6,39 +6,60 @@ import os
 import time
 
 
-def trials_benchmark(object_name: str = "bottle_01", num_trials: int = 8, seed: int = 0, config=None) -> dict:
-    """Run ``num_trials`` heuristic lift trials on one library object, one after another on one core.
+def trials_benchmark(object_name: str = "bottle_01", num_trials: int = 8, seed: int = 0, config=None,
+                     contact: str = "point") -> dict:
+    """Run ``num_trials`` heuristic lift trials on one library object on one core, each with the
+    current trial (``config``, default `LiftTrialConfig` with ``contact``) and with the previous one
+    (`LiftTrialConfig.previous`), interleaved grasp by grasp so both see the same machine load.
 
     Returns a JSON-ready dict: trials, collisions (not simulated), simulated trials, wall and CPU seconds,
-    ``trials_per_second_per_core`` (all trials / process CPU seconds, the figure to compare with the
-    target of 4), ``simulated_trials_per_second_per_core``, the mean simulated seconds per trial, the
-    time step and the outcome counts. Sampling the grasps is not timed.
+    ``trials_per_second_per_core`` (all trials / process CPU seconds), the same for the previous trial
+    and ``ratio_to_previous`` (current / previous throughput, the machine-independent figure: keep it
+    >= 0.7), the mean simulated seconds per trial, the time step and the outcome counts of both.
+    Sampling the grasps is not timed.
     """
     from dexdrake.datagen.heuristic_sampler import plan_heuristic_trials
     from dexdrake.datagen.lift_trial import LiftTrialConfig, run_lift_trial, summarize
+    from dexdrake.errors import DexdrakeError
     from dexdrake.objects import get_object
 
-    config = config or LiftTrialConfig()
+    if num_trials < 1:
+        raise DexdrakeError(f"the trial benchmark needs at least 1 trial, got {num_trials}")
+    config = config or LiftTrialConfig(contact=contact)
+    previous = LiftTrialConfig.previous()
     obj = get_object(object_name)
     planned = plan_heuristic_trials(obj, num_trials, seed)
-    run_lift_trial(obj, planned[0].X_OG, planned[0].joints, stable_pose_index=planned[0].stable_pose_index,
-                   yaw=planned[0].yaw, config=config)  # warm-up: imports, first parse
-    wall_start, cpu_start = time.perf_counter(), time.process_time()
-    results = [run_lift_trial(obj, p.X_OG, p.joints, stable_pose_index=p.stable_pose_index, yaw=p.yaw,
-                              config=config) for p in planned]
-    wall, cpu = time.perf_counter() - wall_start, time.process_time() - cpu_start
-    simulated = [r for r in results if r.outcome != "collision"]
-    simulated_cpu = cpu  # collisions cost milliseconds; attribute all time to the simulated trials
-    summary = summarize(results)
+    if not planned:
+        raise DexdrakeError(f"the heuristic sampler found no grasp on {object_name!r}; pick another object")
+    for warm_up in (config, previous):  # imports, first parse
+        run_lift_trial(obj, planned[0].X_OG, planned[0].joints, stable_pose_index=planned[0].stable_pose_index,
+                       yaw=planned[0].yaw, config=warm_up)
+    results = {"current": [], "previous": []}
+    cpu = {"current": 0.0, "previous": 0.0}
+    wall = {"current": 0.0, "previous": 0.0}
+    for plan in planned:
+        for key, trial_config in (("current", config), ("previous", previous)):
+            wall_start, cpu_start = time.perf_counter(), time.process_time()
+            results[key].append(run_lift_trial(obj, plan.X_OG, plan.joints, stable_pose_index=plan.stable_pose_index,
+                                               yaw=plan.yaw, config=trial_config))
+            wall[key] += time.perf_counter() - wall_start
+            cpu[key] += time.process_time() - cpu_start
+    current = results["current"]
+    simulated = [r for r in current if r.outcome != "collision"]
+    rate = len(current) / cpu["current"] if cpu["current"] > 0 else None
+    previous_rate = len(current) / cpu["previous"] if cpu["previous"] > 0 else None
+    summary = summarize(current)
     return {
         "object": obj.name,
-        "trials": len(results),
+        "contact": config.contact,
+        "trials": len(current),
         "simulated_trials": len(simulated),
-        "wall_seconds": round(wall, 4),
-        "cpu_seconds": round(cpu, 4),
-        "trials_per_second_per_core": round(len(results) / cpu, 3) if cpu > 0 else None,
-        "simulated_trials_per_second_per_core": round(len(simulated) / simulated_cpu, 3) if cpu > 0 else None,
-        "wall_seconds_per_simulated_trial": round(wall / max(len(simulated), 1), 4),
+        "wall_seconds": round(wall["current"], 4),
+        "cpu_seconds": round(cpu["current"], 4),
+        "trials_per_second_per_core": round(rate, 3) if rate else None,
+        "previous_trials_per_second_per_core": round(previous_rate, 3) if previous_rate else None,
+        "ratio_to_previous": round(rate / previous_rate, 3) if rate and previous_rate else None,
+        "wall_seconds_per_simulated_trial": round(wall["current"] / max(len(simulated), 1), 4),
         "sim_seconds_per_trial": round(config.duration, 3),
         # Simulated seconds actually run per simulated trial (closing may end early, the outcome is
         # decided early once it cannot change, dropped objects end the trial).
@@ -48,6 +69,7 @@ def trials_benchmark(object_name: str = "bottle_01", num_trials: int = 8, seed: 
         "cpu_count": os.cpu_count(),
         "outcomes": summary["outcomes"],
         "success_rate": summary["success_rate"],
+        "previous_outcomes": summarize(results["previous"])["outcomes"],
     }
 
 

@@ -8,8 +8,14 @@ about W's z: X_WO = Rz(yaw) · X_TO.
 
 The hand hangs on a world-attached gantry (prismatic x, y, z along W's axes, then revolute joints about
 W's x, y, z through the palm origin; all zero at the grasp), held by SAP implicit PD actuators; gravity
-is off for the hand and the gantry (a stiff arm would hold them). The plant is discrete (SAP, point
-contact) and rebuilt per trial, which costs milliseconds; nothing is visualised.
+is off for the hand and the gantry (a stiff arm would hold them). The plant is discrete (SAP) and rebuilt
+per trial, which costs milliseconds; nothing is visualised.
+
+The hand is the Robotiq 3F as its datasheet states it (``dexdrake.hand.DATASHEET_*``, measured by
+`dexdrake bench hand`): the force request maps onto 15-60 N at the distal pad, the speed request onto
+22-110 mm/s at the fingertip, the rubber pads' friction with the objects is about 1. Contact is point
+contact by default; ``contact="hydroelastic"`` gives the fingers compliant hydroelastic pads against
+rigid hydroelastic objects (the validation reference of docs/trials.md, about 3-4x the cost).
 
 Outcomes:
   ``collision``  the hand penetrates the object or the table at the grasp (nothing simulated);
@@ -17,6 +23,8 @@ Outcomes:
                  ``max_rotation`` relative to the palm between the end of closing and the end of holding;
   ``slipped``    it rose at least ``min_slip_rise`` but moved in the hand (or did not rise fully);
   ``dropped``    not held (or it left the table region: squeezed out and thrown).
+Every trial also records the paper's criterion, ``risen``: the object rose more than ``min_rise``,
+whatever it did in the hand (DexGANGrasp counts a grasp as successful when the object is lifted 15 cm).
 """
 
 from __future__ import annotations
@@ -29,20 +37,35 @@ import time
 import numpy as np
 
 OUTCOMES = ("lifted", "slipped", "dropped", "collision")
+CONTACT_MODELS = ("point", "hydroelastic")
 
 
 @dc.dataclass
 class LiftTrialConfig:
     """Timing, thresholds and gains of one lift trial (SI units: s, m, rad, N/m)."""
 
-    # Discrete time step of the MultibodyPlant (s); 2e-3 agrees with 1e-3 on ~90 % of outcomes.
+    # Discrete time step of the MultibodyPlant (s); docs/trials.md has the agreement with a converged
+    # reference that chose it.
     time_step: float = 2e-3
-    # Longest time (s) the fingers get to close before the lift starts. The lift starts earlier, at
-    # the first check after ``min_close_duration`` at which every finger joint moves slower than
-    # ``settled_speed`` (the real hand reports "all fingers stopped"), so no trial lifts a grasp that
-    # is still closing; ``settle_check_period`` is the spacing of those checks.
-    close_duration: float = 1.2
-    min_close_duration: float = 0.3
+    # Contact model: "point" (the default) or "hydroelastic" (compliant pads on the fingers and the
+    # palm, rigid hydroelastic objects, point contact between the object and the table).
+    contact: str = "point"
+    # Hydroelastic modulus (Pa) of the compliant pads and their mesh resolution hint (m), used with
+    # contact="hydroelastic" (the pads are rubber over a stiff shell; 1e6 Pa gives mm-scale sinkage).
+    pad_hydroelastic_modulus: float = 1.0e6
+    pad_resolution_hint: float = 0.01
+    # Friction coefficient (static = dynamic) of every hand geometry; None keeps the hand model's own
+    # (robotiq_3f.sdf: 1.2, which Drake's combination rule 2·a·b/(a + b) turns into about 1.0 against
+    # the objects' default 0.9 / 0.8, the datasheet's rubber pads).
+    pad_friction: float | None = None
+    # Longest time (s) the fingers get to close before the lift starts (the slowest full stroke at the
+    # default speed is 2.0 s). The lift starts earlier, at the first check after
+    # ``min_close_duration`` at which every finger joint has moved less than ``settled_speed`` times
+    # ``settle_check_period`` since the previous check (the real hand reports "all fingers stopped";
+    # the displacement over a check period ignores contact chatter, which instantaneous speeds do not),
+    # so no trial lifts a grasp that is still closing.
+    close_duration: float = 2.4
+    min_close_duration: float = 0.2
     settled_speed: float = 0.05
     settle_check_period: float = 0.05
     # Height (m) the palm rises.
@@ -77,10 +100,13 @@ class LiftTrialConfig:
     early_stop: bool = True
     early_decision_delay: float = 0.1
     early_decision_margin: float = 0.25
-    # Grip force setting in [0, 1] (the real hand's rFR: 0 ~ 15 N, 1 ~ 60 N per finger).
+    # Grip force request in [0, 1] (the force byte / 255: 0 ~ 15 N, 1 ~ 60 N per finger at the pad).
     grip_force: float = 1.0
-    # Finger closing speed in command counts per second (255 counts = the full stroke).
-    closing_speed: float = 400.0
+    # Closing speed request in [0, 1] (the speed byte / 255: 0 ~ 22 mm/s, 1 ~ 110 mm/s at the tip).
+    grip_speed: float = 1.0
+    # Finger drive rate (command counts per second) overriding ``grip_speed``; None = from grip_speed
+    # through ``hand.closing_rate`` (only the reproduction of earlier trials uses it).
+    closing_rate: float | None = None
     # Gantry PD gains: translation (N/m, N·s/m) and rotation (N·m/rad, N·m·s/rad).
     gantry_translation_gains: tuple[float, float] = (2.0e4, 4.0e2)
     gantry_rotation_gains: tuple[float, float] = (2.0e3, 4.0e1)
@@ -96,6 +122,34 @@ class LiftTrialConfig:
     # 2.5 cm pull-back distance for this, for every method alike.
     approach_distance: float = 0.0
     approach_step: float = 0.002
+
+    def __post_init__(self):
+        from dexdrake.errors import DexdrakeError
+
+        if self.contact not in CONTACT_MODELS:
+            raise DexdrakeError(f"lift trial contact must be one of {', '.join(CONTACT_MODELS)}, got {self.contact!r}")
+        for name in ("grip_force", "grip_speed"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise DexdrakeError(f"lift trial {name} must be within [0, 1] (the request byte / 255), got {value!r}")
+        if not self.time_step > 0.0:
+            raise DexdrakeError(f"lift trial time_step must be positive (s), got {self.time_step!r}")
+
+    @classmethod
+    def previous(cls, **changes) -> "LiftTrialConfig":
+        """The trial as it was before the datasheet-faithful hand (2026-12): joint effort caps at half
+        of today's (force request 1/3 reproduces them on the fingers), pads of friction 1.0, fingers
+        driven at 400 counts/s (~350 mm/s at the tip) and closing for a fixed 1.2 s (the old settle
+        test almost never fired). `dexdrake bench trials` times it beside the current trial."""
+        return cls(**{**dict(grip_force=1.0 / 3.0, closing_rate=400.0, pad_friction=1.0, close_duration=1.2,
+                              min_close_duration=1.2), **changes})
+
+    @property
+    def drive_rate(self) -> float:
+        """Finger drive rate (command counts per second) of this trial's speed request."""
+        from dexdrake import hand
+
+        return float(self.closing_rate if self.closing_rate is not None else hand.closing_rate(255.0 * self.grip_speed))
 
     @property
     def duration(self) -> float:
@@ -121,6 +175,9 @@ class TrialResult:
     # How far (m) short of X_OG a guarded approach stopped (LiftTrialConfig.approach_distance); 0 when
     # the hand reached the grasp or no approach was used.
     approach_offset: float = 0.0
+    # The paper's success criterion: the object rose more than LiftTrialConfig.min_rise (held in the
+    # hand or not); False for collisions.
+    risen: bool = False
 
     @property
     def success(self) -> bool:
@@ -140,6 +197,7 @@ class TrialResult:
             "wall_time": round(float(self.wall_time), 4),
             "note": self.note,
             "approach_offset": round(float(self.approach_offset), 4),
+            "risen": bool(self.risen),
         }
 
 
@@ -190,7 +248,7 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=config.time_step, discrete_contact_approximation="sap",
-                             contact_model="point"),
+                             contact_model="point" if config.contact == "point" else "hydroelastic_with_fallback"),
         builder)
 
     # Table: one static box whose top is W's z = 0 plane.
@@ -233,7 +291,8 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
     plant.set_gravity_enabled(gantry, False)
     plant.set_gravity_enabled(hand_instance, False)
 
-    controller_config = AdaptiveHandControllerConfig(force=config.grip_force, closing_speed=config.closing_speed)
+    _set_contact_properties(plant, scene_graph, hand_instance, object_instance, config)
+    controller_config = AdaptiveHandControllerConfig(force=config.grip_force, closing_speed=config.drive_rate)
     AdaptiveHandController.apply_gains(plant, hand_instance, controller_config)
     plant.Finalize()
 
@@ -263,6 +322,46 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
                        hand_instance=hand_instance, object_instance=object_instance, object_body=object_body,
                        palm=palm, X_PG=X_PG, hand_geometries=hand_geometries, X_WP=X_WP,
                        RotationMatrix=RotationMatrix, RigidTransform=RigidTransform)
+
+
+def _set_contact_properties(plant, scene_graph, hand_instance, object_instance, config: LiftTrialConfig) -> None:
+    """Replace the hand's pad friction (``config.pad_friction``) and, for contact="hydroelastic", give
+    the hand compliant and the object rigid hydroelastic properties (before Finalize)."""
+    if config.pad_friction is None and config.contact == "point":
+        return
+    from pydrake.geometry import (
+        AddCompliantHydroelasticProperties,
+        AddContactMaterial,
+        AddRigidHydroelasticProperties,
+        ProximityProperties,
+        Role,
+        RoleAssign,
+    )
+    from pydrake.multibody.plant import CoulombFriction
+
+    inspector = scene_graph.model_inspector()
+    source = plant.get_source_id()
+
+    def replace(instance, is_hand: bool) -> None:
+        for body_index in plant.GetBodyIndices(instance):
+            for geometry in plant.GetCollisionGeometriesForBody(plant.get_body(body_index)):
+                old = inspector.GetProperties(geometry, Role.kProximity)
+                friction = old.GetProperty("material", "coulomb_friction")
+                if is_hand and config.pad_friction is not None:
+                    friction = CoulombFriction(config.pad_friction, config.pad_friction)
+                properties = ProximityProperties()
+                AddContactMaterial(friction=friction, properties=properties)
+                if config.contact == "hydroelastic":
+                    if is_hand:
+                        AddCompliantHydroelasticProperties(config.pad_resolution_hint,
+                                                           config.pad_hydroelastic_modulus, properties)
+                    else:
+                        AddRigidHydroelasticProperties(0.005, properties)
+                scene_graph.AssignRole(source, geometry, properties, RoleAssign.kReplace)
+
+    replace(hand_instance, True)
+    if config.contact == "hydroelastic":
+        replace(object_instance, False)
 
 
 @functools.lru_cache(maxsize=1)
@@ -396,7 +495,8 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
                            final_joints=np.asarray(final_joints, dtype=float), object_rise=float(rise),
                            relative_motion_translation=float(translation),
                            relative_motion_rotation=float(rotation), sim_time=float(sim_time),
-                           wall_time=time.perf_counter() - start, note=note, approach_offset=approach_offset)
+                           wall_time=time.perf_counter() - start, note=note, approach_offset=approach_offset,
+                           risen=outcome != "collision" and float(rise) > config.min_rise)
 
     if config.approach_distance > 0.0:
         approach_offset, depth, pair = _guarded_approach(scene, plant_context, X_WG, config)
@@ -432,12 +532,13 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
 
     # Close until every finger joint has settled (or close_duration), checking the table region every
     # check_period; then lift and hold.
-    finger_v = np.array([plant.GetJointByName(name, scene.hand_instance).velocity_start()
+    finger_q = np.array([plant.GetJointByName(name, scene.hand_instance).position_start()
                          for name in hand.JOINT_NAMES[:9]])
+    q_fingers_checked = plant.GetPositions(plant_context)[finger_q]
     ended = ""  # why the trial stopped early as dropped
     t = 0.0
     period = config.settle_check_period
-    next_settle_check = period * math.ceil(config.min_close_duration / period - 1e-9)
+    next_settle_check = period
     while True:
         t = min(t + config.check_period, next_settle_check, config.close_duration)
         simulator.AdvanceTo(t)
@@ -448,7 +549,10 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
             break
         if t >= next_settle_check - 1e-9:
             next_settle_check += config.settle_check_period
-            if np.max(np.abs(plant.GetVelocities(plant_context)[finger_v])) < config.settled_speed:
+            q_fingers = plant.GetPositions(plant_context)[finger_q]
+            moved = np.max(np.abs(q_fingers - q_fingers_checked))
+            q_fingers_checked = q_fingers
+            if t >= config.min_close_duration - 1e-9 and moved < config.settled_speed * config.settle_check_period:
                 break
     t_lift = context.get_time()
     if abs(t_lift - config.close_duration) > 1e-9:

@@ -33,7 +33,9 @@ from dexdrake.errors import DexdrakeError
 PLAN_FILE = "plan.json"
 PLAN_FORMAT = "dexdrake-datagen-plan"
 PLAN_VERSION = 1
-GENERATOR_VERSION = "dexdrake-datagen/1"
+# Bumped whenever the labels change meaning (2: the datasheet-faithful Robotiq 3F lift trial, with the
+# object's rise recorded); a resumed run regenerates shards written by another version.
+GENERATOR_VERSION = "dexdrake-datagen/2"
 
 # Test hooks (environment variables, read on the worker): "<shard name>:<marker file>" makes that
 # shard's task kill its worker process (os._exit) once, the first time (the marker records it);
@@ -229,6 +231,9 @@ def load_shard(directory, spec: ShardSpec):
         return f"holds objects {[r.name for r in records]}, the plan says {spec.object_name!r}", None, None
     if int(attributes.get("meta_shard_seed", -1)) != spec.seed:
         return "was written by a different plan (seed mismatch)", None, None
+    if attributes.get("generator_version") != GENERATOR_VERSION:
+        return (f"was written by {attributes.get('generator_version')!r}, not {GENERATOR_VERSION!r} "
+                "(another lift trial)"), None, None
     record = records[0]
     if record.num_grasps > spec.num_grasps or record.num_views > spec.num_views:
         return "holds more grasps or views than planned", None, None
@@ -282,7 +287,7 @@ def generate_shard(spec: ShardSpec, view_config: dict | None = None):
     grasp_seed, view_seed = np.random.SeedSequence(spec.seed).spawn(2)
     candidates = sample_grasps_on_mesh(obj.surface_mesh(), spec.num_grasps, np.random.default_rng(grasp_seed),
                                        X_TO=X_TO)
-    rotations, translations, joints, outcomes = [], [], [], []
+    rotations, translations, joints, outcomes, rises = [], [], [], [], []
     trial_start = time.perf_counter()
     for index in range(len(candidates)):
         X_OG = np.eye(4)
@@ -294,6 +299,7 @@ def generate_shard(spec: ShardSpec, view_config: dict | None = None):
         translations.append(X_OG[:3, 3])
         joints.append(result.joints)
         outcomes.append(result.outcome)
+        rises.append(result.object_rise)
         if index == 0:
             _test_hooks(spec.name)
     if len(candidates) == 0:
@@ -313,6 +319,7 @@ def generate_shard(spec: ShardSpec, view_config: dict | None = None):
         name=obj.name, split=obj.split,
         grasp_rotations=np.array(rotations).reshape(-1, 3, 3), grasp_translations=np.array(translations).reshape(-1, 3),
         grasp_joints=np.array(joints).reshape(-1, 12), grasp_outcomes=np.array(outcomes, dtype=str),
+        grasp_rise=np.array(rises, dtype=np.float32),
         view_bps=np.array([v.bps for v in views], dtype=np.float32).reshape(-1, NUM_BASIS_POINTS),
         view_X_CO=np.array([v.X_CO for v in views]).reshape(-1, 4, 4),
         view_X_WCamera=np.array([v.X_WCamera for v in views]).reshape(-1, 4, 4),

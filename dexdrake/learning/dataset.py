@@ -77,6 +77,8 @@ class ObjectRecord:
     / the view was rendered in (-1 = unknown; the reader takes it from the shard's
     ``meta_stable_pose_index``). A grasp lifted in one resting pose may run into the table in another,
     so `by_pose` separates them.
+    grasp_rise (G,) float32 metres: how far the lift trial raised the object (NaN when not recorded;
+    0 for collisions), from which `risen_mask` reads the paper's criterion (rise > 15 cm).
     """
 
     name: str
@@ -91,6 +93,7 @@ class ObjectRecord:
     seed: int = -1  # the seed the data generator used for this object; -1 when not recorded
     grasp_pose: np.ndarray | None = None
     view_pose: np.ndarray | None = None
+    grasp_rise: np.ndarray | None = None
 
     def __post_init__(self):
         if not self.name or "/" in self.name or self.name.startswith("."):
@@ -121,13 +124,17 @@ class ObjectRecord:
             if value.shape != (length,) or value.dtype.kind not in "iu":
                 raise DexdrakeError(f"object {self.name!r}: {key} must be {length} integers, got {value.dtype} {value.shape}")
             poses[key] = value.astype(np.int16)
+        rise = (np.full(count, np.nan, dtype=np.float32) if self.grasp_rise is None
+                else np.asarray(self.grasp_rise, dtype=np.float32).reshape(-1))
+        if rise.shape != (count,):
+            raise DexdrakeError(f"object {self.name!r}: {count} grasps but {rise.shape[0]} rise values")
         for label, value in (("grasp rotations", rotations), ("grasp translations", translations),
                              ("grasp joints", joints), ("view BPS", bps), ("view X_CO", X_CO)):
             if not np.all(np.isfinite(value)):
                 raise DexdrakeError(f"object {self.name!r}: {label} contain NaN or inf")
         for key, value in (("grasp_rotations", rotations), ("grasp_translations", translations),
                            ("grasp_joints", joints), ("grasp_outcomes", outcomes), ("view_bps", bps),
-                           ("view_X_CO", X_CO), ("view_X_WCamera", X_WCamera), *poses.items()):
+                           ("view_X_CO", X_CO), ("view_X_WCamera", X_WCamera), ("grasp_rise", rise), *poses.items()):
             object.__setattr__(self, key, value)
         object.__setattr__(self, "seed", int(self.seed))
 
@@ -146,6 +153,15 @@ class ObjectRecord:
     @property
     def positive_mask(self) -> np.ndarray:
         return self.grasp_outcomes == LIFTED
+
+    @property
+    def risen_mask(self) -> np.ndarray:
+        """The paper's success criterion per grasp: the object rose more than 15 cm (held or not);
+        False where the rise was not recorded."""
+        from dexdrake.datagen.lift_trial import LiftTrialConfig
+
+        with np.errstate(invalid="ignore"):
+            return np.nan_to_num(self.grasp_rise, nan=0.0) > LiftTrialConfig.min_rise
 
     def grasps(self, mask=None) -> GraspCandidates:
         """The executed grasps (or those selected by `mask`) in the object frame O, unscored."""
@@ -166,7 +182,7 @@ class ObjectRecord:
             grasp_translations=self.grasp_translations[g], grasp_joints=self.grasp_joints[g],
             grasp_outcomes=self.grasp_outcomes[g], view_bps=self.view_bps[v], view_X_CO=self.view_X_CO[v],
             view_X_WCamera=self.view_X_WCamera[v], seed=self.seed, grasp_pose=self.grasp_pose[g],
-            view_pose=self.view_pose[v],
+            view_pose=self.view_pose[v], grasp_rise=self.grasp_rise[g],
         )
 
     def by_pose(self) -> list["ObjectRecord"]:
@@ -203,6 +219,7 @@ def _merge(records: list[ObjectRecord]) -> ObjectRecord:
         seed=first.seed,
         grasp_pose=np.concatenate([r.grasp_pose for r in records]),
         view_pose=np.concatenate([r.view_pose for r in records]),
+        grasp_rise=np.concatenate([r.grasp_rise for r in records]),
     )
 
 
@@ -258,6 +275,7 @@ class DatasetWriter:
                     grasps.create_dataset("translations", data=record.grasp_translations)
                     grasps.create_dataset("joints", data=record.grasp_joints)
                     grasps.create_dataset("outcomes", data=record.grasp_outcomes)
+                    grasps.create_dataset("rise", data=record.grasp_rise)
                     views = group.create_group("views")
                     views.create_dataset("bps", data=record.view_bps, compression="gzip", compression_opts=4)
                     views.create_dataset("X_CO", data=record.view_X_CO)
@@ -309,6 +327,7 @@ def _read_shard(path: Path) -> tuple[dict, list[ObjectRecord]]:
                     view_X_WCamera=group["views/X_WCamera"][()],
                     seed=int(group.attrs.get("seed", -1)),
                     grasp_pose=np.full(grasp_count, pose), view_pose=np.full(view_count, pose),
+                    grasp_rise=group["grasps/rise"][()] if "rise" in group["grasps"] else None,
                 ))
             return attributes, records
     except DexdrakeError:
