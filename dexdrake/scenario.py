@@ -458,6 +458,11 @@ def _check_values(scenario: Scenario) -> None:
         raise DexdrakeError(f"scenario: simulator_config.target_realtime_rate must be >= 0 (0: as fast as possible), "
                             f"got {simulator.target_realtime_rate}")
     _check_drake_config("simulator_config", lambda: _try_simulator_config(simulator))
+    for name, driver in scenario.model_drivers.items():
+        if isinstance(driver, IiwaDriver):
+            from pydrake.manipulation import ParseIiwaControlMode
+
+            _check_drake_config(f"model_drivers.{name}.control_mode", lambda: ParseIiwaControlMode(driver.control_mode))
     for name, camera in scenario.cameras.items():
         # The dict key names the camera and its ports; a different explicit name would be ignored.
         if camera.name not in (name, _DEFAULT_CAMERA_NAME):
@@ -643,6 +648,12 @@ def _check_value(value, schema, where: str, path: str) -> None:
                 allowed = ", ".join(f"!{name}" for name in by_name)
                 raise DexdrakeError(f"{where}: unknown tag !{value.tag} at '{path}' (allowed: {allowed})")
             return
+        if len(options) == 1 and options[0] in (int, float, bool, str):  # typing.Optional of a scalar
+            _check_scalar(value, options[0], where, path)
+            return
+        if isinstance(value, list) and np.ndarray in options:
+            _check_vector(value, options, where, path)
+            return
         if options and _field_types(options[0]) is not None:
             _check_value(value, options[0], where, path)  # an untagged value is the first option
         return
@@ -659,7 +670,7 @@ def _check_value(value, schema, where: str, path: str) -> None:
             if key != "<<":
                 _check_value(item, args[1], where, _join(path, key))
         return
-    if schema in (int, float, bool):
+    if schema in (int, float, bool, str):
         _check_scalar(value, schema, where, path)
         return
     fields = _field_types(schema)
@@ -690,10 +701,25 @@ def _shown(value) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
+def _check_vector(value: list, options, where: str, path: str) -> None:
+    """A list given for a Drake vector field (e.g. a translation or rpy ``deg``): its length and numbers."""
+    sizes = {int(match.group(1)) for option in options
+             if (match := re.search(r"DeterministicVector\D*(\d+)", getattr(option, "__name__", "")))}
+    if sizes and len(value) not in sizes:
+        raise DexdrakeError(f"{where}: '{path}' must be a list of {min(sizes)} numbers, got {_shown(value)}")
+    for item in value:
+        if isinstance(item, bool) or not isinstance(item, (int, float)):
+            raise DexdrakeError(f"{where}: '{path}' must be a list of numbers, got {_shown(value)}")
+
+
 def _check_scalar(value, schema, where: str, path: str) -> None:
     """An int / float / bool field given a value of another kind: name the key (Drake's message does not)."""
     if isinstance(value, _Tagged):
         raise DexdrakeError(f"{where}: '{path}' must be a {schema.__name__}, got {_shown(value)}")
+    if schema is str:
+        if not isinstance(value, str):
+            raise DexdrakeError(f"{where}: '{path}' must be a string, got {_shown(value)} (quote it)")
+        return
     if schema is bool:
         if not isinstance(value, bool):
             raise DexdrakeError(f"{where}: '{path}' must be true or false, got {_shown(value)}")
