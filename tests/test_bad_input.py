@@ -357,6 +357,17 @@ def test_drake_style_sdf_without_the_namespace_declaration_loads(files, capsys):
     assert row["size"] == pytest.approx([0.05, 0.05, 0.08]) and row["mass"] == pytest.approx(0.2)
 
 
+def test_drake_style_urdf_without_the_namespace_declaration_loads(tmp_path):
+    from dexdrake.objects import get_object
+
+    path = tmp_path / "block.urdf"
+    path.write_text('<?xml version="1.0"?>\n<robot name="block"><link name="block">'
+                    '<collision name="body"><geometry><box size="0.04 0.05 0.06"/></geometry>'
+                    '<drake:proximity_properties><drake:mu_static value="0.9"/></drake:proximity_properties>'
+                    '</collision></link></robot>\n')
+    assert get_object(str(path)).size == pytest.approx([0.04, 0.05, 0.06])
+
+
 def test_scale_makes_a_millimetre_mesh_usable(files, capsys):
     assert main(["objects", "--object", str(files / "millimetres.obj"), "--scale", "0.001", "--json"]) == 0
     (row,) = json.loads(capsys.readouterr().out)["objects"]
@@ -389,6 +400,18 @@ def test_a_truncated_binary_ply_is_refused(tmp_path):
     path.write_bytes(path.read_bytes()[:-12 * 40])
     with pytest.raises(DexdrakeError, match="claims 100 vertices but the file holds 60"):
         load_cloud(path)
+
+
+def test_pcd_files_that_hold_fewer_points_than_their_header_are_refused(tmp_path):
+    from dexdrake.cloud_io import load_cloud
+    from dexdrake.errors import DexdrakeError
+
+    header = "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 100\nHEIGHT 1\nPOINTS 100\n"
+    (tmp_path / "ascii.pcd").write_text(header + "DATA ascii\n" + "0.01 0.02 0.03\n" * 40)
+    (tmp_path / "binary.pcd").write_bytes((header + "DATA binary\n").encode() + np.zeros((40, 3), "<f4").tobytes())
+    for name in ("ascii.pcd", "binary.pcd"):
+        with pytest.raises(DexdrakeError, match="claims 100 points but the file holds 40"):
+            load_cloud(tmp_path / name)
 
 
 def test_generate_json_stays_valid_with_a_warning(files, capfd):
