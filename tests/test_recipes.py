@@ -71,3 +71,43 @@ def test_cli_trains_from_a_recipe_and_stores_it(tmp_path, capsys):
     stored = checkpoints.load(tmp_path / "run" / "evaluator", "evaluator").checkpoint_metadata["recipe"]
     assert stored == {**TrainingRecipe(model="evaluator").to_dict(), "epochs": 2, "batch_size": 4, "seed": 3,
                       "hidden_width": 8, "block_width": 16}
+
+
+def test_train_all_writes_a_complete_model_folder(tmp_path, capsys):
+    """`train all --config`: generator/, discriminator/, evaluator/, ffhnet/ in one folder, usable as --model DIR."""
+    import numpy as np
+
+    from dexdrake.cli.main import main
+    from dexdrake.evaluation import available_methods
+    from dexdrake.learning.inference import GraspModel
+
+    config = toy.ToyConfig(bps_dim=64, grasp_faces=("+z",), grasps_per_face=4)
+    dataset.DatasetWriter(tmp_path / "data", generator_version="toy").write_shard(
+        "all", toy.make_toy_objects(3, num_views=2, seed=1, config=config))
+    small = "    hidden_width: 8\n    block_width: 16\n    batch_size: 4\n    epochs: 3\n    checkpoint_every: 1\n"
+    (tmp_path / "recipes.yaml").write_text(
+        "generator:\n  model: gan\n  keep: lowest:loss_distance\n  store_half: true\n" + small.replace("    ", "  ")
+        + "evaluator:\n  model: evaluator\n" + small.replace("    ", "  ")
+        + "ffhnet:\n  model: vae\n" + small.replace("    ", "  "))
+    out = tmp_path / "model"
+    code = main(["train", "all", "--data", str(tmp_path / "data"), "--out", str(out), "--config",
+                 str(tmp_path / "recipes.yaml"), "--config_text", "{epochs: 2}", "--no-progress", "--json"])
+    assert code == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert set(summary["folders"]) == {"generator", "discriminator", "evaluator", "ffhnet"}
+    assert summary["folders"]["generator"]["epoch"] in (1, 2) and summary["folders"]["evaluator"]["epoch"] == 2
+    _, _, metadata = checkpoints.read_config(out / "generator")
+    assert metadata["stored_as"] == "float16" and metadata["recipe"]["epochs"] == 2
+    assert metadata["recipe_name"] == "generator" and metadata["kept"] == "lowest:loss_distance"
+    assert checkpoints.read_config(out / "ffhnet")[2]["source"] == "ffhnet-decoder"
+    assert {"dexgan", "dexgan+evaluator", "ffhnet", "ffhnet+evaluator"} <= set(available_methods(out))
+    points = np.random.default_rng(0).normal(scale=0.03, size=(300, 3))
+    assert len(GraspModel.from_directory(out).generate(points, 4, seed=0)) == 4
+
+    # a model folder needs all three recipes; per-model flags do not apply to `train all`
+    (tmp_path / "partial.yaml").write_text("generator:\n  model: gan\n")
+    for extra, message in ((["--config", str(tmp_path / "partial.yaml")], "no recipe named evaluator, ffhnet"),
+                           (["--config", str(tmp_path / "recipes.yaml"), "--epochs", "1"], "drop --epochs"),
+                           ([], "needs --config FILE")):
+        code = main(["train", "all", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "other"), *extra])
+        assert code == 2 and message in capsys.readouterr().err

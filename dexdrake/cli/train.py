@@ -36,7 +36,9 @@ def register(subparsers) -> None:
     )
     defaults = ", ".join(f"{model} {epochs}" for model, (epochs, _) in MODEL_DEFAULTS.items())
     batches = ", ".join(f"{model} {batch}" for model, (_, batch) in MODEL_DEFAULTS.items())
-    parser.add_argument("model", choices=MODELS, help="gan (DexGenerator + discriminator), vae (FFHNet), evaluator")
+    parser.add_argument("model", choices=(*MODELS, "all"),
+                        help="gan (DexGenerator + discriminator), vae (FFHNet), evaluator, or all: a complete model "
+                             "folder (generator/, discriminator/, evaluator/, ffhnet/) from --config's recipes")
     parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards)")
     parser.add_argument("--out", required=True,
                         help="output directory for checkpoints and metrics.csv (new or empty, unless --resume or --force)")
@@ -90,47 +92,20 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from dexdrake.errors import DexdrakeError
-    from dexdrake.learning import dataset, networks, recipes, training
+    from dexdrake.learning import dataset, recipes
 
+    if args.model == "all":
+        return _run_all(args)
     recipe = recipes.load_recipe(args.model, filename=args.config, name=args.config_name, text=args.config_text,
                                  overrides={key: getattr(args, dest) for dest, key in RECIPE_FLAGS.items()})
     check_device(args.device)
     if args.resume and args.force:
         raise DexdrakeError("pass --resume (continue the run in --out) or --force (overwrite it), not both")
-    config = training.TrainingConfig(
-        epochs=recipe.epochs, batch_size=recipe.batch_size, seed=recipe.seed, device=args.device,
-        learning_rate=recipe.learning_rate, checkpoint_every=recipe.checkpoint_every,
-        distance_losses=recipe.distance_losses, progress=not args.no_progress,
-        distance_target=recipe.distance_target, latent_samples=recipe.latent_samples,
-        positives_per_item=recipe.positives_per_item, num_threads=recipe.threads,
-    )
     data = dataset.open_dataset(args.data)
     objects = data.split(recipe.split, by_pose=not recipe.mix_poses)
     # Inputs first, then the output, then the work: an earlier run's weights are not overwritten without a word.
     check_output_dir(args.out, what="--out", force=args.force, allow_existing=args.resume)
-    widths = {"hidden_width": recipe.hidden_width, "block_width": recipe.block_width}
-    metadata = {"dataset": str(args.data), "split": recipe.split, "views_paired_by_pose": not recipe.mix_poses,
-                "recipe": recipe.to_dict()}
-    bps_dim = data.bps_dim
-    if args.model == "gan":
-        result = training.train_gan(
-            dataset.GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=recipe.samples_per_view,
-                                         positives_per_item=config.positives_per_item), args.out, config,
-            networks.GeneratorConfig(bps_dim=bps_dim, **widths), networks.DiscriminatorConfig(bps_dim=bps_dim, **widths),
-            resume=args.resume, metadata=metadata,
-        )
-    elif args.model == "vae":
-        network_config = networks.FFHNetConfig(generator=networks.GeneratorConfig(bps_dim=bps_dim, **widths),
-                                               bps_dim=bps_dim, **widths)
-        result = training.train_vae(
-            dataset.GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=recipe.samples_per_view),
-            args.out, config, network_config, resume=args.resume, metadata=metadata)
-    else:
-        mix = dataset.EvaluatorMix(approach_negative_fraction=recipe.approach_negatives)
-        metadata["approach_negative_fraction"] = recipe.approach_negatives
-        result = training.train_evaluator(dataset.EvaluatorTrainingSet(objects, seed=recipe.seed, mix=mix), args.out,
-                                          config, networks.EvaluatorConfig(bps_dim=bps_dim, **widths),
-                                          resume=args.resume, metadata=metadata)
+    result = _train(recipe, objects, data.bps_dim, args.data, args.out, args, resume=args.resume)
     summary = {
         "model": args.model,
         "out": str(args.out),
@@ -144,3 +119,116 @@ def run(args) -> int:
     else:
         print(f"trained {args.model} for {result.epochs_completed} epochs; checkpoints in {args.out}", file=sys.stderr)
     return 0
+
+
+def _train(recipe, objects, bps_dim: int, data_dir, out, args, *, resume: bool):
+    """One training run of ``recipe`` on ``objects`` (a dataset split) into ``out`` -> training.TrainingResult."""
+    from dexdrake.learning import dataset, networks, training
+
+    config = training.TrainingConfig(
+        epochs=recipe.epochs, batch_size=recipe.batch_size, seed=recipe.seed, device=args.device,
+        learning_rate=recipe.learning_rate, checkpoint_every=recipe.checkpoint_every,
+        distance_losses=recipe.distance_losses, progress=not args.no_progress,
+        distance_target=recipe.distance_target, latent_samples=recipe.latent_samples,
+        positives_per_item=recipe.positives_per_item, num_threads=recipe.threads,
+    )
+    widths = {"hidden_width": recipe.hidden_width, "block_width": recipe.block_width}
+    metadata = {"dataset": str(data_dir), "split": recipe.split, "views_paired_by_pose": not recipe.mix_poses,
+                "recipe": recipe.to_dict()}
+    if recipe.model == "gan":
+        return training.train_gan(
+            dataset.GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=recipe.samples_per_view,
+                                         positives_per_item=config.positives_per_item), out, config,
+            networks.GeneratorConfig(bps_dim=bps_dim, **widths), networks.DiscriminatorConfig(bps_dim=bps_dim, **widths),
+            resume=resume, metadata=metadata,
+        )
+    if recipe.model == "vae":
+        network_config = networks.FFHNetConfig(generator=networks.GeneratorConfig(bps_dim=bps_dim, **widths),
+                                               bps_dim=bps_dim, **widths)
+        return training.train_vae(
+            dataset.GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=recipe.samples_per_view),
+            out, config, network_config, resume=resume, metadata=metadata)
+    mix = dataset.EvaluatorMix(approach_negative_fraction=recipe.approach_negatives)
+    metadata["approach_negative_fraction"] = recipe.approach_negatives
+    return training.train_evaluator(dataset.EvaluatorTrainingSet(objects, seed=recipe.seed, mix=mix), out, config,
+                                    networks.EvaluatorConfig(bps_dim=bps_dim, **widths), resume=resume,
+                                    metadata=metadata)
+
+
+def _run_all(args) -> int:
+    """`train all`: every recipe of a model folder (MODEL_FOLDER_RECIPES), trained under --out/runs/NAME and
+    assembled into --out as generator/, discriminator/, evaluator/ and ffhnet/ (what --model DIR takes)."""
+    from pathlib import Path
+
+    from dexdrake.errors import DexdrakeError
+    from dexdrake.learning import checkpoints, dataset, recipes, training
+
+    if args.config is None:
+        raise DexdrakeError("`train all` needs --config FILE with recipes named generator, evaluator and ffhnet "
+                            "(e.g. configs/pretrained.yaml)")
+    given = [f"--{dest.replace('_', '-')}" for dest in RECIPE_FLAGS if getattr(args, dest) is not None]
+    if args.config_name is not None:
+        given.append("--config_name")
+    if given:
+        raise DexdrakeError(f"`train all` takes every setting from --config (and --config_text); drop {', '.join(given)}")
+    names = recipes.recipe_names(args.config)
+    missing = [name for name in recipes.MODEL_FOLDER_RECIPES if name not in names]
+    if missing:
+        raise DexdrakeError(f"{args.config} has no recipe named {', '.join(missing)}; `train all` needs "
+                            f"{', '.join(recipes.MODEL_FOLDER_RECIPES)} (it has: {', '.join(names) or 'none'})")
+    plan = {name: recipes.load_recipe(model, filename=args.config, name=name, text=args.config_text)
+            for name, (model, _) in recipes.MODEL_FOLDER_RECIPES.items()}
+    check_device(args.device)
+    if args.resume and args.force:
+        raise DexdrakeError("pass --resume (continue the runs in --out) or --force (overwrite them), not both")
+    data = dataset.open_dataset(args.data)
+    splits = {name: data.split(recipe.split, by_pose=not recipe.mix_poses) for name, recipe in plan.items()}
+    out = check_output_dir(args.out, what="--out", force=args.force, allow_existing=args.resume)
+    folders = {}
+    for name, recipe in plan.items():
+        run_dir = out / "runs" / name
+        resume = args.resume and (run_dir / training.STATE_FILE).is_file()
+        _train(recipe, splits[name], data.bps_dim, args.data, run_dir, args, resume=resume)
+        source, epoch = _kept_checkpoints(run_dir, recipe)
+        for folder in recipes.MODEL_FOLDER_RECIPES[name][1]:
+            network = checkpoints.load(source / folder, folder)
+            metadata = {**network.checkpoint_metadata, "recipe_name": name, "kept": recipe.keep, "epoch": epoch}
+            if recipe.store_half:
+                metadata["stored_as"] = "float16"
+            if folder == "ffhnet":
+                checkpoints.save_decoder(out / folder, network, metadata=metadata, half=recipe.store_half)
+            else:
+                checkpoints.save(out / folder, network, metadata=metadata, half=recipe.store_half)
+            folders[folder] = {"recipe": name, "epoch": epoch}
+    summary = {"model": "all", "out": str(out), "folders": folders,
+               "recipes": {name: recipe.to_dict() for name, recipe in plan.items()}}
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"trained {', '.join(plan)}; the model folder is {out} ({', '.join(folders)}; runs in {Path(out, 'runs')})",
+              file=sys.stderr)
+    return 0
+
+
+def _kept_checkpoints(run_dir, recipe):
+    """(the folder holding the checkpoints ``recipe.keep`` chooses, their epoch) of a finished run."""
+    import csv
+
+    from dexdrake.errors import DexdrakeError
+
+    with open(run_dir / "metrics.csv", newline="", encoding="utf-8") as stream:
+        rows = list(csv.DictReader(stream))
+    last = int(float(rows[-1]["epoch"])) if rows else 0
+    if recipe.keep == "last":
+        return run_dir, last
+    metric = recipe.keep[len("lowest:"):]
+    if rows and metric not in rows[0]:
+        raise DexdrakeError(f"recipe keep: {recipe.keep!r}: {run_dir / 'metrics.csv'} has no column {metric!r} "
+                            f"(it has {', '.join(k for k in rows[0] if k != 'epoch')}); fix keep and rerun with "
+                            "--resume (the trained runs are kept)")
+    saved = {int(path.name.split("_")[1]): path for path in (run_dir / "snapshots").glob("epoch_*") if path.is_dir()}
+    values = {int(float(row["epoch"])): float(row[metric]) for row in rows if int(float(row["epoch"])) in saved}
+    if not values:
+        return run_dir, last
+    epoch = min(values, key=lambda e: (values[e], e))
+    return saved[epoch], epoch

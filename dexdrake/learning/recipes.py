@@ -27,6 +27,13 @@ MODELS = ("gan", "vae", "evaluator")
 MODEL_DEFAULTS = {"gan": (60, 32), "vae": (40, 5000), "evaluator": (30, 1024)}
 DISTANCE_TARGETS = ("paired", "nearest", "chamfer")
 MAX_SEED = 2**32 - 1
+# `dexdrake train all`: the named recipes a model folder is made of, the model each trains and the
+# checkpoint folders it contributes (the FFHNet run contributes its decoder, all that generating needs).
+MODEL_FOLDER_RECIPES = {
+    "generator": ("gan", ("generator", "discriminator")),
+    "evaluator": ("evaluator", ("evaluator",)),
+    "ffhnet": ("vae", ("ffhnet",)),
+}
 
 
 @dc.dataclass
@@ -67,6 +74,11 @@ class TrainingRecipe:
     block_width: int = 512
     # Torch CPU threads for the run; null: torch's own.
     threads: typing.Optional[int] = None
+    # `train all`: which saved checkpoint goes into the model folder: "last", or "lowest:METRIC" (the saved
+    # snapshot with the lowest value of that metrics.csv column, e.g. lowest:loss_distance).
+    keep: str = "last"
+    # `train all`: store the model folder's weights as float16 (half the size; loaded back as float32).
+    store_half: bool = False
 
     def resolved(self) -> "TrainingRecipe":
         """The same recipe with the model's defaults filled in where it says null."""
@@ -106,6 +118,8 @@ def check_recipe(recipe: TrainingRecipe, where: str = "recipe") -> None:
         raise DexdrakeError(f"{where}: learning_rate must be a finite number > 0, got {recipe.learning_rate}")
     if not 0.0 <= recipe.approach_negatives <= 1.0:
         raise DexdrakeError(f"{where}: approach_negatives must be a fraction in [0, 1], got {recipe.approach_negatives}")
+    if not (recipe.keep == "last" or (recipe.keep.startswith("lowest:") and len(recipe.keep) > len("lowest:"))):
+        raise DexdrakeError(f"{where}: keep must be 'last' or 'lowest:METRIC' (a metrics.csv column), got {recipe.keep!r}")
     if recipe.distance_target not in DISTANCE_TARGETS:
         raise DexdrakeError(f"{where}: distance_target must be one of {', '.join(DISTANCE_TARGETS)}, "
                             f"got {recipe.distance_target!r}")
