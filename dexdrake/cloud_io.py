@@ -35,6 +35,8 @@ _MAX_HEADER_BYTES = 1 << 16
 
 def load_cloud(path) -> np.ndarray:
     """(P, 3) float64 points of a .npy, .ply or .pcd file; `DexdrakeError` naming the file otherwise."""
+    if not str(path).strip():
+        raise DexdrakeError("the point cloud file name is empty; pass a .npy, .ply or .pcd file")
     path = Path(path)
     if not path.exists():
         raise DexdrakeError(f"point cloud file {path} does not exist")

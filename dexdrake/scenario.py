@@ -359,6 +359,8 @@ def LoadScenario(
     scenario = Scenario()
     base_dir = None
     if filename is not None:
+        if not str(filename).strip():
+            raise DexdrakeError("the scenario file name is empty; give an existing YAML file")
         path = Path(filename)
         if not path.is_file():
             raise DexdrakeError(f"scenario file not found: {path}; give an existing YAML file")

@@ -152,6 +152,7 @@ CASES = [
     ("generate-precision-unknown", ["generate", "--cloud", "{d}/good.npy", "--precision", "int8"], "--precision", None),
     ("generate-cloud-missing-argument", ["generate"], "--cloud", None),
     # generate: cloud files
+    ("generate-empty-file-name", ["generate", "--cloud", ""], "file name is empty", None),
     ("generate-missing-file", ["generate", "--cloud", "{d}/missing.npy"], "missing.npy", None),
     ("generate-empty-npy", ["generate", "--cloud", "{d}/empty.npy"], "empty.npy", None),
     ("generate-npy-of-strings", ["generate", "--cloud", "{d}/strings.npy"], "strings.npy", None),
@@ -191,6 +192,9 @@ CASES = [
                                    "--report", "{d}/a_file"], "--report", "{d}/a_file"),
     ("evaluate-report-under-a-file", ["evaluate", "--objects", "mug_00", "--methods", "heuristic", "--trials", "1",
                                       "--report", "{d}/a_file/report"], "--report", "{d}/a_file"),
+    ("evaluate-metrics-split-unknown", ["evaluate", "--objects", "mug_00", "--methods", "heuristic", "--trials", "1",
+                                        "--metrics", "--data", "{d}/data", "--metrics-split", "nosuch", "--report",
+                                        "{d}/metrics_report"], "nosuch", "{d}/metrics_report"),
     ("evaluate-trials-zero", ["evaluate", "--objects", "mug_00", "--methods", "heuristic", "--trials", "0"], "--trials", None),
     ("evaluate-batch-zero", ["evaluate", "--methods", "heuristic", "--batch", "0"], "--batch", None),
     ("evaluate-seeds-negative", ["evaluate", "--methods", "heuristic", "--seeds", "0", "-1", "--json"], "--seeds", None),
@@ -232,6 +236,7 @@ CASES = [
     ("metrics-cuda-missing", ["metrics", "--data", "{d}/data", "--model", "{d}/no_model", "--device", "cuda:7"],
      "--device", None),
     # run: scenario files and overrides (checked before the station is built)
+    ("run-empty-file-name", ["run", ""], "file name is empty", None),
     ("run-missing-file", ["run", "{d}/missing.yaml"], "missing.yaml", None),
     ("run-top-level-typo", ["run", "{d}/top_level_typo.yaml"], "random_sed", None),
     ("run-named-scenario-typo", ["run", "{d}/named_typo.yaml"], "random_sed", None),

@@ -74,6 +74,10 @@ def run(args) -> int:
     check_device(args.device)
     if args.report is not None:  # before the evaluation, not after it
         check_output_dir(args.report, what="--report", allow_existing=True)
+    if args.metrics:  # the dataset and its split too: a typo must not cost the whole evaluation
+        from dexdrake.learning import dataset
+
+        dataset.open_dataset(args.data).split(args.metrics_split)
     lift = LiftTrialConfig(approach_distance=args.approach_distance)
     if args.time_step is not None:
         lift = dc.replace(lift, time_step=args.time_step)
