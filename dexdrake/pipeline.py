@@ -84,15 +84,22 @@ def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline
     p_W_base = plant.GetFrameByName("iiwa_link_0").CalcPoseInWorld(plant.CreateDefaultContext()).translation()
 
     label = target_render_label(station) if camera.label else None
+    # Task-oriented grasping: the affordance stage (and, in simulation, per-part render labels).
+    stage, part_labels = _affordance_stage(scenario, station, target, camera, hardware)
+    relabelled = part_labels is not None and part_labels.parts and label is not None
     object_cloud = ObjectCloud.AddToBuilder(builder=builder, camera_config=camera, station=station,
                                             camera_name=grasping.camera, config=getattr(grasping, "perception", None), target_label=label,
-                                            seed=scenario.random_seed)
+                                            seed=scenario.random_seed, use_labels=not relabelled)
     cloud_port = object_cloud.GetOutputPort("object_cloud")
     generator = GraspGenerator.AddToBuilder(builder=builder, grasping=grasping, seed=scenario.random_seed,
                                             object_cloud_port=cloud_port)
-    affordance = AffordanceFilter.AddToBuilder(builder=builder, affordance=grasping.affordance,
-                                               grasps_port=generator.GetOutputPort("grasps"),
-                                               object_cloud_port=cloud_port)
+    affordance = AffordanceFilter.AddToBuilder(
+        builder=builder, affordance=grasping.affordance, grasps_port=generator.GetOutputPort("grasps"),
+        object_cloud_port=cloud_port, stage=stage, part_labels=part_labels, image_size=(camera.width, camera.height),
+        **_affordance_image_ports(station, grasping.camera, stage))
+    if relabelled:
+        # ObjectCloud segments the target by its body label: give it the part labels merged back.
+        builder.Connect(affordance.GetOutputPort("part_labels_merged"), object_cloud.GetInputPort("label_image"))
     ranker = GraspRanker.AddToBuilder(builder=builder, grasping=grasping,
                                       grasps_port=affordance.GetOutputPort("grasps"), object_cloud_port=cloud_port,
                                       p_W_base=p_W_base)
@@ -113,6 +120,113 @@ def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline
                     lift_check=lift_check, scene=scene, target=target)
 
 
+def _affordance_stage(scenario, station, target, camera, hardware: bool):
+    """(AffordanceStage or None, PartLabels or None) for the scenario's ``grasping.affordance``.
+
+    With a task or part, builds the stage for the target (its library name, family and parts) and raises
+    the one-line error for an unknown task or a part the object lacks now, before anything runs. In
+    simulation with label segmentation, every object's named parts get their own render label
+    (`dexdrake.objects.plant.assign_part_render_labels`) so the camera's label image separates parts.
+    """
+    config = scenario.grasping.affordance
+    if not config.enabled:
+        return None, None
+    from dexdrake.affordance.segmentation import PartLabels
+    from dexdrake.affordance.stage import AffordanceStage, TargetInfo
+    from dexdrake.objects import get_object
+    from dexdrake.objects.plant import assign_part_render_labels
+    from dexdrake.perception import CameraIntrinsics
+    from dexdrake.station import station_objects, station_plant
+
+    model = get_object(target.name)
+    labels = {}
+    if not hardware and camera.label and station.HasSubsystemNamed("scene_graph"):
+        plant = station_plant(station)
+        scene_graph = station.GetSubsystemByName("scene_graph")
+        for item in station_objects(station):
+            instance = plant.GetModelInstanceByName(item.model_name)
+            (body_index,) = plant.GetBodyIndices(instance)
+            for label, part in assign_part_render_labels(get_object(item.name), plant, scene_graph, instance).items():
+                labels[label] = (int(body_index), part)
+    part_labels = PartLabels(labels)
+    target_body = station_plant(station).GetBodyByName(target.body_name,
+                                                       station_plant(station).GetModelInstanceByName(target.model_name))
+    _, depth_camera = camera.MakeCameras()
+    intrinsics = CameraIntrinsics.from_camera_info(depth_camera.core().intrinsics())
+    info = TargetInfo(name=target.name, family=model.family, parts=model.part_names,
+                      part_labels=part_labels.labels_of_body(int(target_body.index())))
+    stage = AffordanceStage(config, info, intrinsics)
+    stage.check()
+    return stage, part_labels
+
+
+def _affordance_image_ports(station, camera_name: str, stage) -> dict:
+    """The station images the affordance stage reads (label image, RGB for the openai namer)."""
+    if stage is None:
+        return {}
+    ports = {}
+    if stage.uses_labels and station.HasOutputPort(f"{camera_name}.label_image"):
+        ports["label_image_port"] = station.GetOutputPort(f"{camera_name}.label_image")
+    if stage.needs_rgb:
+        from dexdrake.errors import DexdrakeError
+
+        if not station.HasOutputPort(f"{camera_name}.rgb_image"):
+            raise DexdrakeError(f"scenario: the openai naming backend needs an RGB image; set rgb: true on camera "
+                                f"'{camera_name}'")
+        ports["rgb_image_port"] = station.GetOutputPort(f"{camera_name}.rgb_image")
+    return ports
+
+
+def _hand_contacts_by_part(pipeline, scenario, context) -> dict:
+    """The hand's contacts with the target at this moment, counted per target part ({part: count})."""
+    from dexdrake.objects import get_object
+    from dexdrake.scenario import HAND_MODEL_NAME
+    from dexdrake.station import station_plant
+
+    plant = station_plant(pipeline.station)
+    if not plant.HasModelInstanceNamed(HAND_MODEL_NAME):
+        return {}
+    plant_context = plant.GetMyContextFromRoot(context)
+    inspector = pipeline.station.GetOutputPort("query_object").Eval(
+        pipeline.station.GetMyContextFromRoot(context)).inspector()
+    hand_bodies = set(int(i) for i in plant.GetBodyIndices(plant.GetModelInstanceByName(HAND_MODEL_NAME)))
+    target = plant.GetBodyByName(pipeline.target.body_name, plant.GetModelInstanceByName(pipeline.target.model_name))
+    model = get_object(pipeline.target.name)
+    results = plant.get_contact_results_output_port().Eval(plant_context)
+    pairs = []
+    for i in range(results.num_point_pair_contacts()):
+        info = results.point_pair_contact_info(i)
+        pairs.append((int(info.bodyA_index()), int(info.bodyB_index()), info.point_pair().id_A, info.point_pair().id_B))
+    for i in range(results.num_hydroelastic_contacts()):
+        surface = results.hydroelastic_contact_info(i).contact_surface()
+        ids = (surface.id_M(), surface.id_N())
+        bodies = [int(plant.GetBodyFromFrameId(inspector.GetFrameId(g)).index()) for g in ids]
+        pairs.append((bodies[0], bodies[1], ids[0], ids[1]))
+    counts: dict[str, int] = {}
+    for body_a, body_b, id_a, id_b in pairs:
+        for mine, other, geometry in ((body_a, body_b, id_a), (body_b, body_a, id_b)):
+            if mine == int(target.index()) and other in hand_bodies:
+                part = model.part_of_geometry(inspector.GetName(geometry))
+                counts[part] = counts.get(part, 0) + 1
+    return counts
+
+
+def _affordance_report(pipeline, scenario, context, hardware: bool) -> dict | None:
+    """The ``affordance`` entry of the result: the stage's choice and why, plus (in simulation) the
+    hand's contacts on the target's parts at the end and whether they are on the chosen part."""
+    result = _eval(pipeline.affordance, "affordance", context)
+    summary = result.summary()
+    if summary is None:
+        return None
+    if not hardware:
+        contacts = _hand_contacts_by_part(pipeline, scenario, context)
+        total = sum(contacts.values())
+        summary["hand_contacts"] = contacts
+        # On the part: the hand touches the chosen part, with at least half of its contacts there.
+        summary["contacts_on_part"] = bool(total and 2 * contacts.get(summary["part"], 0) >= total)
+    return summary
+
+
 def _eval(system, port_name: str, root_context):
     return system.GetOutputPort(port_name).Eval(system.GetMyContextFromRoot(root_context))
 
@@ -130,8 +244,10 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20, hardware: boo
         in the hand), ``object`` (its name), ``grasp`` ({"X_WG": 4x4 list (m), "joints": 12 (rad),
         "score", "index" (rank)} or None), ``candidates`` (generated), ``reachable`` (True when a
         candidate had pre-grasp, grasp and lift IK solutions), ``timings_ms`` (perception, generation,
-        ranking, planning, execution: wall ms), ``message`` (one line). "no reachable grasp: ..." when
-        planning found nothing: a result, not an exception.
+        ranking, planning, execution: wall ms), ``message`` (one line), ``affordance`` (None without a
+        task; else the stage's choice: task, object, parts, part, why per stage, part points, filter,
+        kept, and in simulation ``hand_contacts`` {part: contacts} at the end and ``contacts_on_part``).
+        "no reachable grasp: ..." when planning found nothing: a result, not an exception.
 
     With ``hardware`` the station is the hardware interface: the simulator runs at real time (rate 1),
     `dexdrake.hardware.interface.connect` waits for the robot first, the real-time clock restarts after
@@ -199,6 +315,10 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
         visualization.look_at_the_table(meshcat, target_W=pipeline.target.X_WO[:3, 3])
         visualization.draw_grasp_result(meshcat, pipeline.scene, ranked, plan, cloud=cloud,
                                         num_candidates=num_candidates_drawn)
+        if pipeline.affordance.stage is not None:
+            from dexdrake.affordance.display import draw_affordance
+
+            draw_affordance(meshcat, _eval(pipeline.affordance, "affordance", context), ranked)
 
     started = time.perf_counter()
     if plan is not None and plan.success:
@@ -241,6 +361,7 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
             reason = pipeline.station.GetOutputPort("faults").Eval(
                 pipeline.station.GetMyContextFromRoot(context)) or reason
         message = f"stopped: {reason} (sequencer FAILED at t = {context.get_time():.2f} s)"
+    affordance = _affordance_report(pipeline, scenario, context, hardware)
     return {
         "success": bool(lift.success and plan is not None and plan.success),
         "object": pipeline.target.name,
@@ -250,6 +371,7 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
         "timings_ms": {key: round(float(timings[key]), 1) for key in
                        ("perception", "generation", "ranking", "planning", "execution")},
         "message": message,
+        "affordance": affordance,
     }
 
 

@@ -36,6 +36,7 @@ from pydrake.systems.analysis import SimulatorConfig
 from pydrake.systems.sensors import CameraConfig
 from pydrake.visualization import VisualizationConfig
 
+from dexdrake.affordance.config import AffordanceConfig  # grasping.affordance: task + backends (its module documents them)
 from dexdrake.errors import DexdrakeError
 from dexdrake.perception import PerceptionConfig
 from dexdrake.paths import PACKAGE_NAME, resolve_package_uri, scenarios_dir
@@ -90,18 +91,6 @@ class EvaluatorConfig:
     checkpoint: typing.Optional[str] = None
     # With a checkpoint: candidates scoring below this success probability (0-1) are dropped.
     threshold: float = 0.5
-
-
-@dc.dataclass
-class AffordanceConfig:
-    """Task-oriented grasping (DexAfford-Prompt); pass-through when ``task`` is null."""
-
-    # The task, e.g. "hand over" or "use"; null keeps every grasp.
-    task: typing.Optional[str] = None
-    # The object part to grasp; null lets the affordance stage choose from the task.
-    part: typing.Optional[str] = None
-    # How many grasps nearest to the part are kept (the paper's k).
-    num_nearest: int = 30
 
 
 @dc.dataclass
@@ -477,8 +466,7 @@ def _check_values(scenario: Scenario) -> None:
     threshold = grasping.evaluator.threshold
     if not 0.0 <= threshold <= 1.0:
         raise DexdrakeError(f"scenario: grasping.evaluator.threshold must be a probability in [0, 1], got {threshold}")
-    if grasping.affordance.num_nearest < 1:
-        raise DexdrakeError(f"scenario: grasping.affordance.num_nearest must be >= 1, got {grasping.affordance.num_nearest}")
+    grasping.affordance.validate()
     if not re.match(r"^(cpu|cuda|mps|xpu)(:\d+)?$", grasping.device):
         raise DexdrakeError(f"scenario: grasping.device must be a torch device (cpu, cuda, cuda:N), got '{grasping.device}'")
     uses_a_network = not isinstance(grasping.generator, Heuristic) or grasping.evaluator.checkpoint is not None

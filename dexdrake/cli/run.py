@@ -15,7 +15,7 @@ import sys
 import time
 
 # The keys of the result dict (`--json` prints it).
-RESULT_KEYS = ("success", "object", "grasp", "candidates", "reachable", "timings_ms", "message")
+RESULT_KEYS = ("success", "object", "grasp", "candidates", "reachable", "timings_ms", "message", "affordance")
 TIMING_KEYS = ("perception", "generation", "ranking", "planning", "execution")
 
 
@@ -36,6 +36,9 @@ def register(subparsers) -> None:
                         help="serve Meshcat (the URL goes to stderr) and keep it up after the run until Ctrl-C")
     parser.add_argument("--html", metavar="FILE", default=None, help="save a static Meshcat recording of the run")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    parser.add_argument("--task", default=None, metavar="TASK",
+                        help="task-oriented grasping (DexAfford-Prompt): grasp the part that suits TASK, e.g. "
+                        "'hand over', 'use', 'grab', 'pour', 'open' (overrides grasping.affordance.task)")
     parser.add_argument("--hardware", action="store_true",
                         help="drive the real robot (iiwa over LCM, Robotiq 3F over Modbus TCP, cameras over LCM "
                         "or a replay) as the scenario's model_drivers, lcm_buses and hardware say, instead of "
@@ -59,6 +62,10 @@ def handle(args) -> int:
     from dexdrake.errors import DexdrakeError
 
     scenario = load_scenario_arguments(args)
+    if getattr(args, "task", None) is not None:
+        if not args.task.strip():
+            raise DexdrakeError("--task must name a task, e.g. 'hand over'")
+        scenario.grasping.affordance.task = args.task.strip()
 
     meshcat = None
     if args.meshcat or args.html:
@@ -167,6 +174,7 @@ def simulate_station(scenario, *, meshcat=None) -> dict:
         "reachable": None,
         "timings_ms": {key: (round(execution_ms, 1) if key == "execution" else 0.0) for key in TIMING_KEYS},
         "message": message,
+        "affordance": None,
     }
 
 
@@ -178,6 +186,11 @@ def format_result(result: dict) -> str:
         p_WG = ", ".join(f"{value:.3f}" for value in (row[3] for row in grasp["X_WG"][:3]))
         lines.insert(2, f"grasp: candidate {grasp['index']} of {result['candidates']}, score {grasp['score']:.3f}, "
                         f"p_WG [{p_WG}] m")
+    affordance = result.get("affordance")
+    if affordance:
+        lines.append(f"affordance: task '{affordance['task']}' -> part '{affordance['part']}' of "
+                     f"'{affordance['object']}' ({affordance['why']['reasoning']}); kept {affordance['kept']} of "
+                     f"{affordance['candidates_in']} grasps")
     timings = ", ".join(f"{k} {v:.0f} ms" for k, v in result["timings_ms"].items())
     lines.append(f"timings: {timings}")
     return "\n".join(lines)
