@@ -1,4 +1,4 @@
-"""`dexdrake train {gan,vae,evaluator}`: train a model from a dataset directory (docs/dataset.md).
+"""`dexdrake train {gan,vae,evaluator,all}`: train a model (or a whole model folder) from a dataset (docs/dataset.md).
 
 Writes checkpoints under --out (generator/ + discriminator/, ffhnet/ or evaluator/), metrics.csv and
 training_state.pt for --resume. The settings are a recipe (`dexdrake.learning.recipes`): the model's
