@@ -462,3 +462,21 @@ def test_every_command_module_is_registered():
     parser = build_parser()
     subcommands = next(action for action in parser._actions if action.dest == "command")
     assert len(subcommands.choices) == len(COMMAND_MODULES)  # one command per module, none skipped
+
+
+def test_json_stdout_holds_only_the_json_when_a_c_library_prints():
+    """With --json, what C/C++ code prints to file descriptor 1 (Open3D's warnings) goes to stderr."""
+    script = (
+        "import ctypes, sys\n"
+        "from dexdrake.cli import main, objects\n"
+        "original = objects.run\n"
+        "def run(args):\n"
+        "    ctypes.CDLL(None).printf(b'noise from C\\n')\n"
+        "    return original(args)\n"
+        "objects.run = run\n"
+        "sys.exit(main.main(['objects', '--split', 'test', '--json']))\n"
+    )
+    completed = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert completed.returncode == 0, completed.stderr
+    assert len(json.loads(completed.stdout)["objects"]) > 0
+    assert "noise from C" in completed.stderr

@@ -7,12 +7,14 @@ handlers, so ``dexdrake --help`` stays fast.
 Bad input ends with one line on stderr, ``dexdrake COMMAND: error: ...`` naming the problem, and exit
 status 2: a value argparse rejects (the types in `dexdrake.cli.arguments`), a `DexdrakeError` from the
 library, or a request too large for this machine's memory. Warnings are one line each too
-(``dexdrake COMMAND: warning: ...``), on stderr, so ``--json`` output on stdout stays valid.
+(``dexdrake COMMAND: warning: ...``), on stderr; with ``--json`` whatever C/C++ libraries print to
+stdout (Open3D's warnings) goes to stderr as well, so stdout holds the JSON document only.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import sys
@@ -69,6 +71,37 @@ def _one_line_warnings(command: str):
     return show
 
 
+@contextlib.contextmanager
+def _stdout_reserved_for_json(enabled: bool):
+    """While a --json command runs, file descriptor 1 points at stderr (where C/C++ libraries that print to
+    stdout, like Open3D, then write) and Python's sys.stdout writes to the real stdout. Only when
+    sys.stdout is file descriptor 1 (not under a test's capture)."""
+    try:
+        active = enabled and sys.stdout.fileno() == 1
+    except (AttributeError, OSError, ValueError):  # a capture object without a file descriptor
+        active = False
+    if not active:
+        yield
+        return
+    sys.stdout.flush()
+    original, saved = sys.stdout, os.dup(1)
+    os.dup2(sys.stderr.fileno(), 1)
+    sys.stdout = os.fdopen(saved, "w", encoding=original.encoding or "utf-8", errors=original.errors)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(Exception):  # C stdio buffers hold what was printed to fd 1: to stderr now
+            import ctypes
+
+            ctypes.CDLL(None).fflush(None)
+        with contextlib.suppress(BrokenPipeError):
+            sys.stdout.flush()
+        os.dup2(saved, 1)
+        with contextlib.suppress(BrokenPipeError, OSError):
+            sys.stdout.close()
+        sys.stdout = original
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -76,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), _stdout_reserved_for_json(bool(getattr(args, "json", False))):
             warnings.showwarning = _one_line_warnings(args.command)
             return int(args.handler(args) or 0)
     except DexdrakeError as error:
