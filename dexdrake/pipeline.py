@@ -177,7 +177,7 @@ def _affordance_image_ports(station, camera_name: str, stage) -> dict:
     return ports
 
 
-def _hand_contacts_by_part(pipeline, scenario, context) -> dict:
+def _hand_contacts_by_part(pipeline, context) -> dict:
     """The hand's contacts with the target at this moment, counted per target part ({part: count})."""
     from dexdrake.objects import get_object
     from dexdrake.scenario import HAND_MODEL_NAME
@@ -211,15 +211,25 @@ def _hand_contacts_by_part(pipeline, scenario, context) -> dict:
     return counts
 
 
-def _affordance_report(pipeline, scenario, context, hardware: bool) -> dict | None:
-    """The ``affordance`` entry of the result: the stage's choice and why, plus (in simulation) the
-    hand's contacts on the target's parts at the end and whether they are on the chosen part."""
-    result = _eval(pipeline.affordance, "affordance", context)
+def _affordance_report(pipeline, context, result, cloud, hardware: bool) -> dict | None:
+    """The ``affordance`` entry of the result: the stage's choice and why (``result``, the
+    AffordanceResult of the view at t = 0, whose object cloud is ``cloud``), plus in simulation the IoU
+    of its part points with the true part points and the hand's contacts on the target's parts at the
+    end (``context``) and whether they are on the chosen part."""
     summary = result.summary()
     if summary is None:
         return None
     if not hardware:
-        contacts = _hand_contacts_by_part(pipeline, scenario, context)
+        from dexdrake.affordance.truth import segmentation_iou
+        from dexdrake.objects import get_object
+
+        choice = result.choice
+        if cloud.ok and len(choice.part_mask) == len(cloud.points_W):
+            # Against the geometry: each cloud point's nearest part of the target at its initial pose.
+            summary["segmentation_iou"] = round(segmentation_iou(
+                get_object(pipeline.target.name), pipeline.target.X_WO, cloud.points_W, choice.part_mask,
+                choice.part), 4)
+        contacts = _hand_contacts_by_part(pipeline, context)
         total = sum(contacts.values())
         summary["hand_contacts"] = contacts
         # On the part: the hand touches the chosen part, with at least half of its contacts there.
@@ -299,6 +309,8 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
     started = time.perf_counter()
     ranked = _eval(pipeline.ranker, "ranked_grasps", context)
     timings["ranking"] = 1e3 * (time.perf_counter() - started)
+    # The affordance stage's answer for the view at t = 0 (later views see the arm and a moved object).
+    affordance_result = _eval(pipeline.affordance, "affordance", context)
 
     if hardware:
         # The stages took wall time the robot did not wait for: restart the real-time clock here.
@@ -318,7 +330,7 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
         if pipeline.affordance.stage is not None:
             from dexdrake.affordance.display import draw_affordance
 
-            draw_affordance(meshcat, _eval(pipeline.affordance, "affordance", context), ranked)
+            draw_affordance(meshcat, affordance_result, ranked)
 
     started = time.perf_counter()
     if plan is not None and plan.success:
@@ -361,7 +373,7 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
             reason = pipeline.station.GetOutputPort("faults").Eval(
                 pipeline.station.GetMyContextFromRoot(context)) or reason
         message = f"stopped: {reason} (sequencer FAILED at t = {context.get_time():.2f} s)"
-    affordance = _affordance_report(pipeline, scenario, context, hardware)
+    affordance = _affordance_report(pipeline, context, affordance_result, cloud, hardware)
     return {
         "success": bool(lift.success and plan is not None and plan.success),
         "object": pipeline.target.name,

@@ -127,7 +127,7 @@ class ChatEndpoint:
             raise DexdrakeError(f"{where} refused the API key from ${self.api_key_env} (HTTP 401)") from None
         except openai.APIStatusError as error:
             raise DexdrakeError(f"{where} answered HTTP {error.status_code}; check the model name") from None
-        except openai.APIError as error:  # a body that is not a chat completion
+        except (openai.APIError, ValueError) as error:  # a body that is not a chat completion (or not JSON)
             raise DexdrakeError(f"{where} sent an answer that is not a chat completion "
                                 f"({type(error).__name__})") from None
         try:

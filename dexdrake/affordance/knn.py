@@ -31,6 +31,8 @@ CLOSING_REGION_G = (np.array([0.0, -0.045, float(hand.OPENING_CENTER[2]) - 0.5 *
                     np.array([float(hand.FINGERTIP_REACH), 0.045, float(hand.OPENING_CENTER[2]) + 0.5 * hand.SPAN]))
 # The region's centre in G (m), for the distance tie-break.
 CLOSING_CENTER_G = np.array([0.09, 0.0, float(hand.OPENING_CENTER[2])])
+# The closing-region fractions use at most this many object points (evenly strided).
+MAX_REGION_POINTS = 1024
 # The part fraction is compared in steps of this (then the distance decides).
 FRACTION_STEP = 0.1
 
@@ -55,6 +57,9 @@ def closing_region_fractions(grasps: GraspCandidates, object_points_W: np.ndarra
     """Per grasp: (object points inside its closing region, the fraction of them that are part points)."""
     points = np.asarray(object_points_W, float).reshape(-1, 3)
     part_mask = np.asarray(part_mask, bool).reshape(-1)
+    if len(points) > MAX_REGION_POINTS:  # every k-th point: the fractions, at a quarter of the cost
+        step = int(np.ceil(len(points) / MAX_REGION_POINTS))
+        points, part_mask = points[::step], part_mask[::step]
     lower, upper = CLOSING_REGION_G
     counts = np.zeros(len(grasps), dtype=np.int64)
     fractions = np.zeros(len(grasps))

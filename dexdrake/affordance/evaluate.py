@@ -1,0 +1,235 @@
+"""The paper's task-oriented grasping table, regenerated in simulation (`python -m dexdrake.affordance.evaluate`).
+
+Per task (`TASK_CASES`: the scenario of scenarios/tasks.yaml and the part the task should grasp), T
+trials of the whole Drake diagram (`dexdrake.pipeline.run`: camera -> cloud -> grasps -> affordance
+filter -> ranking -> IK -> execution -> lift check) from a random scene: the object's position
+jittered by ±3 cm and its yaw uniform in [0, 360°) on the table (its most likely resting pose), and
+the camera on the table's far side at a random azimuth (±35°), distance and height, looking at the
+object. Each trial's randomness comes from SeedSequence([seed, crc32(task), trial]).
+
+Reported per task, separately (fractions):
+- ``part_accuracy``: the stage chose the task's part (`TASK_CASES`);
+- ``segmentation_iou``: IoU of the chosen part's cloud points with the points truly on that part
+  (`dexdrake.affordance.truth`);
+- ``task_success``: lifted (the run's success) **and** at the end of the lift the hand's contacts are
+  on the intended part (at least half of the hand-object contacts);
+plus ``lifted`` alone and ``trials``. Written to ``docs/results/task_oriented.json`` and a markdown
+table beside it (``task_oriented.md``) with the command that made them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import json
+import math
+import shlex
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+# Task name -> (scenario name in scenarios/tasks.yaml, the part the task grasps).
+TASK_CASES = {
+    "hammer hand over": ("HammerHandOver", "head"),
+    "hammer use": ("HammerUse", "handle"),
+    "pan grab": ("PanGrab", "handle"),
+    "spray use": ("SprayUse", "trigger_head"),
+    "brush grab": ("BrushGrab", "handle"),
+    "mug pour": ("MugPour", "handle"),
+    "drill use": ("DrillUse", "handle"),
+    "bottle open": ("BottleOpen", "cap"),
+}
+METRICS = ("part_accuracy", "segmentation_iou", "task_success", "lifted")
+# The scene's randomisation (m, deg).
+POSITION_JITTER = 0.03
+CAMERA_AZIMUTH_DEG = 35.0
+CAMERA_DISTANCE = (0.38, 0.50)
+CAMERA_HEIGHT = (0.65, 0.80)
+
+
+def tasks_file() -> Path:
+    from dexdrake.paths import scenarios_dir
+
+    return scenarios_dir() / "tasks.yaml"
+
+
+def look_at(p_WC: np.ndarray, p_WT: np.ndarray) -> np.ndarray:
+    """Rotation R_WB of a Drake camera body at ``p_WC`` looking at ``p_WT`` (+z forward, +y down in the image)."""
+    z = np.asarray(p_WT, float) - np.asarray(p_WC, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.column_stack([x, y, z])
+
+
+def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str | None = None,
+                   generator: str = "heuristic", evaluator: bool = False, base=None):
+    """The scenario of one trial: the task's scenario with a random object pose and camera view."""
+    from pydrake.common.schema import Transform
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    from dexdrake.scenario import DexGan, EvaluatorConfig, LoadScenario
+
+    name, _ = TASK_CASES[task]
+    scenario = base or LoadScenario(filename=tasks_file(), scenario_name=name)
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(task.encode()), int(trial)]))
+    scenario.random_seed = int(rng.integers(0, 2**31))
+    item = scenario.objects[0]
+    table_frame = item.pose.base_frame
+    p_TO = np.array([-0.05, 0.0, 0.0]) + np.r_[rng.uniform(-POSITION_JITTER, POSITION_JITTER, 2), 0.0]
+    yaw = rng.uniform(0.0, 2.0 * math.pi)
+    item.pose = Transform(RigidTransform(RotationMatrix.MakeZRotation(yaw), p_TO))
+    item.pose.base_frame = table_frame
+    # The table top is at world [0.55, 0, 0] in the task scenarios (the default directives).
+    p_WT = np.array([0.55, 0.0, 0.0]) + p_TO + [0.0, 0.0, 0.04]
+    azimuth = math.radians(rng.uniform(-CAMERA_AZIMUTH_DEG, CAMERA_AZIMUTH_DEG))
+    distance, height = rng.uniform(*CAMERA_DISTANCE), rng.uniform(*CAMERA_HEIGHT)
+    p_WC = p_WT + [distance * math.cos(azimuth), distance * math.sin(azimuth), height]
+    camera = scenario.cameras[scenario.grasping.camera]
+    camera.X_PB = Transform(RigidTransform(RotationMatrix(look_at(p_WC, p_WT)), p_WC))
+    if filter_method is not None:
+        scenario.grasping.affordance.filter = filter_method
+    if generator == "dexgan":
+        scenario.grasping.generator = DexGan()
+    if evaluator:
+        scenario.grasping.evaluator = EvaluatorConfig(checkpoint="pretrained://evaluator")
+    return scenario
+
+
+def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = None, generator: str = "heuristic",
+              evaluator: bool = False) -> dict:
+    """One trial: the pipeline's result reduced to the table's numbers (and the run's message)."""
+    from dexdrake.errors import DexdrakeError
+    from dexdrake.pipeline import run
+
+    _, expected_part = TASK_CASES[task]
+    scenario = trial_scenario(task, trial, seed, filter_method=filter_method, generator=generator,
+                              evaluator=evaluator)
+    started = time.perf_counter()
+    try:
+        result = run(scenario)
+    except DexdrakeError as error:
+        return {"task": task, "trial": trial, "part": None, "part_correct": False, "segmentation_iou": 0.0,
+                "lifted": False, "on_part": False, "task_success": False, "message": str(error),
+                "seconds": time.perf_counter() - started}
+    affordance = result.get("affordance") or {}
+    lifted = bool(result["success"])
+    on_part = bool(affordance.get("contacts_on_part", False))
+    return {"task": task, "trial": trial, "part": affordance.get("part"),
+            "part_correct": affordance.get("part") == expected_part,
+            "segmentation_iou": float(affordance.get("segmentation_iou", 0.0)),
+            "lifted": lifted, "on_part": on_part, "task_success": lifted and on_part,
+            "hand_contacts": affordance.get("hand_contacts", {}), "message": result["message"],
+            "seconds": round(time.perf_counter() - started, 2)}
+
+
+def _worker(args) -> dict:
+    import os
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    return run_trial(*args)
+
+
+def summarize(records: list[dict], tasks) -> dict:
+    """{"tasks": {task: {part_accuracy, segmentation_iou, task_success, lifted, trials}}, "average": {...}}."""
+    table = {}
+    for task in tasks:
+        rows = [r for r in records if r["task"] == task]
+        if not rows:
+            continue
+        table[task] = {
+            "part_accuracy": round(float(np.mean([r["part_correct"] for r in rows])), 4),
+            "segmentation_iou": round(float(np.mean([r["segmentation_iou"] for r in rows])), 4),
+            "task_success": round(float(np.mean([r["task_success"] for r in rows])), 4),
+            "lifted": round(float(np.mean([r["lifted"] for r in rows])), 4),
+            "trials": len(rows),
+        }
+    average = {key: round(float(np.mean([row[key] for row in table.values()])), 4) for key in METRICS} if table else {}
+    return {"tasks": table, "average": average}
+
+
+def markdown_table(summary: dict, command: str, title: str) -> str:
+    """The paper-style table: one column per task, rows part accuracy, segmentation IoU, task success."""
+    tasks = list(summary["tasks"])
+    head = "| | " + " | ".join(tasks) + " | average |"
+    rule = "|---|" + "---|" * (len(tasks) + 1)
+    lines = [f"## {title}", "", f"`{command}`", "", head, rule]
+    labels = {"part_accuracy": "part selection", "segmentation_iou": "segmentation IoU",
+              "task_success": "task success (lifted, contacts on the part)", "lifted": "lifted (any part)"}
+    for key in METRICS:
+        cells = [f"{100 * summary['tasks'][t][key]:.0f} %" for t in tasks]
+        lines.append(f"| {labels[key]} | " + " | ".join(cells) + f" | **{100 * summary['average'][key]:.1f} %** |")
+    trials = sorted({summary["tasks"][t]["trials"] for t in tasks})
+    lines += ["", f"Trials per task: {', '.join(map(str, trials))}."]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m dexdrake.affordance.evaluate",
+        description="The paper's task-oriented grasping table in simulation: each task of scenarios/tasks.yaml "
+        "from random object poses and camera views, through the whole Drake diagram.")
+    parser.add_argument("--tasks", nargs="+", default=list(TASK_CASES), choices=list(TASK_CASES), metavar="TASK",
+                        help=f"tasks to run (default: all: {', '.join(TASK_CASES)})")
+    parser.add_argument("--trials", type=int, default=10, help="trials per task (default 10)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the scenes (default 0)")
+    parser.add_argument("--filter", dest="filters", nargs="+", default=["contact"], choices=["contact", "palm"],
+                        help="KNN filter cost(s); several compare them on the same scenes (default: contact)")
+    parser.add_argument("--generator", default="heuristic", choices=["heuristic", "dexgan"],
+                        help="grasp generator: the heuristic sampler or the shipped DexGAN (default heuristic)")
+    parser.add_argument("--evaluator", action="store_true", help="rank with the shipped DexEvaluator")
+    parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    parser.add_argument("--out", default=None, help="write task_oriented.json / .md here (e.g. docs/results)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    args = parser.parse_args(argv)
+    if args.trials < 1 or args.workers < 1:
+        parser.error("--trials and --workers must be >= 1")
+    command = shlex.join(["python", "-m", "dexdrake.affordance.evaluate",
+                          *(argv if argv is not None else sys.argv[1:])])
+    jobs = [(task, trial, args.seed, method, args.generator, args.evaluator)
+            for method in args.filters for task in args.tasks for trial in range(args.trials)]
+    records = {method: [] for method in args.filters}
+    started = time.perf_counter()
+    with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
+        for job, record in zip(jobs, pool.map(_worker, jobs)):
+            record["filter"] = job[3]
+            records[job[3]].append(record)
+            print(f"[{sum(map(len, records.values()))}/{len(jobs)}] {job[3]} {record['task']} #{record['trial']}: "
+                  f"part {record['part']}, iou {record['segmentation_iou']:.2f}, lifted {record['lifted']}, "
+                  f"on part {record['on_part']} ({record['seconds']:.1f} s) {record['message'][:90]}",
+                  file=sys.stderr, flush=True)
+    output = {}
+    for method in args.filters:
+        summary = summarize(records[method], args.tasks)
+        summary.update({"filter": method, "generator": args.generator, "evaluator": args.evaluator,
+                        "seed": args.seed, "command": command, "records": records[method]})
+        output[method] = summary
+    elapsed = time.perf_counter() - started
+    first = output[args.filters[0]]
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        result = {key: first[key] for key in ("tasks", "average", "filter", "generator", "evaluator", "seed", "command")}
+        if len(args.filters) > 1:
+            result["comparison"] = {m: {"tasks": output[m]["tasks"], "average": output[m]["average"]}
+                                    for m in args.filters}
+        (out / "task_oriented.json").write_text(json.dumps(result, indent=2) + "\n")
+        text = ["# Task-oriented grasping in simulation (DexAfford-Prompt)", "",
+                f"Generated by `{command}` in {elapsed / 60:.1f} min. The first table is the default filter.", ""]
+        for method in args.filters:
+            text.append(markdown_table(output[method], command, f"KNN filter: {method}"))
+        (out / "task_oriented.md").write_text("\n".join(text))
+    if args.json:
+        print(json.dumps({m: {k: v for k, v in output[m].items() if k != "records"} for m in output}, indent=2))
+    else:
+        for method in args.filters:
+            print(markdown_table(output[method], command, f"KNN filter: {method}"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,359 @@
+"""DexAfford-Prompt: each backend alone, the per-part label image, the KNN filters, the stage in the diagram.
+
+The OpenAI-compatible backends talk to a small HTTP server on 127.0.0.1 that answers like the chat
+completions API (no internet, the real `openai` client); a closed port is the down endpoint.
+"""
+
+from __future__ import annotations
+
+import http.server
+import json
+import socket
+import threading
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+from dexdrake import hand
+from dexdrake.affordance import parts as part_table
+from dexdrake.affordance.backends import AffordanceWarning, OpenAINamer, OpenAIReasoner, read_mask_file
+from dexdrake.affordance.config import (AffordanceConfig, MaskSegmentation, OpenAINaming, OpenAIReasoning)
+from dexdrake.affordance.knn import CLOSING_CENTER_G, filter_grasps
+from dexdrake.affordance.segmentation import PartLabels, mask_points, merge_part_labels, pixels_of_points
+from dexdrake.affordance.stage import AffordanceStage, TargetInfo
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.objects.families import FAMILY_PARTS
+from dexdrake.perception import CameraIntrinsics, SegmentedCloud
+from dexdrake.scenario import LoadScenario
+
+HAMMER_PARTS = ("handle", "head")
+
+
+# --- part reasoning: the table ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("task, name, parts, expected", [
+    ("pour", "cup", ("body", "handle"), "handle"),
+    ("hand over", "hammer", HAMMER_PARTS, "head"),
+    ("use", "hammer", HAMMER_PARTS, "handle"),
+    ("use", "drill", ("handle", "body", "battery"), "handle"),
+    ("open", "bottle", ("body", "cap"), "cap"),
+    ("pour", "pan", ("pan", "handle"), "handle"),
+    ("use", "spray", ("bottle", "trigger_head"), "trigger_head"),
+    ("grab", "green pan", ("pan", "handle"), "handle"),
+    ("Grab", "red brush", ("handle", "bristles"), "handle"),
+    ("handover", "hammer_03", HAMMER_PARTS, "head"),
+    ("pick up", "tomato soup can", ("body",), "body"),
+])
+def test_the_table_answers_the_papers_examples(task, name, parts, expected):
+    choice = part_table.table_part(task, name, parts)
+    assert choice.part == expected and choice.backend == "table"
+
+
+def test_every_family_with_named_parts_has_table_rows_naming_its_parts():
+    for family, parts in FAMILY_PARTS.items():
+        rows = {task: part for (task, fam), part in part_table.PART_TABLE.items() if fam == family}
+        if len(parts) > 1:
+            assert "grab" in rows and "hand over" in rows, family
+        assert set(rows.values()) <= set(parts), family
+
+
+@pytest.mark.parametrize("task, name, parts, words", [
+    ("dance with", "hammer", HAMMER_PARTS, ["unknown task 'dance with'", "'hammer'", "handle, head"]),
+    ("open", "hammer", HAMMER_PARTS, ["task 'open'", "'hammer'", "handle, head"]),
+    ("open", "cup", ("body",), None),  # one part: every known task grasps it
+])
+def test_unknown_task_or_missing_part_is_one_line_naming_task_object_and_parts(task, name, parts, words):
+    if words is None:
+        assert part_table.table_part(task, name, parts).part == "body"
+        return
+    with pytest.raises(DexdrakeError) as error:
+        part_table.table_part(task, name, parts)
+    message = str(error.value)
+    assert "\n" not in message and all(word in message for word in words), message
+
+
+def test_part_names_match_loose_answers():
+    assert part_table.match_part_name("The hammer head.", HAMMER_PARTS) == "head"
+    assert part_table.match_part_name("spray handle (trigger)", ("bottle", "trigger_head")) == "trigger_head"
+    assert part_table.match_part_name("the lid", ("body", "cap")) is None
+    assert part_table.family_of_name("A frying pan") == "pan"
+
+
+# --- the OpenAI-compatible backends against a local fake server ------------------------------------
+
+
+class _ChatServer:
+    """A chat-completions endpoint on 127.0.0.1: answers every POST with ``answer`` (or ``body``)."""
+
+    def __init__(self, answer="hammer", body=None, delay=0.0):
+        self.answer, self.body, self.delay, self.requests = answer, body, delay, []
+        owner = self
+
+        class Handler(http.server.BaseHTTPRequestHandler):
+            def do_POST(self):  # noqa: N802 (http.server's name)
+                length = int(self.headers.get("Content-Length", 0))
+                owner.requests.append({"path": self.path, "auth": self.headers.get("Authorization"),
+                                       "json": json.loads(self.rfile.read(length))})
+                time.sleep(owner.delay)
+                body = owner.body if owner.body is not None else json.dumps({
+                    "id": "chatcmpl-1", "object": "chat.completion", "created": 0, "model": "fake",
+                    "choices": [{"index": 0, "finish_reason": "stop",
+                                 "message": {"role": "assistant", "content": owner.answer}}],
+                    "usage": {"prompt_tokens": 1, "completion_tokens": 1, "total_tokens": 2}})
+                data = body.encode()
+                self.send_response(200)
+                self.send_header("Content-Type", "application/json")
+                self.send_header("Content-Length", str(len(data)))
+                self.end_headers()
+                try:
+                    self.wfile.write(data)
+                except (BrokenPipeError, ConnectionResetError):
+                    pass
+
+            def log_message(self, *args):
+                pass
+
+        self.server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/v1"
+        threading.Thread(target=self.server.serve_forever, daemon=True).start()
+
+    def close(self):
+        self.server.shutdown()
+        self.server.server_close()
+
+
+@pytest.fixture
+def chat_server():
+    servers = []
+
+    def make(**options):
+        servers.append(_ChatServer(**options))
+        return servers[-1]
+
+    yield make
+    for server in servers:
+        server.close()
+
+
+def _closed_port_url() -> str:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    return f"http://127.0.0.1:{port}/v1"
+
+
+IMAGE = np.zeros((24, 32, 4), dtype=np.uint8)
+
+
+def test_openai_naming_sends_the_image_and_the_papers_prompt(chat_server, monkeypatch):
+    monkeypatch.setenv("DEXDRAKE_TEST_KEY", "sk-secret-123")
+    server = chat_server(answer="A hammer.")
+    namer = OpenAINamer(OpenAINaming(base_url=server.url, model="llava", api_key_env="DEXDRAKE_TEST_KEY", timeout=5))
+    answer = namer.name(IMAGE, truth="not used")
+    assert part_table.family_of_name(answer.name) == "hammer" and answer.backend == "openai"
+    (request,) = server.requests
+    assert request["path"] == "/v1/chat/completions" and request["json"]["model"] == "llava"
+    assert request["auth"] == "Bearer sk-secret-123"
+    content = request["json"]["messages"][0]["content"]
+    assert "Only answer the object's name" in content[0]["text"]
+    assert content[1]["image_url"]["url"].startswith("data:image/png;base64,")
+    assert "sk-secret" not in answer.reason
+    namer.name(IMAGE, truth="not used")
+    assert len(server.requests) == 1  # the same image is not asked twice
+
+
+def test_openai_reasoning_is_constrained_to_the_parts_and_falls_back_on_garbage(chat_server):
+    server = chat_server(answer="hammer head")
+    reasoner = OpenAIReasoner(OpenAIReasoning(base_url=server.url, model="gpt", timeout=5))
+    choice = reasoner.choose("hand over", "hammer", HAMMER_PARTS, "hammer")
+    assert choice.part == "head" and choice.backend == "openai"
+    prompt = json.dumps(server.requests[0]["json"]["messages"])
+    assert "handle, head" in prompt and "pour" in prompt and "spray handle (trigger)" in prompt
+    server.answer = "a banana split"
+    with pytest.warns(AffordanceWarning, match="names none of the parts"):
+        choice = reasoner.choose("use", "hammer", HAMMER_PARTS, "hammer")
+    assert choice.part == "handle" and choice.backend == "table (fallback)"
+
+
+def test_openai_endpoint_down_slow_or_garbage_is_one_clear_line(chat_server, monkeypatch):
+    monkeypatch.setenv("DEXDRAKE_TEST_KEY", "sk-secret-123")
+    cases = [(_closed_port_url(), "is not reachable"),
+             (chat_server(answer="hammer", delay=2.0).url, "did not answer within 0.5 s"),
+             (chat_server(body="this is not json").url, "not a chat completion"),
+             (chat_server(body=json.dumps({"choices": []})).url, "no message text")]
+    for url, expected in cases:
+        namer = OpenAINamer(OpenAINaming(base_url=url, api_key_env="DEXDRAKE_TEST_KEY", timeout=0.5))
+        with pytest.raises(DexdrakeError) as error:
+            namer.name(IMAGE, truth="x")
+        message = str(error.value)
+        assert expected in message and url in message and "\n" not in message, message
+        assert "sk-secret" not in message
+
+
+def test_openai_backends_load_from_the_scenario():
+    scenario = LoadScenario(filename="scenarios/tasks.yaml", scenario_name="HammerUse", scenario_text=(
+        "{grasping: {affordance: {task: use, naming: !OpenAINaming {base_url: 'http://127.0.0.1:8000/v1', "
+        "model: llava}, reasoning: !OpenAIReasoning {model: qwen}, filter: palm}}}"))
+    config = scenario.grasping.affordance
+    assert isinstance(config.naming, OpenAINaming) and config.naming.model == "llava"
+    assert isinstance(config.reasoning, OpenAIReasoning) and config.filter == "palm"
+    with pytest.raises(DexdrakeError, match="filter must be one of"):
+        LoadScenario(filename="scenarios/tasks.yaml", scenario_name="HammerUse",
+                     scenario_text="{grasping: {affordance: {filter: fingertips}}}")
+
+
+# --- part segmentation ------------------------------------------------------------------------------
+
+
+def test_label_image_separates_the_parts_and_masks_project_onto_the_cloud():
+    from dexdrake.affordance.truth import true_point_parts
+    from dexdrake.objects import get_object
+    from dexdrake.pipeline import BuildPipeline
+
+    scenario = LoadScenario(filename="scenarios/tasks.yaml", scenario_name="HammerHandOver")
+    built = BuildPipeline(scenario)
+    context = built.diagram.CreateDefaultContext()
+    station_context = built.station.GetMyContextFromRoot(context)
+    labels = built.station.GetOutputPort("camera0.label_image").Eval(station_context).data[:, :, 0]
+    stage = built.affordance.stage
+    head, handle = stage.target.part_labels["head"], stage.target.part_labels["handle"]
+    assert head != handle and np.count_nonzero(labels == head) > 200 and np.count_nonzero(labels == handle) > 200
+    # The object cloud still finds the whole hammer (part labels merged back to the body's label).
+    cloud = built.object_cloud.GetOutputPort("object_cloud").Eval(built.object_cloud.GetMyContextFromRoot(context))
+    assert cloud.ok
+    result = built.affordance.GetOutputPort("affordance").Eval(built.affordance.GetMyContextFromRoot(context))
+    choice = result.choice
+    assert choice.part == "head" and result.num_kept == 30
+    truth = true_point_parts(get_object("hammer"), built.target.X_WO, cloud.points_W)
+    on_head = truth == get_object("hammer").part_names.index("head")
+    assert np.count_nonzero(choice.part_mask & on_head) / np.count_nonzero(choice.part_mask | on_head) > 0.95
+    assert 0 < on_head.sum() < len(on_head)
+
+
+def test_merged_labels_and_pixel_projection():
+    image = np.array([[5, 1032, 1033], [32766, 1032, 7]], dtype=np.int16)
+    merged = merge_part_labels(image, PartLabels({1032: (1, "handle"), 1033: (1, "head")}))
+    np.testing.assert_array_equal(merged, [[5, 1, 1], [32766, 1, 7]])
+    intrinsics = CameraIntrinsics(4, 3, 2.0, 2.0, 1.0, 1.0)
+    points_C = np.array([[0.0, 0.0, 1.0], [0.5, 0.5, 1.0], [0.0, 0.0, -1.0]])
+    u, v = pixels_of_points(points_C, intrinsics)
+    assert (u[:2].tolist(), v[:2].tolist()) == ([1, 2], [1, 2]) and (u[2], v[2]) == (-1, -1)
+    mask = np.zeros((3, 4), bool)
+    mask[2, 2] = True
+    assert mask_points(mask, points_C, intrinsics).tolist() == [False, True, False]
+
+
+def test_mask_segmentation_reads_a_mask_file(tmp_path):
+    intrinsics = CameraIntrinsics(4, 3, 2.0, 2.0, 1.5, 1.0)
+    mask = np.zeros((3, 4), np.uint8)
+    mask[1, 2] = 255
+    np.save(tmp_path / "mask.npy", mask)
+    assert read_mask_file(tmp_path / "mask.npy", 4, 3).sum() == 1
+    with pytest.raises(DexdrakeError, match="the camera is 5x3"):
+        read_mask_file(tmp_path / "mask.npy", 5, 3)
+    config = AffordanceConfig(task="use", segmentation=MaskSegmentation(file=str(tmp_path / "mask.npy")))
+    stage = AffordanceStage(config, TargetInfo("hammer", "hammer", HAMMER_PARTS), intrinsics)
+    points_C = np.array([[0.0, 0.0, 1.0], [0.5, 0.5, 1.0]])
+    cloud = SegmentedCloud(points_C, points_C + 1.0, np.zeros((2, 3)), np.zeros((2, 3)), np.eye(4), np.eye(4), 0.0,
+                           "ok", 2, 2)
+    choice = stage.select(cloud)
+    assert choice.part == "handle" and choice.part_mask.tolist() == [True, False]
+    np.testing.assert_allclose(choice.part_points_W, [[1.0, 1.0, 2.0]])
+
+
+# --- the KNN filters ---------------------------------------------------------------------------------
+
+
+def _hammer_cloud():
+    """A hammer-like cloud on the x axis: handle points x in [-0.15, 0.05], head points x in [0.05, 0.1]."""
+    rng = np.random.default_rng(0)
+    handle = np.c_[rng.uniform(-0.15, 0.05, 600), rng.uniform(-0.012, 0.012, 600), rng.uniform(0.0, 0.024, 600)]
+    head = np.c_[rng.uniform(0.05, 0.08, 300), rng.uniform(-0.05, 0.05, 300), rng.uniform(0.0, 0.03, 300)]
+    points = np.vstack([handle, head])
+    return points, np.r_[np.zeros(600, bool), np.ones(300, bool)]
+
+
+def _top_grasps_at(xs):
+    """Top-down grasps (G's approach axis +x along -z of W, its z along +x of W), palm 0.1 m up at each x."""
+    R_WG = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    count = len(xs)
+    translations = np.c_[np.asarray(xs, float), np.zeros(count), np.full(count, 0.1)]
+    return GraspCandidates.unscored(np.tile(R_WG, (count, 1, 1)), translations, np.tile(hand.OPEN, (count, 1)),
+                                    frame="world")
+
+
+def test_both_filters_keep_the_grasps_on_the_part():
+    from dexdrake.affordance.knn import closing_region_fractions
+
+    points, on_head = _hammer_cloud()
+    grasps = _top_grasps_at(np.linspace(-0.2, 0.2, 41))
+    # The paper's palm cost: the k palms nearest the head's centroid, nearest first.
+    kept, costs = filter_grasps(grasps, points[on_head], method="palm", num_nearest=5, object_points_W=points,
+                                part_mask=on_head, p_W_object=points.mean(axis=0))
+    expected = np.sort(np.sum((grasps.translations - points[on_head].mean(0)) ** 2, axis=1))[:5]
+    np.testing.assert_allclose(costs, expected)
+    assert np.all((kept.translations[:, 0] >= 0.04 - 1e-9) & (kept.translations[:, 0] <= 0.08 + 1e-9))  # over the head
+    # The contact cost: every kept grasp closes on object points, mostly the head's.
+    kept, costs = filter_grasps(grasps, points[on_head], method="contact", num_nearest=5, object_points_W=points,
+                                part_mask=on_head, p_W_object=points.mean(axis=0))
+    counts, fractions = closing_region_fractions(kept, points, on_head)
+    assert len(kept) == 5 and np.all(np.diff(costs) >= 0)
+    assert np.all(counts > 0) and np.all(fractions >= 0.5), (kept.translations[:, 0], fractions)
+    # Part points beyond the crop are ignored; none left: every grasp passes.
+    kept, _ = filter_grasps(grasps, points[on_head] + 5.0, method="palm", p_W_object=points.mean(axis=0))
+    assert len(kept) == len(grasps)
+
+
+def test_contact_filter_prefers_grasps_closing_on_the_part_over_grasps_near_it():
+    points, on_head = _hammer_cloud()
+    # A grasp just past the head's far end (palm near the centroid, fingers on nothing) vs one on the head.
+    grasps = _top_grasps_at([0.15, 0.065])
+    kept, _ = filter_grasps(grasps, points[on_head], method="contact", num_nearest=1, object_points_W=points,
+                            part_mask=on_head)
+    assert kept.translations[0, 0] == pytest.approx(0.065)
+
+
+# --- in the diagram and on the command line ---------------------------------------------------------------
+
+
+def test_run_task_errors_name_the_task_object_and_parts(capsys):
+    from dexdrake.cli.main import main
+
+    for task, words in (("dance", ["unknown task 'dance'", "hammer", "handle, head"]),
+                        ("open", ["task 'open'", "hammer", "handle, head"])):
+        status = main(["run", "scenarios/tasks.yaml", "--scenario_name", "HammerUse", "--task", task, "--json"])
+        captured = capsys.readouterr()
+        lines = captured.err.strip().splitlines()
+        assert status == 2 and len(lines) == 1 and all(w in lines[0] for w in words), captured.err
+        assert captured.out == ""
+
+
+def test_no_task_passes_every_grasp_and_reports_nothing():
+    from dexdrake.pipeline import BuildPipeline
+    from dexdrake.scenario import default_scenario_file
+
+    built = BuildPipeline(LoadScenario(filename=default_scenario_file(), scenario_name="Default"))
+    assert built.affordance.stage is None
+    context = built.diagram.CreateDefaultContext()
+    affordance_context = built.affordance.GetMyContextFromRoot(context)
+    generated = built.generator.GetOutputPort("grasps").Eval(built.generator.GetMyContextFromRoot(context))
+    assert len(built.affordance.GetOutputPort("grasps").Eval(affordance_context)) == len(generated)
+    assert built.affordance.GetOutputPort("affordance").Eval(affordance_context).summary() is None
+
+
+@pytest.mark.slow
+def test_a_task_scenario_end_to_end_lifts_by_the_part():
+    from dexdrake.pipeline import run
+
+    scenario = LoadScenario(filename="scenarios/tasks.yaml", scenario_name="SprayUse")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = run(scenario)
+    affordance = result["affordance"]
+    assert result["success"], result["message"]
+    assert affordance["part"] == "trigger_head" and affordance["contacts_on_part"], affordance
+    assert affordance["segmentation_iou"] > 0.95 and affordance["kept"] == 30
