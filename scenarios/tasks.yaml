@@ -6,6 +6,8 @@
 # `python -m dexdrake.affordance.evaluate` runs them all from random poses and views (docs/affordance.md).
 
 HammerHandOver:
+  # Longer than the default's 10 s: the hand closes on its status (up to 5 s) before the 20 cm lift.
+  simulation_duration: 15.0
   objects:
   - name: hammer
     target: true
@@ -24,57 +26,67 @@ HammerHandOver:
       X_PB:
         translation: [0.95, 0.0, 0.75]
         rotation: !Rpy {deg: [-147.0, 0.0, 90.0]}
-  grasping:
+  grasping: &grasping
     generator: !Heuristic {}
     num_samples: 400
+    # The shipped DexEvaluator ranks the 30 kept grasps (the paper's order); no threshold, so the
+    # task's grasps are ranked, not dropped.
+    evaluator: {checkpoint: "pretrained://evaluator", threshold: 0.0}
     affordance: {task: hand over}
   visualization: &visualization {publish_contacts: false}
 
 HammerUse:
+  simulation_duration: 15.0
   objects:
   - {name: hammer, target: true, resting_pose: 0, pose: *pose}
   cameras: *cameras
-  grasping: {generator: !Heuristic {}, num_samples: 400, affordance: {task: use}}
+  grasping: {<<: *grasping, affordance: {task: use}}
   visualization: *visualization
 
 PanGrab:
+  simulation_duration: 15.0
   objects:
   - {name: frying_pan, target: true, resting_pose: 0, pose: *pose}
   cameras: *cameras
-  grasping: {generator: !Heuristic {}, num_samples: 400, affordance: {task: grab}}
+  grasping: {<<: *grasping, affordance: {task: grab}}
   visualization: *visualization
 
 SprayUse:
+  simulation_duration: 15.0
   objects:
   - {name: spray_bottle, target: true, resting_pose: 0, pose: *pose}
   cameras: *cameras
-  grasping: {generator: !Heuristic {}, num_samples: 400, affordance: {task: use}}
+  grasping: {<<: *grasping, affordance: {task: use}}
   visualization: *visualization
 
 BrushGrab:
+  simulation_duration: 15.0
   objects:
   - {name: scrub_brush, target: true, resting_pose: 0, pose: *pose}
   cameras: *cameras
-  grasping: {generator: !Heuristic {}, num_samples: 400, affordance: {task: grab}}
+  grasping: {<<: *grasping, affordance: {task: grab}}
   visualization: *visualization
 
 MugPour:
+  simulation_duration: 15.0
   objects:
   - {name: mug, target: true, resting_pose: 0, pose: *pose}
   cameras: *cameras
-  grasping: {generator: !Heuristic {}, num_samples: 400, affordance: {task: pour}}
+  grasping: {<<: *grasping, affordance: {task: pour}}
   visualization: *visualization
 
 DrillUse:
+  simulation_duration: 15.0
   objects:
   - {name: power_drill, target: true, resting_pose: 0, pose: *pose}
   cameras: *cameras
-  grasping: {generator: !Heuristic {}, num_samples: 400, affordance: {task: use}}
+  grasping: {<<: *grasping, affordance: {task: use}}
   visualization: *visualization
 
 BottleOpen:
+  simulation_duration: 15.0
   objects:
   - {name: water_bottle, target: true, resting_pose: 0, pose: *pose}
   cameras: *cameras
-  grasping: {generator: !Heuristic {}, num_samples: 400, affordance: {task: open}}
+  grasping: {<<: *grasping, affordance: {task: open}}
   visualization: *visualization
