@@ -378,7 +378,8 @@ def run_trial(obj, suite: MethodSuite, seed: int, trial: int) -> list[dict]:
         record = {"seed": int(seed), "object": obj.name, "trial": int(trial), "method": method,
                   "stable_pose_index": scene.stable_pose_index, "yaw": round(scene.yaw, 6),
                   "num_points": int(len(scene.points_Camera)), "score": None, "outcome": NO_VIEW,
-                  "success": False, "object_rise": 0.0, "palm_pose": None, "joints": None, "note": ""}
+                  "success": False, "risen": False, "object_rise": 0.0, "palm_pose": None, "joints": None,
+                  "note": ""}
         if scene.X_WCamera is not None:
             try:
                 grasp_Camera = suite.propose(method, scene, seed)
@@ -392,7 +393,7 @@ def run_trial(obj, suite: MethodSuite, seed: int, trial: int) -> list[dict]:
                                         stable_pose_index=scene.stable_pose_index, yaw=scene.yaw,
                                         config=lift_config)
                 score = grasp_O.scores[0]
-                record.update(outcome=result.outcome, success=bool(result.success),
+                record.update(outcome=result.outcome, success=bool(result.success), risen=bool(result.risen),
                               object_rise=round(float(result.object_rise), 6),
                               score=None if np.isnan(score) else round(float(score), 6),
                               palm_pose=np.asarray(result.X_OG).round(6).tolist(),
@@ -509,7 +510,9 @@ def summarize(records: list[dict], object_names, methods, seeds) -> dict:
     ``average_success[method]``: the mean over seeds of that seed's success fraction over all trials
     of all objects; ``std[method]``: the standard deviation of those per-seed fractions (ddof = 1; 0
     with one seed); ``per_object[object][method]``: success fraction over all seeds' trials;
-    ``per_seed[seed][method]``: each seed's fraction; ``outcomes[method][outcome]``: counts.
+    ``per_seed[seed][method]``: each seed's fraction; ``outcomes[method][outcome]``: counts;
+    ``average_risen[method]``: the same mean as ``average_success`` by the paper's criterion (the
+    object rose more than 15 cm, held or not).
     """
     per_seed = {str(s): {} for s in seeds}
     per_object = {name: {} for name in object_names}
@@ -524,12 +527,15 @@ def summarize(records: list[dict], object_names, methods, seeds) -> dict:
             per_object[name][method] = float(np.mean([r["success"] for r in rows])) if rows else float("nan")
         for r in mine:
             outcomes[method][r["outcome"]] = outcomes[method].get(r["outcome"], 0) + 1
-    average, spread = {}, {}
+    average, spread, risen = {}, {}, {}
     for method in methods:
         values = np.array([per_seed[str(s)][method] for s in seeds])
         average[method] = float(values.mean())
         spread[method] = float(values.std(ddof=1)) if len(values) > 1 else 0.0
-    return {"average_success": average, "per_object": per_object, "seeds": list(seeds), "std": spread,
+        risen[method] = float(np.mean([np.mean([bool(r.get("risen", False)) for r in records
+                                                if r["method"] == method and r["seed"] == seed] or [np.nan])
+                                       for seed in seeds]))
+    return {"average_success": average, "average_risen": risen, "per_object": per_object, "seeds": list(seeds), "std": spread,
             "std_ddof": 1, "per_seed": per_seed, "outcomes": outcomes, "methods": list(methods),
             "objects": list(object_names)}
 

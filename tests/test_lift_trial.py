@@ -83,6 +83,24 @@ def test_light_fingertip_pinch_on_a_heavy_low_friction_bar_slips():
     assert result.outcome == "slipped", result
     assert 0.05 < result.object_rise < 0.15  # it rose with the hand, but not fully
     assert result.relative_motion_rotation > np.radians(30.0)  # it turned in the hand
+    assert not result.risen  # nor by the paper's criterion: it rose less than 15 cm
+
+
+def test_the_paper_criterion_counts_a_lift_and_not_a_collision():
+    obj = _box()
+    lifted = run_lift_trial(obj, _top_down_grasp(obj, 0.11), hand.OPEN)
+    assert lifted.outcome == "lifted" and lifted.risen and lifted.to_json()["risen"] is True
+    collided = run_lift_trial(obj, _top_down_grasp(obj, 0.08), hand.OPEN)
+    assert collided.outcome == "collision" and not collided.risen
+
+
+def test_trial_config_rejects_bad_requests_by_name():
+    from dexdrake.errors import DexdrakeError
+
+    with pytest.raises(DexdrakeError, match="contact"):
+        LiftTrialConfig(contact="soft")
+    with pytest.raises(DexdrakeError, match="grip_speed"):
+        LiftTrialConfig(grip_speed=2.0)
 
 
 def test_same_pinch_with_the_bar_held_at_its_centre_is_lifted():
@@ -150,4 +168,8 @@ def test_early_decision_agrees_with_the_full_hold_and_saves_simulated_time():
     assert early.outcome == full.outcome == "lifted"
     assert "decided" in early.note and early.sim_time < full.sim_time - 0.05
     assert abs(early.object_rise - full.object_rise) < 0.005
-    assert full.sim_time == pytest.approx(LiftTrialConfig().duration, abs=0.01)
+    # The full run holds for the whole lift and hold after the fingers settled (the settle test fires
+    # between min_close_duration and close_duration).
+    config = LiftTrialConfig()
+    closing = full.sim_time - config.lift_duration - config.hold_duration
+    assert config.min_close_duration - 0.01 <= closing <= config.close_duration + 0.01

@@ -34,6 +34,12 @@ def register(subparsers) -> None:
                         help="use an existing Dask scheduler (e.g. tcp://host:8786) instead of a local cluster; "
                              "its workers need dexdrake installed")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="run seed; same seed, same data (default 0)")
+    parser.add_argument("--compact", action="store_true",
+                        help="keep the views' BPS in DIR/.view-cache instead of the shards (what the repository "
+                             "commits; a fresh clone renders the cache again with --render-views)")
+    parser.add_argument("--render-views", action="store_true",
+                        help="only render the view cache of DIR's compact shards (deterministic; ~30 ms a view), "
+                             "nothing else; the other options are ignored")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     parser.set_defaults(handler=run)
 
@@ -44,6 +50,14 @@ def run(args) -> int:
     from dexdrake.datagen.runner import DatagenOptions, resolve_objects, run_datagen
     from dexdrake.datagen.shards import PlanSettings
 
+    if args.render_views:
+        from dexdrake.datagen.view_cache import render_view_cache
+
+        counts = render_view_cache(Path(args.out), progress=not args.json)
+        print(json.dumps(counts) if args.json else
+              f"rendered {counts['rendered_views']} views of {counts['rendered_shards']} shards "
+              f"({counts['cached_shards']} already cached)")
+        return 0
     objects = resolve_objects(args.objects, args.split)
     width, height = args.image_size
     view_config = {} if (width, height) == (640, 480) else {"width": int(width), "height": int(height)}
@@ -53,7 +67,8 @@ def run(args) -> int:
                             poses_per_object=args.poses_per_object, grasps_per_shard=args.grasps_per_shard,
                             view_config=view_config)
     options = DatagenOptions(out=Path(args.out), settings=settings, workers=args.workers,
-                             scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty())
+                             scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty(),
+                             compact=args.compact)
     summary = run_datagen(options)
     if args.json:
         json.dump(summary, sys.stdout)

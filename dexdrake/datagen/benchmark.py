@@ -81,8 +81,8 @@ def heuristic_yield(split: str = "train", trials_per_object: int = 4, seed: int 
     heuristic grasps (`plan_heuristic_trials` with ``seed``); an object that offers fewer grasps is
     charged the missing ones as collisions (the sampler found no collision-free grasp), so the total
     ``lifted`` fraction is lifted / requested grasps with collisions counted. Returns a JSON-ready
-    dict {"objects": {name: {"trials", "fractions": {outcome: fraction}}}, "total": {...},
-    "seconds"}.
+    dict {"objects": {name: {"trials", "fractions": {outcome: fraction}, "risen"}}, "total": {...},
+    "seconds"}; ``risen`` is the fraction by the paper's criterion (the object rose more than 15 cm).
     """
     from dexdrake.datagen.heuristic_sampler import plan_heuristic_trials
     from dexdrake.datagen.lift_trial import OUTCOMES, LiftTrialConfig, run_lift_trial
@@ -92,10 +92,11 @@ def heuristic_yield(split: str = "train", trials_per_object: int = 4, seed: int 
     names = list(names) if names is not None else object_names(split)
     start = time.perf_counter()
     per_object, total = {}, {name: 0 for name in OUTCOMES}
+    total_risen = 0
     for name in names:
         obj = get_object(name)
         counts = {outcome: 0 for outcome in OUTCOMES}
-        outcomes = []
+        outcomes, risen = [], 0
         planned = plan_heuristic_trials(obj, trials_per_object, seed, config=sampler_config)
         counts["collision"] += trials_per_object - len(planned)
         for plan in planned:
@@ -103,13 +104,17 @@ def heuristic_yield(split: str = "train", trials_per_object: int = 4, seed: int 
                                     yaw=plan.yaw, config=config)
             counts[result.outcome] += 1
             outcomes.append(result.outcome)
+            risen += int(result.risen)
         for outcome in OUTCOMES:
             total[outcome] += counts[outcome]
+        total_risen += risen
         per_object[name] = {"trials": trials_per_object, "outcomes": outcomes,
-                            "fractions": {k: round(v / trials_per_object, 4) for k, v in counts.items()}}
+                            "fractions": {k: round(v / trials_per_object, 4) for k, v in counts.items()},
+                            "risen": round(risen / trials_per_object, 4)}
         if progress:
             print(name, counts, flush=True)
     count = trials_per_object * len(names)
     return {"objects": per_object, "total": {"trials": count, "counts": total,
-                                             "fractions": {k: round(v / max(count, 1), 4) for k, v in total.items()}},
+                                             "fractions": {k: round(v / max(count, 1), 4) for k, v in total.items()},
+                                             "risen": round(total_risen / max(count, 1), 4)},
             "seconds": round(time.perf_counter() - start, 2), "time_step": config.time_step}

@@ -44,8 +44,8 @@ CONTACT_MODELS = ("point", "hydroelastic")
 class LiftTrialConfig:
     """Timing, thresholds and gains of one lift trial (SI units: s, m, rad, N/m)."""
 
-    # Discrete time step of the MultibodyPlant (s); docs/trials.md has the agreement with a converged
-    # reference that chose it.
+    # Discrete time step of the MultibodyPlant (s); docs/trials.md has the agreement with the converged
+    # reference (hydroelastic pads, 1e-3 s) and the costs that chose it.
     time_step: float = 2e-3
     # Contact model: "point" (the default) or "hydroelastic" (compliant pads on the fingers and the
     # palm, rigid hydroelastic objects, point contact between the object and the table).
@@ -54,6 +54,8 @@ class LiftTrialConfig:
     # contact="hydroelastic" (the pads are rubber over a stiff shell; 1e6 Pa gives mm-scale sinkage).
     pad_hydroelastic_modulus: float = 1.0e6
     pad_resolution_hint: float = 0.01
+    # Resolution hint (m) of the objects' rigid hydroelastic meshes (curved shapes), contact="hydroelastic".
+    object_resolution_hint: float = 0.005
     # Friction coefficient (static = dynamic) of every hand geometry; None keeps the hand model's own
     # (robotiq_3f.sdf: 1.2, which Drake's combination rule 2·a·b/(a + b) turns into about 1.0 against
     # the objects' default 0.9 / 0.8, the datasheet's rubber pads).
@@ -63,10 +65,11 @@ class LiftTrialConfig:
     # ``min_close_duration`` at which every finger joint has moved less than ``settled_speed`` times
     # ``settle_check_period`` since the previous check (the real hand reports "all fingers stopped";
     # the displacement over a check period ignores contact chatter, which instantaneous speeds do not),
-    # so no trial lifts a grasp that is still closing.
+    # so no trial lifts a grasp that is still closing. 0.2 rad/s instead of 0.05 changed 1 of 106
+    # outcomes and saves 5 % (docs/trials.md).
     close_duration: float = 2.4
     min_close_duration: float = 0.2
-    settled_speed: float = 0.05
+    settled_speed: float = 0.2
     settle_check_period: float = 0.05
     # Height (m) the palm rises.
     lift_height: float = 0.2
@@ -356,7 +359,7 @@ def _set_contact_properties(plant, scene_graph, hand_instance, object_instance, 
                         AddCompliantHydroelasticProperties(config.pad_resolution_hint,
                                                            config.pad_hydroelastic_modulus, properties)
                     else:
-                        AddRigidHydroelasticProperties(0.005, properties)
+                        AddRigidHydroelasticProperties(config.object_resolution_hint, properties)
                 scene_graph.AssignRole(source, geometry, properties, RoleAssign.kReplace)
 
     replace(hand_instance, True)

@@ -43,6 +43,9 @@ class DatagenOptions:
     retries: int = 2
     # Show the tqdm progress bar on stderr.
     progress: bool = True
+    # Store the views' BPS in the regenerable view cache instead of the shards (compact shards, what
+    # the repository commits; dexdrake.datagen.view_cache), compacting every finished shard at the end.
+    compact: bool = False
 
 
 def _log(message: str) -> None:
@@ -104,6 +107,12 @@ def run_datagen(options: DatagenOptions) -> dict:
     plan = shard_lib.plan_run(objects, settings)
     out.mkdir(parents=True, exist_ok=True)
     resumed = shard_lib.load_or_write_plan(out, plan)
+    # Compact shards whose view cache is missing (a fresh clone) get it rendered, not regenerated.
+    from dexdrake.datagen.view_cache import compact_dataset, render_view_cache
+
+    rendered = render_view_cache(out, progress=options.progress)
+    if rendered["rendered_shards"]:
+        _log(f"rendered the view cache of {rendered['rendered_shards']} compact shards ({rendered['rendered_views']} views)")
     finished, pending, corrupt = shard_lib.check_shards(out, plan)
     for name, reason in corrupt.items():
         _log(f"shard {name} is corrupt or stale ({reason}); regenerating it")
@@ -113,6 +122,10 @@ def run_datagen(options: DatagenOptions) -> dict:
     run = {"trials": 0, "lifted": 0, "simulated": 0, "shards": 0, "workers": 0, "failed": {}}
     if pending:
         _run_pending(options, out, pending, settings, writer, run)
+    if options.compact:
+        compacted = compact_dataset(out)
+        if compacted:
+            _log(f"compacted {compacted} shards (view BPS in {out}/.view-cache)")
     wall_time = time.perf_counter() - start
     summary = build_summary(out, plan, run, wall_time, corrupt=sorted(corrupt), resumed=resumed)
     write_summary(out, summary)

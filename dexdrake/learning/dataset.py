@@ -39,6 +39,11 @@ from dexdrake.learning.grasps import NUM_JOINTS, GraspCandidates
 FORMAT_NAME = "dexdrake-grasp-dataset"
 FORMAT_VERSION = 1
 SHARD_SUFFIX = ".h5"
+# A compact shard keeps its views' poses but not their BPS, which is a deterministic render of the
+# object, its resting pose and the camera pose (`dexdrake.datagen.view_cache` makes it); the BPS
+# then lives in VIEW_CACHE_DIR/<shard name>.npz beside the shards (one array per object name).
+VIEW_CACHE_DIR = ".view-cache"
+VIEWS_IN_CACHE = "view-cache"
 # Outcome codes stored on disk (uint8); the index into this tuple is the code.
 OUTCOMES = ("lifted", "slipped", "dropped", "collision")
 LIFTED = 0
@@ -312,9 +317,20 @@ def _read_shard(path: Path) -> tuple[dict, list[ObjectRecord]]:
                 )
             attributes = {key: _plain(value) for key, value in file.attrs.items()}
             pose = int(attributes.get("meta_stable_pose_index", -1))
+            cached = None
+            if attributes.get("views_bps") == VIEWS_IN_CACHE:
+                cached = _read_view_cache(path)
             records = []
             for group in file["objects"].values():
-                grasp_count, view_count = len(group["grasps/outcomes"]), len(group["views/bps"])
+                name = str(group.attrs["name"])
+                if cached is None:
+                    bps = group["views/bps"][()]
+                elif name in cached:
+                    bps = cached[name]
+                else:
+                    raise DexdrakeError(f"the view cache of shard {path} lacks object {name!r}; render it again "
+                                        f"(dexdrake datagen --render-views {path.parent})")
+                grasp_count, view_count = len(group["grasps/outcomes"]), len(group["views/X_CO"])
                 records.append(ObjectRecord(
                     name=str(group.attrs["name"]),
                     split=str(group.attrs["split"]),
@@ -322,7 +338,7 @@ def _read_shard(path: Path) -> tuple[dict, list[ObjectRecord]]:
                     grasp_translations=group["grasps/translations"][()],
                     grasp_joints=group["grasps/joints"][()],
                     grasp_outcomes=group["grasps/outcomes"][()],
-                    view_bps=group["views/bps"][()],
+                    view_bps=bps,
                     view_X_CO=group["views/X_CO"][()],
                     view_X_WCamera=group["views/X_WCamera"][()],
                     seed=int(group.attrs.get("seed", -1)),
@@ -334,6 +350,25 @@ def _read_shard(path: Path) -> tuple[dict, list[ObjectRecord]]:
         raise
     except (KeyError, OSError, ValueError) as error:
         raise DexdrakeError(f"dataset shard {path} is corrupt or incomplete ({error}); delete it and regenerate it") from None
+
+
+def view_cache_path(shard_path) -> Path:
+    """Where the BPS of a compact shard's views is cached (VIEW_CACHE_DIR beside the shard)."""
+    shard_path = Path(shard_path)
+    return shard_path.parent / VIEW_CACHE_DIR / f"{shard_path.name[: -len(SHARD_SUFFIX)]}.npz"
+
+
+def _read_view_cache(shard_path: Path) -> dict[str, np.ndarray]:
+    path = view_cache_path(shard_path)
+    if not path.exists():
+        raise DexdrakeError(f"shard {shard_path} keeps its views' BPS in a cache that is not rendered yet; run "
+                            f"`dexdrake datagen --render-views {shard_path.parent}` (deterministic, about 30 ms a view)")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {key: data[key] for key in data.files}
+    except (OSError, ValueError) as error:
+        raise DexdrakeError(f"view cache {path} is unreadable ({error}); delete it and run "
+                            f"`dexdrake datagen --render-views {shard_path.parent}`") from None
 
 
 def _plain(value):

@@ -1,0 +1,164 @@
+"""Compact shards: the views' BPS moved out of the shard into a regenerable cache, and rendered back.
+
+A view's BPS is a deterministic function of the object, its resting pose on the table (stable pose
+index and yaw, the shard's ``meta_stable_pose_index`` / ``meta_yaw``), the camera model and the camera
+pose X_WCamera the shard keeps. A compact shard keeps everything else (grasps, X_CO, X_WCamera) and
+the attribute ``views_bps = "view-cache"``; its BPS lives in ``<dataset>/.view-cache/<shard>.npz``
+(`dexdrake.learning.dataset.view_cache_path`), which `open_dataset` reads. The repository commits
+compact shards (20,000 views of 4096 float32 distances are 330 MB; their poses are 2 MB) and
+`dexdrake datagen --render-views DIR` renders the cache on a fresh clone; each rendered view is
+checked against the X_CO the shard stored, so a cache never silently differs from the generated data.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning.dataset import SHARD_SUFFIX, VIEWS_IN_CACHE, view_cache_path
+
+# Rendered views must reproduce the stored object pose in the centroid frame to this tolerance (m,
+# and the same number for the rotation entries): the centroid moves if the cloud does.
+X_CO_TOLERANCE = 1e-5
+
+
+def _shards(directory: Path) -> list[Path]:
+    return sorted(p for p in directory.glob(f"*{SHARD_SUFFIX}") if p.is_file() and not p.name.startswith("."))
+
+
+def _write_cache(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.parent / f".{path.name}.{os.getpid()}.tmp"
+    try:
+        with open(temporary, "wb") as file:
+            np.savez(file, **arrays)
+            file.flush()
+            os.fsync(file.fileno())
+        os.replace(temporary, path)
+    finally:
+        if temporary.exists():
+            temporary.unlink()
+
+
+def compact_shard(path) -> bool:
+    """Move the views' BPS of shard ``path`` into its cache file and rewrite the shard without it
+    (both atomically, cache first, so an interruption leaves a valid shard). -> False when the shard
+    was already compact."""
+    import h5py
+
+    path = Path(path)
+    with h5py.File(path, "r") as source:
+        if source.attrs.get("views_bps") == VIEWS_IN_CACHE:
+            return False
+        arrays = {str(group.attrs["name"]): group["views/bps"][()].astype(np.float32)
+                  for group in source["objects"].values()}
+    _write_cache(view_cache_path(path), arrays)
+    temporary = path.parent / f".{path.name}.{os.getpid()}.tmp"
+    try:
+        with h5py.File(path, "r") as source, h5py.File(temporary, "w") as target:
+            for key, value in source.attrs.items():
+                target.attrs[key] = value
+            target.attrs["views_bps"] = VIEWS_IN_CACHE
+            objects = target.create_group("objects")
+            for name, group in source["objects"].items():
+                copy = objects.create_group(name)
+                for key, value in group.attrs.items():
+                    copy.attrs[key] = value
+                source.copy(group["grasps"], copy, name="grasps")
+                views = copy.create_group("views")
+                for key in group["views"]:
+                    if key != "bps":
+                        source.copy(group["views"][key], views, name=key)
+            target.flush()
+        os.replace(temporary, path)
+    finally:
+        if temporary.exists():
+            temporary.unlink()
+    return True
+
+
+def compact_dataset(directory) -> int:
+    """Compact every shard of ``directory``; -> how many were rewritten."""
+    directory = Path(directory)
+    return sum(compact_shard(path) for path in _shards(directory))
+
+
+def _plan_sources(directory: Path) -> tuple[dict[str, str], dict]:
+    """Shard name -> object source (library name or file) and the view config, from plan.json."""
+    plan_path = directory / "plan.json"
+    if not plan_path.exists():
+        return {}, {}
+    plan = json.loads(plan_path.read_text())
+    sources = {shard["name"]: shard["source"] for shard in plan.get("shards", [])}
+    return sources, dict(plan.get("settings", {}).get("view_config", {}))
+
+
+def render_shard_cache(path, source: str | None = None, view_config: dict | None = None) -> int:
+    """Render the views of compact shard ``path`` into its cache; -> the number of views.
+
+    ``source`` is what `get_object` loads (default: the shard's object name); ``view_config`` the plan's
+    camera settings. Raises DexdrakeError when a view does not reproduce its stored X_CO.
+    """
+    import h5py
+
+    from dexdrake.datagen.shards import _view_kwargs
+    from dexdrake.datagen.views import ViewConfig, ViewRenderer, object_pose_on_table
+    from dexdrake.learning import bps as bps_lib
+    from dexdrake.objects import get_object
+
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as file:
+            attributes = dict(file.attrs)
+            if attributes.get("views_bps") != VIEWS_IN_CACHE:
+                return 0
+            groups = {str(group.attrs["name"]): (group["views/X_WCamera"][()], group["views/X_CO"][()])
+                      for group in file["objects"].values()}
+    except (OSError, KeyError):
+        return 0  # unreadable: the shard check reports it and the run regenerates it
+    if "meta_stable_pose_index" not in attributes or "meta_yaw" not in attributes:
+        raise DexdrakeError(f"shard {path} does not record its resting pose (meta_stable_pose_index, meta_yaw); "
+                            "its views cannot be rendered again: regenerate the shard")
+    config = ViewConfig(**_view_kwargs(view_config))
+    basis = bps_lib.default_basis()
+    arrays = {}
+    for name, (X_WCameras, X_COs) in groups.items():
+        obj = get_object(source or name)
+        X_TO = obj.stable_poses()[int(attributes["meta_stable_pose_index"])][0]
+        renderer = ViewRenderer(obj, object_pose_on_table(X_TO, float(attributes["meta_yaw"])), config)
+        features = np.zeros((len(X_WCameras), bps_lib.NUM_BASIS_POINTS), dtype=np.float32)
+        for k, (X_WCamera, X_CO) in enumerate(zip(X_WCameras, X_COs)):
+            view, reason = renderer.view(X_WCamera, basis=basis)
+            if view is None or not np.allclose(view.X_CO, X_CO, atol=X_CO_TOLERANCE):
+                raise DexdrakeError(f"view {k} of shard {path} renders differently from when it was generated "
+                                    f"({reason or 'another centroid'}); regenerate the shard")
+            features[k] = view.bps
+        arrays[name] = features
+    _write_cache(view_cache_path(path), arrays)
+    return sum(len(value) for value in arrays.values())
+
+
+def render_view_cache(directory, progress: bool = False) -> dict:
+    """Render the cache of every compact shard of ``directory`` that lacks one; -> counts."""
+    import sys
+
+    directory = Path(directory)
+    if not directory.is_dir():
+        raise DexdrakeError(f"dataset directory {directory} does not exist")
+    sources, view_config = _plan_sources(directory)
+    rendered_shards, rendered_views, present = 0, 0, 0
+    for path in _shards(directory):
+        if view_cache_path(path).exists():
+            present += 1
+            continue
+        views = render_shard_cache(path, sources.get(path.name[: -len(SHARD_SUFFIX)]), view_config)
+        if views:
+            rendered_shards += 1
+            rendered_views += views
+            if progress:
+                print(f"dexdrake datagen: rendered {views} views of {path.name}", file=sys.stderr, flush=True)
+    return {"rendered_shards": rendered_shards, "rendered_views": rendered_views, "cached_shards": present}

@@ -1,0 +1,52 @@
+"""Compact shards: the views' BPS moves to a cache that renders back bit for bit."""
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dexdrake.datagen import view_cache
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning.dataset import open_dataset, view_cache_path
+
+SHARD = Path(__file__).resolve().parents[1] / "datasets" / "sim_test" / "baseball-p00-b000.h5"
+
+
+@pytest.fixture
+def dataset(tmp_path):
+    shutil.copy(SHARD, tmp_path / SHARD.name)
+    shutil.copy(SHARD.parent / "plan.json", tmp_path / "plan.json")
+    return tmp_path
+
+
+def test_compacting_keeps_the_data_and_a_lost_cache_renders_back_identically(dataset):
+    original = open_dataset(dataset).objects[0]
+    size = (dataset / SHARD.name).stat().st_size
+    assert view_cache.compact_dataset(dataset) == 1
+    assert view_cache.compact_dataset(dataset) == 0  # already compact
+    assert (dataset / SHARD.name).stat().st_size < size
+    compact = open_dataset(dataset).objects[0]
+    np.testing.assert_array_equal(compact.view_bps, original.view_bps.astype(np.float32))
+    np.testing.assert_array_equal(compact.grasp_outcomes, original.grasp_outcomes)
+
+    view_cache_path(dataset / SHARD.name).unlink()
+    with pytest.raises(DexdrakeError, match="--render-views"):
+        open_dataset(dataset)
+    counts = view_cache.render_view_cache(dataset)
+    assert counts["rendered_views"] == original.num_views
+    np.testing.assert_array_equal(open_dataset(dataset).objects[0].view_bps, original.view_bps.astype(np.float32))
+
+
+def test_a_view_that_renders_differently_is_refused(dataset):
+    import h5py
+
+    view_cache.compact_dataset(dataset)
+    view_cache_path(dataset / SHARD.name).unlink()
+    with h5py.File(dataset / SHARD.name, "r+") as file:
+        group = next(iter(file["objects"].values()))
+        X_CO = group["views/X_CO"][()]
+        X_CO[0, 0, 3] += 0.01  # the stored centroid no longer matches the render
+        group["views/X_CO"][...] = X_CO
+    with pytest.raises(DexdrakeError, match="renders differently"):
+        view_cache.render_view_cache(dataset)
