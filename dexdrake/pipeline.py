@@ -133,6 +133,7 @@ def _affordance_stage(scenario, station, target, camera, hardware: bool):
         return None, None
     from dexdrake.affordance.segmentation import PartLabels
     from dexdrake.affordance.stage import AffordanceStage, TargetInfo
+    from dexdrake.errors import DexdrakeError
     from dexdrake.objects import get_object
     from dexdrake.objects.plant import assign_part_render_labels
     from dexdrake.perception import CameraIntrinsics
@@ -156,6 +157,9 @@ def _affordance_stage(scenario, station, target, camera, hardware: bool):
     info = TargetInfo(name=target.name, family=model.family, parts=model.part_names,
                       part_labels=part_labels.labels_of_body(int(target_body.index())))
     stage = AffordanceStage(config, info, intrinsics)
+    if hardware and stage.uses_labels:
+        raise DexdrakeError("scenario: grasping.affordance.segmentation !LabelSegmentation works in simulation only "
+                            "(per-part render labels); on hardware use !MaskSegmentation {file} or its part_mask port")
     stage.check()
     return stage, part_labels
 

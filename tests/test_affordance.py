@@ -357,3 +357,18 @@ def test_a_task_scenario_end_to_end_lifts_by_the_part():
     assert result["success"], result["message"]
     assert affordance["part"] == "trigger_head" and affordance["contacts_on_part"], affordance
     assert affordance["segmentation_iou"] > 0.95 and affordance["kept"] == 30
+
+
+def test_meshcat_shows_the_part_points_and_the_kept_grasps_by_score():
+    from pydrake.geometry import StartMeshcat
+
+    from dexdrake.affordance.display import PATH, draw_affordance
+    from dexdrake.affordance.stage import AffordanceChoice
+    from dexdrake.systems.affordance_filter import AffordanceResult
+
+    meshcat = StartMeshcat()
+    points, on_head = _hammer_cloud()
+    choice = AffordanceChoice("hand over", "hammer", HAMMER_PARTS, "head", "n", "r", "s", points[on_head], on_head)
+    grasps = _top_grasps_at([0.05, 0.06, 0.07]).with_scores([0.9, 0.7, 0.5])
+    assert draw_affordance(meshcat, AffordanceResult(choice), grasps) == 3
+    assert meshcat.HasPath(f"{PATH}/part_points") and meshcat.HasPath(f"{PATH}/kept/2/approach")
