@@ -93,8 +93,8 @@ OneOfEverything:
       lcm_status_period: 0.005
     robotiq_3f: !Robotiq3FDriver
       status_period: 0.01
-      min_speed: 80.0
-      max_speed: 400.0
+      min_speed: 25.5
+      max_speed: 127.4
       min_force_fraction: 0.25
       stiffness: 20.0
       damping: 1.0

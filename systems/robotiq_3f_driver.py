@@ -61,12 +61,14 @@ class Robotiq3FDriver:
 
     # Seconds between driver updates (request ramp, status debounce); the real hand reports at ~100 Hz.
     status_period: float = 0.01
-    # Finger closing speed (counts/s) at speed byte 0; the real hand's slowest is 1/5 of its fastest.
-    min_speed: float = 80.0
-    # Finger closing speed (counts/s) at speed byte 255 (full stroke in about 0.65 s).
-    max_speed: float = 400.0
-    # Squeezing torque, as a fraction of each joint's effort limit, at force byte 0 (15 N of 60 N).
-    min_force_fraction: float = 0.25
+    # Finger drive rate (counts/s) at speed byte 0: the datasheet's 22 mm/s at the fingertip
+    # (``hand.closing_rate``; a full stroke takes 10 s).
+    min_speed: float = float(hand.closing_rate(0))
+    # Finger drive rate (counts/s) at speed byte 255: the datasheet's 110 mm/s (a full stroke in 2 s).
+    max_speed: float = float(hand.closing_rate(255))
+    # Squeezing torque, as a fraction of each joint's effort limit, at force byte 0 (the datasheet's
+    # 15 N of 60 N, ``hand.MIN_FORCE_FRACTION``).
+    min_force_fraction: float = hand.MIN_FORCE_FRACTION
     # PD stiffness (N·m/rad) of the hand's joint actuators (SAP implicit PD).
     stiffness: float = 20.0
     # PD damping (N·m·s/rad) of the hand's joint actuators.
