@@ -10,7 +10,8 @@
 time is measured on its own: the cache entries keep the results and the planner's first event, at
 t = 0, reuses them), then simulates until the sequencer is DONE or FAILED, at most until the later of
 the plan's end + `END_MARGIN` and the scenario's ``simulation_duration`` (the planned motion, 7-11 s,
-can outlast a short duration), and returns the result dict of `dexdrake.cli.run.RESULT_KEYS`. Units: metres, radians, seconds (``timings_ms`` in milliseconds).
+can outlast a short duration), and returns a `RunResult` (what `dexdrake run --json` prints, via
+`RunResult.to_json`). Units: metres, radians, seconds (``timings_ms`` in milliseconds).
 """
 
 from __future__ import annotations
@@ -24,6 +25,61 @@ import numpy as np
 END_MARGIN = 0.5
 # Simulated seconds per simulator call while waiting for DONE / FAILED.
 ADVANCE_CHUNK = 0.25
+# The stages whose wall time a run reports (`RunResult.timings_ms`), in order.
+TIMING_KEYS = ("perception", "generation", "ranking", "planning", "execution")
+
+
+@dc.dataclass(frozen=True)
+class ChosenGrasp:
+    """The grasp a run executed: ``X_WG`` (4, 4) grasp frame in world (m), ``joints`` (12,) hand joint
+    targets (rad), its ranking ``score`` and ``index`` (its rank among the ranked candidates)."""
+
+    X_WG: np.ndarray
+    joints: np.ndarray
+    score: float
+    index: int
+
+    def to_json(self) -> dict:
+        return {"X_WG": np.asarray(self.X_WG).round(6).tolist(), "joints": np.asarray(self.joints).round(6).tolist(),
+                "score": float(self.score), "index": int(self.index)}
+
+
+@dc.dataclass(frozen=True)
+class RunResult:
+    """What `run` returns: one scenario end to end.
+
+    ``success``: the target rose >= ``grasping.lift_success_height`` and stayed in the hand;
+    ``object``: its name; ``grasp``: the executed `ChosenGrasp` or None; ``candidates``: how many were
+    generated; ``reachable``: a candidate had pre-grasp, grasp and lift IK solutions; ``timings_ms``:
+    wall ms per stage (`TIMING_KEYS`); ``message``: one line saying how the run ended ("no reachable
+    grasp: ..." when planning found nothing: a result, not an exception); ``affordance``: None without a
+    task, else the stage's choice (task, object, parts, part, why per stage, part points, filter, kept,
+    and in simulation ``hand_contacts`` {part: contacts} at the end and ``contacts_on_part``).
+    """
+
+    success: bool
+    object: str | None
+    grasp: ChosenGrasp | None
+    candidates: int
+    reachable: bool
+    timings_ms: dict[str, float]
+    message: str
+    affordance: dict | None = None
+
+    def to_json(self) -> dict:
+        """The result as plain JSON types (`dexdrake run --json`), one key per field, in field order."""
+        values = {field.name: getattr(self, field.name) for field in dc.fields(self)}
+        values["grasp"] = None if self.grasp is None else self.grasp.to_json()
+        values["timings_ms"] = dict(self.timings_ms)
+        return values
+
+    # Read-only item access to the JSON form (``result["success"]``), for callers written against the
+    # plain dict `run` returned before; new code reads the attributes.
+    def __getitem__(self, key: str):
+        return self.to_json()[key]
+
+    def get(self, key: str, default=None):
+        return self.to_json().get(key, default)
 
 
 @dc.dataclass
@@ -245,7 +301,7 @@ def _eval(system, port_name: str, root_context):
     return system.GetOutputPort(port_name).Eval(system.GetMyContextFromRoot(root_context))
 
 
-def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20, hardware: bool = False) -> dict:
+def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20, hardware: bool = False) -> RunResult:
     """Runs ``scenario`` end to end: perception, generation, ranking, planning, execution, lift check.
 
     Args:
@@ -254,14 +310,7 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20, hardware: boo
             coloured by score, the chosen grasp and the planned path of the grasp frame), or None.
 
     Returns:
-        The result dict: ``success`` (the target rose >= ``grasping.lift_success_height`` and stayed
-        in the hand), ``object`` (its name), ``grasp`` ({"X_WG": 4x4 list (m), "joints": 12 (rad),
-        "score", "index" (rank)} or None), ``candidates`` (generated), ``reachable`` (True when a
-        candidate had pre-grasp, grasp and lift IK solutions), ``timings_ms`` (perception, generation,
-        ranking, planning, execution: wall ms), ``message`` (one line), ``affordance`` (None without a
-        task; else the stage's choice: task, object, parts, part, why per stage, part points, filter,
-        kept, and in simulation ``hand_contacts`` {part: contacts} at the end and ``contacts_on_part``).
-        "no reachable grasp: ..." when planning found nothing: a result, not an exception.
+        A `RunResult`; "no reachable grasp: ..." when planning found nothing is a result, not an exception.
 
     With ``hardware`` the station is the hardware interface: the simulator runs at real time (rate 1),
     `dexdrake.hardware.interface.connect` waits for the robot first, the real-time clock restarts after
@@ -280,7 +329,7 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20, hardware: boo
             close(pipeline.station)
 
 
-def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool) -> dict:
+def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool) -> RunResult:
     from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
 
     from dexdrake.systems.grasp_sequencer import Phase
@@ -364,9 +413,8 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
     grasp = None
     if plan is not None and plan.success:
         index = int(plan.chosen_index)
-        grasp = {"X_WG": np.asarray(plan.X_WG).round(6).tolist(),
-                 "joints": np.asarray(plan.hand_joints).round(6).tolist(),
-                 "score": float(ranked.scores[index]), "index": index}
+        grasp = ChosenGrasp(X_WG=np.array(plan.X_WG, dtype=float), joints=np.array(plan.hand_joints, dtype=float),
+                            score=float(ranked.scores[index]), index=index)
     message = _message(cloud, generator_status, generated, ranked, plan, phase, lift, context.get_time())
     if phase == Phase.FAILED and plan is not None and plan.success:
         reason = _eval(pipeline.sequencer, "status", context).reason
@@ -378,17 +426,16 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
                 pipeline.station.GetMyContextFromRoot(context)) or reason
         message = f"stopped: {reason} (sequencer FAILED at t = {context.get_time():.2f} s)"
     affordance = _affordance_report(pipeline, context, affordance_result, cloud, hardware)
-    return {
-        "success": bool(lift.success and plan is not None and plan.success),
-        "object": pipeline.target.name,
-        "grasp": grasp,
-        "candidates": int(len(generated)),
-        "reachable": bool(plan is not None and plan.success),
-        "timings_ms": {key: round(float(timings[key]), 1) for key in
-                       ("perception", "generation", "ranking", "planning", "execution")},
-        "message": message,
-        "affordance": affordance,
-    }
+    return RunResult(
+        success=bool(lift.success and plan is not None and plan.success),
+        object=pipeline.target.name,
+        grasp=grasp,
+        candidates=int(len(generated)),
+        reachable=bool(plan is not None and plan.success),
+        timings_ms={key: round(float(timings[key]), 1) for key in TIMING_KEYS},
+        message=message,
+        affordance=affordance,
+    )
 
 
 def _message(cloud, generator_status, generated, ranked, plan, phase, lift, sim_time: float) -> str:

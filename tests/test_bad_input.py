@@ -11,7 +11,7 @@ location that cannot be written). Each must end with:
 - stdout empty or valid JSON;
 - no output file or directory created or changed.
 
-All cases run in-process through ``dexdrake.cli.main.main`` (fast: imports are shared); the 21 cases in
+All cases run in-process through ``dexdrake.cli.main.main`` (fast: imports are shared); the 23 cases in
 ``SUBPROCESS`` (every command, every class) also run as real ``python -m dexdrake`` processes in the
 default suite, two at a time, and every other case runs as a subprocess with ``--runslow``.
 """
@@ -37,7 +37,8 @@ SUBPROCESS = {
     "generate-npy-header-lies", "generate-ply-header-claims-more", "generate-repeated-point", "generate-not-a-ply",
     "trial-seed-negative", "trial-millimetre-mesh", "trial-urdf-non-number", "evaluate-report-is-a-file",
     "train-out-has-a-run", "train-lr-nan", "bench-inference-repeats-zero", "metrics-n-zero", "run-top-level-typo",
-    "run-plant-enum", "run-plant-negative-time-step", "run-camera-zero-width", "no-such-command",
+    "run-plant-enum", "run-plant-negative-time-step", "run-camera-zero-width", "run-html-under-a-file",
+    "datagen-workers-zero", "no-such-command",
 }
 
 
@@ -274,6 +275,26 @@ CASES = [
     ("run-iiwa-control-mode", ["run", "--scenario_text", "{model_drivers: {iiwa14: !IiwaDriver {control_mode: fly}}}"],
      "model_drivers.iiwa14.control_mode", None),
     ("run-millimetre-object", ["run", "--scenario_text", "{objects: [{name: '{d}/millimetres.obj'}]}"], "--scale", None),
+    ("run-html-is-a-directory", ["run", "--html", "{d}/folder.npy"], "--html", "{d}/folder.npy"),
+    ("run-html-under-a-file", ["run", "--html", "{d}/a_file/run.html"], "--html", "{d}/a_file"),
+    # datagen: checked before plan.json (or anything else) is written
+    ("datagen-seed-negative", ["datagen", "--out", "{d}/datagen_run", "--objects", "mug_00", "--seed", "-1"], "--seed",
+     "{d}/datagen_run"),
+    ("datagen-seed-above-32-bits", ["datagen", "--out", "{d}/datagen_run", "--objects", "mug_00", "--seed",
+                                    str(2**32)], "--seed", "{d}/datagen_run"),
+    ("datagen-workers-zero", ["datagen", "--out", "{d}/datagen_run", "--objects", "mug_00", "--workers", "0", "--json"],
+     "--workers", "{d}/datagen_run"),
+    ("datagen-image-size-zero", ["datagen", "--out", "{d}/datagen_run", "--objects", "mug_00", "--image-size", "0", "0"],
+     "--image-size", "{d}/datagen_run"),
+    ("datagen-grasps-per-object-zero", ["datagen", "--out", "{d}/datagen_run", "--grasps-per-object", "0"],
+     "--grasps-per-object", "{d}/datagen_run"),
+    ("datagen-views-per-object-zero", ["datagen", "--out", "{d}/datagen_run", "--views-per-object", "0"],
+     "--views-per-object", "{d}/datagen_run"),
+    ("datagen-poses-per-object-zero", ["datagen", "--out", "{d}/datagen_run", "--poses-per-object", "0"],
+     "--poses-per-object", "{d}/datagen_run"),
+    ("datagen-grasps-per-shard-negative", ["datagen", "--out", "{d}/datagen_run", "--grasps-per-shard", "-5"],
+     "--grasps-per-shard", "{d}/datagen_run"),
+    ("datagen-out-is-a-file", ["datagen", "--out", "{d}/a_file", "--objects", "mug_00"], "--out", "{d}/a_file"),
     ("no-such-command", ["frobnicate"], "frobnicate", None),
 ]
 
@@ -453,6 +474,25 @@ def test_a_checkpoint_with_nan_weights_is_refused(tmp_path):
     checkpoints.save(tmp_path / "evaluator", network)
     with pytest.raises(DexdrakeError, match="NaN or inf"):
         checkpoints.load(tmp_path / "evaluator", "evaluator")
+
+
+def test_datagen_removes_the_temporary_files_of_an_interrupted_run(tmp_path, capfd):
+    """A dead process's ``.<name>.<pid>.tmp`` files go at the start of a run; a running process's stay."""
+    from dexdrake.learning.dataset import VIEW_CACHE_DIR
+
+    (tmp_path / VIEW_CACHE_DIR).mkdir()
+    dead = 2**22 + 17  # above Linux's pid_max: no process has it
+    stale = [tmp_path / f".plan.json.{dead}.tmp", tmp_path / f".mug_00_p0_b0.h5.{dead}.tmp",
+             tmp_path / VIEW_CACHE_DIR / f".mug_00_p0_b0.npz.{dead}.tmp"]
+    live = tmp_path / f".summary.json.{os.getpid()}.tmp"
+    kept = [live, tmp_path / "notes.tmp", tmp_path / ".notes.tmp"]
+    for path in stale + kept:
+        path.write_text("x")
+    assert main(["datagen", "--out", str(tmp_path), "--render-views", "--json"]) == 0
+    captured = capfd.readouterr()
+    assert json.loads(captured.out)["rendered_shards"] == 0
+    assert "removed 3 temporary files" in captured.err
+    assert not any(path.exists() for path in stale) and all(path.exists() for path in kept)
 
 
 def test_every_command_module_is_registered():

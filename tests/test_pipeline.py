@@ -9,9 +9,14 @@ import sys
 import numpy as np
 import pytest
 
-from dexdrake.cli.run import RESULT_KEYS, TIMING_KEYS
 from dexdrake.paths import scenarios_dir
+from dexdrake.pipeline import RunResult
 from dexdrake.scenario import DEFAULT_SCENARIO_NAME, LoadScenario, default_scenario_file
+
+
+# What `dexdrake run --json` prints: these keys, in this order (users parse them).
+JSON_KEYS = ["success", "object", "grasp", "candidates", "reachable", "timings_ms", "message", "affordance"]
+TIMING_KEYS = {"perception", "generation", "ranking", "planning", "execution"}
 
 
 def _default(text: str | None = None):
@@ -59,10 +64,10 @@ def test_an_empty_view_is_a_clear_result_not_a_crash():
     # The workspace box holds no part of the table or the object: perception finds nothing.
     result = run(_default("{grasping: {perception: {workspace_lower: [2.0, 2.0, 0.0], "
                           "workspace_upper: [2.5, 2.5, 0.5]}}}"))
-    assert set(result) == set(RESULT_KEYS)
-    assert result["success"] is False and result["reachable"] is False and result["grasp"] is None
-    assert result["candidates"] == 0
-    assert result["message"].startswith("no reachable grasp: perception found no object cloud")
+    assert isinstance(result, RunResult) and list(result.to_json()) == JSON_KEYS
+    assert result.success is False and result.reachable is False and result.grasp is None
+    assert result.candidates == 0
+    assert result.message.startswith("no reachable grasp: perception found no object cloud")
 
 
 def test_default_scenario_lifts_the_object():
@@ -70,18 +75,21 @@ def test_default_scenario_lifts_the_object():
     from dexdrake.pipeline import run
 
     result = run(_default())
-    assert set(result) == set(RESULT_KEYS) and set(result["timings_ms"]) == set(TIMING_KEYS)
-    assert result["success"] is True, result["message"]
-    assert result["object"] == "tomato_soup_can" and result["reachable"] is True
-    assert result["candidates"] == 400
-    grasp = result["grasp"]
-    X_WG = np.asarray(grasp["X_WG"])
+    assert set(result.timings_ms) == TIMING_KEYS
+    assert result.success is True, result.message
+    assert result.object == "tomato_soup_can" and result.reachable is True
+    assert result.candidates == 400
+    grasp = result.grasp
+    X_WG = grasp.X_WG
     assert X_WG.shape == (4, 4) and np.allclose(X_WG[:3, :3].T @ X_WG[:3, :3], np.eye(3), atol=1e-5)
-    assert len(grasp["joints"]) == 12 and 0.0 <= grasp["score"] <= 1.0 and grasp["index"] >= 0
+    assert grasp.joints.shape == (12,) and 0.0 <= grasp.score <= 1.0 and grasp.index >= 0
     assert np.linalg.norm(X_WG[:2, 3] - [0.5, 0.0]) < 0.15  # near the can (table-top x -0.05 -> world 0.5)
-    assert all(value > 0.0 for value in result["timings_ms"].values())
-    assert result["message"].startswith("lifted")
-    json.dumps(result)  # JSON-serialisable as `--json` prints it
+    assert all(value > 0.0 for value in result.timings_ms.values())
+    assert result.message.startswith("lifted")
+    printed = json.loads(json.dumps(result.to_json()))  # JSON-serialisable as `--json` prints it
+    assert list(printed) == JSON_KEYS and np.allclose(printed["grasp"]["X_WG"], X_WG, atol=1e-6)
+    assert printed["grasp"]["index"] == grasp.index and len(printed["grasp"]["joints"]) == 12
+    assert result["success"] is True and result.get("affordance") is None  # the dict-style reads still work
 
 
 def test_out_of_reach_ends_with_no_reachable_grasp():
@@ -90,10 +98,10 @@ def test_out_of_reach_ends_with_no_reachable_grasp():
     scenario = LoadScenario(filename=scenarios_dir() / "out_of_reach.yaml", scenario_name="OutOfReach",
                             scenario_text="{grasping: {num_samples: 100}}")
     result = run(scenario)
-    assert result["success"] is False and result["reachable"] is False and result["grasp"] is None
-    assert result["candidates"] == 100  # seen and sampled: it is the planner that says no
-    assert result["message"].startswith("no reachable grasp: tried")
-    assert result["timings_ms"]["execution"] < 1000.0  # nothing was executed
+    assert result.success is False and result.reachable is False and result.grasp is None
+    assert result.candidates == 100  # seen and sampled: it is the planner that says no
+    assert result.message.startswith("no reachable grasp: tried")
+    assert result.timings_ms["execution"] < 1000.0  # nothing was executed
 
 
 def test_cli_run_json_prints_the_result_dict():
@@ -105,7 +113,7 @@ def test_cli_run_json_prints_the_result_dict():
     assert "Traceback" not in completed.stderr
     assert completed.returncode == 1  # nothing lifted
     result = json.loads(completed.stdout)
-    assert set(result) == set(RESULT_KEYS)
+    assert list(result) == JSON_KEYS
     assert result["message"].startswith("no reachable grasp")
 
 

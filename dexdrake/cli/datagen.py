@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+from dexdrake.cli.arguments import MAX_SEED, positive_int, seed
+
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -18,22 +20,23 @@ def register(subparsers) -> None:
                         help="the library split to generate (default: train, when --objects is not given)")
     parser.add_argument("--objects", nargs="+", default=None, metavar="NAME",
                         help="library object names or object files (default: every object of --split)")
-    parser.add_argument("--grasps-per-object", type=int, default=600, metavar="N",
+    parser.add_argument("--grasps-per-object", type=positive_int, default=600, metavar="N",
                         help="grasps sampled and executed per object (default 600; the sampler may find fewer)")
-    parser.add_argument("--views-per-object", type=int, default=50, metavar="N",
+    parser.add_argument("--views-per-object", type=positive_int, default=50, metavar="N",
                         help="rendered views kept per object (default 50, as the paper's 5,750 scenes / 115 objects)")
-    parser.add_argument("--poses-per-object", type=int, default=5, metavar="N",
+    parser.add_argument("--poses-per-object", type=positive_int, default=5, metavar="N",
                         help="resting poses per object: stable faces x random yaw (default 5)")
-    parser.add_argument("--grasps-per-shard", type=int, default=50, metavar="N",
+    parser.add_argument("--grasps-per-shard", type=positive_int, default=50, metavar="N",
                         help="at most N grasps per shard, the unit of work, retry and resume (default 50)")
-    parser.add_argument("--image-size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"),
+    parser.add_argument("--image-size", type=positive_int, nargs=2, default=(640, 480), metavar=("W", "H"),
                         help="rendered image size in pixels (default 640 480, like a RealSense D415)")
-    parser.add_argument("--workers", type=int, default=2, metavar="N",
+    parser.add_argument("--workers", type=positive_int, default=2, metavar="N",
                         help="local Dask worker processes, one thread each (default 2; ignored with --scheduler)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="use an existing Dask scheduler (e.g. tcp://host:8786) instead of a local cluster; "
                              "its workers need dexdrake installed")
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="run seed; same seed, same data (default 0)")
+    parser.add_argument("--seed", type=seed, default=0, metavar="S",
+                        help=f"run seed in [0, {MAX_SEED}]; same seed, same data (default 0)")
     parser.add_argument("--compact", action="store_true",
                         help="keep the views' BPS in DIR/.view-cache instead of the shards (what the repository "
                              "commits; a fresh clone renders the cache again with --render-views)")
@@ -47,9 +50,17 @@ def register(subparsers) -> None:
 def run(args) -> int:
     from pathlib import Path
 
+    from dexdrake.cli.arguments import check_output_dir
     from dexdrake.datagen.runner import DatagenOptions, resolve_objects, run_datagen
     from dexdrake.datagen.shards import PlanSettings
+    from dexdrake.datagen.temporaries import remove_stale_temporaries
 
+    # A file, or a folder that cannot be written, fails before anything is planned or written.
+    check_output_dir(args.out, what="--out", allow_existing=True)
+    removed = remove_stale_temporaries(args.out)
+    if removed:
+        print(f"dexdrake datagen: removed {len(removed)} temporary files an interrupted run left in {args.out}",
+              file=sys.stderr)
     if args.render_views:
         from dexdrake.datagen.view_cache import render_view_cache
 
