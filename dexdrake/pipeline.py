@@ -113,7 +113,6 @@ def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline
     from pydrake.systems.framework import DiagramBuilder
 
     from dexdrake.errors import DexdrakeError
-    from dexdrake.planning import PlannerOptions
     from dexdrake.station import MakeStation, station_objects, station_plant
     from dexdrake.systems.affordance_filter import AffordanceFilter
     from dexdrake.systems.approach_planner import ApproachPlanner, planning_scene_for_station
@@ -161,7 +160,7 @@ def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline
                                       p_W_base=p_W_base)
     scene = planning_scene_for_station(scenario, station)
     planner = ApproachPlanner.AddToBuilder(builder=builder, scene=scene,
-                                           options=PlannerOptions.from_config(grasping.ik),
+                                           options=grasping.ik,
                                            grasps_port=ranker.GetOutputPort("ranked_grasps"), station=station)
     sequencer = GraspSequencer.AddToBuilder(builder=builder, plan_port=planner.GetOutputPort("plan"),
                                             station=station)

@@ -41,7 +41,7 @@ def pipeline_benchmark(num_samples: int = 400, repeats: int = 5, seed: int = 0, 
 
     from dexdrake.errors import DexdrakeError
     from dexdrake.pipeline import BuildPipeline
-    from dexdrake.planning import PlannerOptions, plan_approach
+    from dexdrake.planning import plan_approach
     from dexdrake.scenario import DEFAULT_SCENARIO_NAME, LoadScenario, default_scenario_file
 
     if int(repeats) < 1:
@@ -70,7 +70,7 @@ def pipeline_benchmark(num_samples: int = 400, repeats: int = 5, seed: int = 0, 
         model_name, body_name = name.split("::", 1)
         body = plant.GetBodyByName(body_name, plant.GetModelInstanceByName(model_name))
         object_poses[name] = RigidTransform(body_poses[int(body.index())])
-    options = PlannerOptions.from_config(scenario.grasping.ik)
+    options = scenario.grasping.ik
 
     times = {stage: [] for stage in STAGES}
     counts = {}

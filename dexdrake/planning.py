@@ -26,8 +26,8 @@ A scene with nothing reachable yields an `ApproachPlan` with ``success`` False a
 "no reachable grasp", never an exception. Units: metres, radians, seconds.
 """
 
-from __future__ import annotations
-
+# No `from __future__ import annotations`: Drake's yaml_load_typed reads PlannerOptions' field types (it is
+# the scenario's grasping.ik).
 import dataclasses as dc
 import math
 import time
@@ -59,7 +59,7 @@ NO_REACHABLE_GRASP = "no reachable grasp"
 
 @dc.dataclass
 class PlannerOptions:
-    """Options of `plan_approach` (field names shared with dexdrake.scenario.IkConfig)."""
+    """Options of `plan_approach`; a scenario's ``grasping.ik`` is one of these."""
 
     # Pre-grasp standoff (m) back along the grasp frame's approach axis (-x of G).
     pregrasp_distance: float = 0.12
@@ -80,9 +80,10 @@ class PlannerOptions:
     orientation_tolerance: float = 0.05
     # Weight of the cost (per rad^2) for moving the iiwa joints away from each stage's seed.
     seed_cost_weight: float = 0.01
-    # Weights of the costs that pull the grasp frame onto its goal inside the tolerances: per m^2 of
-    # position error, and c of c * (1 - cos(angle error)).
+    # Weight of the cost that pulls the grasp frame onto its position goal inside the tolerance (per m^2
+    # of position error).
     position_cost_weight: float = 1.0e4
+    # Weight c of the cost c * (1 - cos(angle error)) that pulls it onto its orientation goal.
     orientation_cost_weight: float = 1.0e3
     # At most this many ranked candidates are tried before reporting "no reachable grasp".
     max_candidates: int = 50
@@ -112,28 +113,27 @@ class PlannerOptions:
     # tried instead (the start's grasp frame raised, then the pre-grasp's raised).
     via_clearance: float = 0.2
 
-    @classmethod
-    def from_config(cls, config, **overrides) -> "PlannerOptions":
-        """Options from any object with (some of) these fields, e.g. a dexdrake.scenario.IkConfig."""
-        values = {f.name: getattr(config, f.name) for f in dc.fields(cls) if hasattr(config, f.name)}
-        values.update(overrides)
-        return cls(**values)
-
-    def validate(self) -> None:
+    def validate(self, prefix: str = "planner ") -> None:
+        """`DexdrakeError` naming the first unusable field (``prefix`` + its name, e.g. "grasping.ik.")."""
         if self.solver not in ("snopt", "ipopt"):
-            raise DexdrakeError(f"planner solver must be 'snopt' or 'ipopt', got {self.solver!r}")
+            raise DexdrakeError(f"{prefix}solver must be 'snopt' or 'ipopt', got {self.solver!r}")
         if not 0.0 < self.velocity_scale <= 1.0:
-            raise DexdrakeError(f"planner velocity_scale must be in (0, 1], got {self.velocity_scale}")
+            raise DexdrakeError(f"{prefix}velocity_scale must be in (0, 1], got {self.velocity_scale}")
         for name in ("pregrasp_distance", "position_tolerance", "orientation_tolerance", "influence_distance",
                      "approach_speed", "lift_speed", "min_segment_duration"):
             if not getattr(self, name) > 0.0:
-                raise DexdrakeError(f"planner {name} must be > 0, got {getattr(self, name)}")
+                raise DexdrakeError(f"{prefix}{name} must be > 0, got {getattr(self, name)}")
+        for name in ("lift_height", "minimum_distance", "grasp_minimum_distance", "max_hand_penetration",
+                     "seed_cost_weight", "position_cost_weight", "orientation_cost_weight", "max_planning_time",
+                     "close_duration", "hold_duration", "via_clearance"):
+            if not math.isfinite(getattr(self, name)):
+                raise DexdrakeError(f"{prefix}{name} must be a finite number, got {getattr(self, name)}")
         if self.path_check_samples < 0:
-            raise DexdrakeError(f"planner path_check_samples must be >= 0, got {self.path_check_samples}")
+            raise DexdrakeError(f"{prefix}path_check_samples must be >= 0, got {self.path_check_samples}")
         if self.max_solver_iterations < 1:
-            raise DexdrakeError(f"planner max_solver_iterations must be >= 1, got {self.max_solver_iterations}")
+            raise DexdrakeError(f"{prefix}max_solver_iterations must be >= 1, got {self.max_solver_iterations}")
         if self.max_candidates < 1:
-            raise DexdrakeError(f"planner max_candidates must be >= 1, got {self.max_candidates}")
+            raise DexdrakeError(f"{prefix}max_candidates must be >= 1, got {self.max_candidates}")
 
 
 # ----------------------------------------------------------------------------------------------------

@@ -37,8 +37,10 @@ from pydrake.systems.sensors import CameraConfig
 from pydrake.visualization import VisualizationConfig
 
 from dexdrake.affordance.config import AffordanceConfig  # grasping.affordance: task + backends (its module documents them)
+from dexdrake.datagen.lift_trial import LiftTrialConfig
 from dexdrake.errors import DexdrakeError
 from dexdrake.perception import PerceptionConfig
+from dexdrake.planning import PlannerOptions
 from dexdrake.paths import PACKAGE_NAME, resolve_package_uri, scenarios_dir
 from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
 
@@ -82,8 +84,10 @@ class Heuristic:
 
 
 @dc.dataclass
-class EvaluatorConfig:
-    """The learned grasp evaluator that ranks candidates."""
+class RankerConfig:
+    """How the GraspRanker scores candidates: the learned evaluator (a DexEvaluator checkpoint; its
+    architecture is `dexdrake.learning.networks.EvaluatorConfig`, stored beside the weights) or, without
+    one, a geometric score."""
 
     # Checkpoint folder of the DexEvaluator (a path, package://dexdrake/... or pretrained://evaluator
     # for the shipped one); null ranks by a geometric score instead (systems/grasp_ranker.py), with that
@@ -93,26 +97,9 @@ class EvaluatorConfig:
     threshold: float = 0.5
 
 
-@dc.dataclass
-class IkConfig:
-    """The approach planner: inverse kinematics for pre-grasp, grasp and lift poses."""
-
-    # Pre-grasp standoff (m) back along the grasp frame's approach axis (-x of G).
-    pregrasp_distance: float = 0.12
-    # Lift height (m) above the grasp pose, world +z.
-    lift_height: float = 0.20
-    # Minimum signed distance (m) kept between the robot and the table / object (hand-object at grasp excluded).
-    minimum_distance: float = 0.005
-    # Position tolerance (m) of each IK goal, per axis.
-    position_tolerance: float = 0.005
-    # Orientation tolerance (rad) of each IK goal.
-    orientation_tolerance: float = 0.05
-    # At most this many ranked candidates are tried before reporting "no reachable grasp".
-    max_candidates: int = 50
-    # Fraction (0-1] of the iiwa velocity limits the planned trajectory uses.
-    velocity_scale: float = 0.5
-    # The solver: "snopt" or "ipopt".
-    solver: str = "snopt"
+# The name RankerConfig had before (it clashed with the network's EvaluatorConfig); kept only for
+# dexdrake/affordance/evaluate.py until it moves to RankerConfig.
+EvaluatorConfig = RankerConfig
 
 
 @dc.dataclass
@@ -124,19 +111,21 @@ class GraspingConfig:
     # Number of grasp candidates generated per object cloud.
     num_samples: int = 400
     # The evaluator that scores and thresholds the candidates.
-    evaluator: EvaluatorConfig = dc.field(default_factory=EvaluatorConfig)
+    evaluator: RankerConfig = dc.field(default_factory=RankerConfig)
     # Task-oriented filtering of the candidates.
     affordance: AffordanceConfig = dc.field(default_factory=AffordanceConfig)
-    # Inverse kinematics options of the approach planner.
-    ik: IkConfig = dc.field(default_factory=IkConfig)
+    # The approach planner: inverse kinematics for the pre-grasp, grasp and lift poses, and the
+    # trajectory (dexdrake.planning.PlannerOptions; every field is commented there).
+    ik: PlannerOptions = dc.field(default_factory=PlannerOptions)
     # The name of the camera (a key of Scenario.cameras) the perception reads.
     camera: str = "camera0"
     # Segmentation of the target's cloud from that camera's depth image (workspace box, table RANSAC, ...).
     perception: PerceptionConfig = dc.field(default_factory=PerceptionConfig)
     # Torch device for the networks ("cpu", "cuda", "cuda:1", ...).
     device: str = "cpu"
-    # Success: the target rose at least this high (m) above its resting pose and stayed in the hand.
-    lift_success_height: float = 0.15
+    # Success: the target rose at least this high (m) above its resting pose and stayed in the hand
+    # (default: the lift trial's rule, dexdrake.datagen.lift_trial.LiftTrialConfig.min_rise).
+    lift_success_height: float = LiftTrialConfig.min_rise
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -467,6 +456,7 @@ def _check_values(scenario: Scenario) -> None:
     if not 0.0 <= threshold <= 1.0:
         raise DexdrakeError(f"scenario: grasping.evaluator.threshold must be a probability in [0, 1], got {threshold}")
     grasping.affordance.validate()
+    grasping.ik.validate(prefix="scenario: grasping.ik.")
     if not re.match(r"^(cpu|cuda|mps|xpu)(:\d+)?$", grasping.device):
         raise DexdrakeError(f"scenario: grasping.device must be a torch device (cpu, cuda, cuda:N), got '{grasping.device}'")
     uses_a_network = not isinstance(grasping.generator, Heuristic) or grasping.evaluator.checkpoint is not None

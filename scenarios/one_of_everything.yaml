@@ -118,11 +118,26 @@ OneOfEverything:
       pregrasp_distance: 0.12
       lift_height: 0.2
       minimum_distance: 0.005
+      grasp_minimum_distance: 0.0
+      max_hand_penetration: 0.01
+      influence_distance: 0.02
       position_tolerance: 0.005
       orientation_tolerance: 0.05
+      seed_cost_weight: 0.01
+      position_cost_weight: 10000.0
+      orientation_cost_weight: 1000.0
       max_candidates: 30
+      max_planning_time: 2.0
       velocity_scale: 0.4
+      approach_speed: 0.1
+      lift_speed: 0.15
+      close_duration: 1.5
+      hold_duration: 1.0
+      min_segment_duration: 0.5
       solver: snopt
+      max_solver_iterations: 100
+      path_check_samples: 8
+      via_clearance: 0.2
     camera: camera0
     device: cpu
     lift_success_height: 0.15

@@ -93,7 +93,7 @@ class ApproachPlanner(LeafSystem):
         Args:
             builder: the DiagramBuilder.
             scene: the planning scene (e.g. `planning_scene_for_station`).
-            options: planner options (`PlannerOptions.from_config(scenario.grasping.ik)`).
+            options: planner options (a scenario's ``grasping.ik``).
             grasps_port: the ranked world-frame grasps (an output port), or None to connect later.
             iiwa_position_port: the measured iiwa positions; with ``station`` and None, its
                 ``iiwa.position_measured``.

@@ -1,4 +1,9 @@
-"""`LiftCheck`: did the object rise at least 15 cm and stay in the hand?"""
+"""`LiftCheck`: did the object rise at least 15 cm and stay in the hand?
+
+The rule is the floating-hand lift trial's (`dexdrake.datagen.lift_trial.LiftTrialConfig`: ``min_rise``,
+``max_translation``, ``max_rotation``), so the dataset's labels and the diagram's success agree: the
+defaults of `LiftCheckOptions` are read from there, not written twice.
+"""
 
 from __future__ import annotations
 
@@ -10,6 +15,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from dexdrake.datagen.lift_trial import LiftTrialConfig
 from dexdrake.errors import DexdrakeError
 
 # Phase value (dexdrake.systems.grasp_sequencer.Phase.LIFT) from which the palm->object pose is the
@@ -21,14 +27,14 @@ FAILED_PHASE = 7
 
 @dc.dataclass
 class LiftCheckOptions:
-    """Success thresholds."""
+    """Success thresholds (defaults: the lift trial's, `LiftTrialConfig`)."""
 
     # The object's origin must rise at least this much (m, world z) above its initial height.
-    success_height: float = 0.15
+    success_height: float = LiftTrialConfig.min_rise
     # It stays in the hand while its position in the palm frame moves less than this (m) ...
-    max_slip_distance: float = 0.02
+    max_slip_distance: float = LiftTrialConfig.max_translation
     # ... and its orientation relative to the palm turns less than this (rad).
-    max_slip_angle: float = math.radians(15.0)
+    max_slip_angle: float = LiftTrialConfig.max_rotation
     # Without a ``phase`` input: the in-hand reference is taken when the object has risen this much (m).
     reference_rise: float = 0.01
 

@@ -12,7 +12,6 @@ from pydrake.multibody.tree import SpatialInertia
 from dexdrake import arm, hand, planning
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning.grasps import GraspCandidates
-from dexdrake.scenario import IkConfig
 
 BOX_SIZE = np.array([0.06, 0.06, 0.12])
 # The box rests on the table top (world z = 0), 0.6 m in front of the arm's base.
@@ -137,13 +136,21 @@ def test_empty_candidates_and_bad_input(scene):
         scene.set_object_poses(scene.CreateDefaultContext(), {"nothing": RigidTransform()})
 
 
-def test_options_from_the_scenario_ik_config():
-    config = IkConfig(pregrasp_distance=0.1, max_candidates=7, velocity_scale=0.25)
-    options = planning.PlannerOptions.from_config(config, hold_duration=2.0)
-    assert (options.pregrasp_distance, options.max_candidates, options.velocity_scale) == (0.1, 7, 0.25)
-    assert options.hold_duration == 2.0
+def test_the_scenario_ik_is_the_planner_options():
+    from dexdrake.scenario import LoadScenario, default_scenario_file
+
+    scenario = LoadScenario(filename=default_scenario_file(), scenario_name="Default",
+                            scenario_text="{grasping: {ik: {pregrasp_distance: 0.1, max_candidates: 7, "
+                                          "hold_duration: 2.0}}}")
+    options = scenario.grasping.ik
+    assert isinstance(options, planning.PlannerOptions)
+    assert (options.pregrasp_distance, options.max_candidates, options.hold_duration) == (0.1, 7, 2.0)
+    assert options.velocity_scale == planning.PlannerOptions().velocity_scale  # the rest keep their defaults
     with pytest.raises(DexdrakeError, match="solver"):
         planning.PlannerOptions(solver="gurobi").validate()
+    with pytest.raises(DexdrakeError, match="grasping.ik.velocity_scale"):
+        LoadScenario(filename=default_scenario_file(), scenario_name="Default",
+                     scenario_text="{grasping: {ik: {velocity_scale: 0}}}")
 
 
 def test_trajectory_respects_velocity_limits_and_passes_through_the_configurations(scene):

@@ -82,8 +82,8 @@ def test_every_scenario_field_has_a_comment():
     from dexdrake import scenario as module
     from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
 
-    for cls in (module.Scenario, module.GraspingConfig, module.SceneObject, module.IkConfig,
-                module.EvaluatorConfig, module.AffordanceConfig, module.DexGan, module.FFHNet, Robotiq3FDriver):
+    for cls in (module.Scenario, module.GraspingConfig, module.SceneObject, module.PlannerOptions,
+                module.RankerConfig, module.AffordanceConfig, module.DexGan, module.FFHNet, Robotiq3FDriver):
         lines = inspect.getsource(cls).splitlines()
         for field in cls.__dataclass_fields__:
             index = next(i for i, line in enumerate(lines) if re.match(rf"\s+{field}:", line))

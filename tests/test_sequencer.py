@@ -220,6 +220,17 @@ def run_lift_check(final_object: RigidTransform, final_palm: RigidTransform, wit
     return check.GetOutputPort("success").Eval(context)[0], check.GetOutputPort("status").Eval(context)
 
 
+def test_lift_check_uses_the_lift_trials_rule():
+    """One success rule: the diagram's LiftCheck and the dataset's lift trial use the same thresholds."""
+    from dexdrake.datagen.lift_trial import LiftTrialConfig
+    from dexdrake.scenario import GraspingConfig
+
+    options, trial = LiftCheckOptions(), LiftTrialConfig()
+    assert (options.success_height, options.max_slip_distance, options.max_slip_angle) == (
+        trial.min_rise, trial.max_translation, trial.max_rotation)
+    assert GraspingConfig().lift_success_height == trial.min_rise
+
+
 @pytest.mark.parametrize("with_phase", [True, False])
 def test_lift_check_success_when_risen_20_cm_in_hand(with_phase):
     up = RigidTransform([0.0, 0.0, 0.2])
