@@ -269,7 +269,7 @@ class MethodSuite:
 
         if self._basis is None:
             dim = self.bps_dim or bps.NUM_BASIS_POINTS
-            self._basis = bps.default_basis() if dim == bps.NUM_BASIS_POINTS else bps.make_basis(dim)
+            self._basis = bps.basis_of_size(dim)
         return self._basis
 
     def encode(self, points_Camera) -> tuple[np.ndarray, np.ndarray]:

@@ -145,7 +145,8 @@ class GraspGenerator(LeafSystem):
         from dexdrake.learning.inference import pull_back
 
         try:
-            features = bps_module.encode(cloud.points_Centroid, basis=_basis_for(self._fast_generator.bps_dim))
+            basis = bps_module.basis_of_size(self._fast_generator.bps_dim)
+            features = bps_module.encode(cloud.points_Centroid, basis=basis)
         except bps_module.PointCloudError as error:
             return _empty(f"no grasps: {error}")
         generator = torch.Generator(device=self._device)
@@ -172,14 +173,6 @@ class GraspGenerator(LeafSystem):
         if object_cloud_port is not None:
             builder.Connect(object_cloud_port, system.GetInputPort("object_cloud"))
         return system
-
-
-def _basis_for(bps_dim: int):
-    from dexdrake.learning import bps as bps_module
-
-    if bps_dim == bps_module.NUM_BASIS_POINTS:
-        return None
-    return bps_module.make_basis(bps_dim)
 
 
 class _FastSampler:

@@ -195,7 +195,7 @@ class GraspRanker(LeafSystem):
 
 
 def _load_evaluator(checkpoint, device: str, base_dir):
-    """(FastEvaluator, basis or None) of a DexEvaluator checkpoint folder."""
+    """(FastEvaluator, its BPS basis) of a DexEvaluator checkpoint folder."""
     from dexdrake.learning import bps as bps_module
     from dexdrake.learning import checkpoints
     from dexdrake.learning.inference import FastEvaluator
@@ -207,6 +207,4 @@ def _load_evaluator(checkpoint, device: str, base_dir):
             f"evaluator checkpoint folder {path} does not exist; train one (`dexdrake train evaluator`) "
             "or set grasping.evaluator.checkpoint to null to rank by the geometric score")
     module = checkpoints.load(path, expected_kind="evaluator", device=device)
-    bps_dim = module.config.bps_dim
-    basis = None if bps_dim == bps_module.NUM_BASIS_POINTS else bps_module.make_basis(bps_dim)
-    return FastEvaluator(module, "auto"), basis
+    return FastEvaluator(module, "auto"), bps_module.basis_of_size(module.config.bps_dim)

@@ -82,6 +82,17 @@ def test_basis_is_the_papers():
     assert np.random.uniform() == expected
 
 
+
+def test_one_basis_per_size():
+    """bps.basis_of_size is the one place a checkpoint's basis comes from: the paper's for 4096."""
+    assert bps.basis_of_size(bps.NUM_BASIS_POINTS) is bps.default_basis()
+    small = bps.basis_of_size(TINY_BPS)
+    assert small is bps.basis_of_size(TINY_BPS) and not small.flags.writeable
+    assert np.array_equal(small, bps.make_basis(TINY_BPS))
+    cloud = random_cloud()
+    assert np.array_equal(bps.encode(cloud, basis=bps.basis_of_size(bps.NUM_BASIS_POINTS)), bps.encode(cloud))
+
+
 @pytest.mark.parametrize("backend", ["scipy", "open3d", "auto"])
 def test_encode_matches_brute_force(backend):
     cloud = random_cloud(700, seed=3)

@@ -3,6 +3,7 @@
 Tensor contract (metres):
 
     make_basis()      -> basis (4096, 3) float64, points uniform in the 0.2 m ball, seed 13
+    basis_of_size(n)  -> the basis of a network with n BPS features (the paper's for 4096), read-only
     centroid_frame    points_C (P, 3) camera frame C -> (points_Centroid (P, 3), X_C_Centroid (4, 4))
     encode            points (P, 3) in the centroid frame -> features (4096,) float32
     encode_batch      list of B clouds (P_b, 3), each in its centroid frame -> features (B, 4096) float32
@@ -67,6 +68,18 @@ def make_basis(n_points: int = NUM_BASIS_POINTS, radius: float = BASIS_RADIUS, s
 def default_basis() -> np.ndarray:
     """The paper's basis, computed once (read-only array)."""
     basis = make_basis()
+    basis.setflags(write=False)
+    return basis
+
+
+@functools.lru_cache(maxsize=8)
+def basis_of_size(n_points: int) -> np.ndarray:
+    """The basis a network with ``n_points`` BPS features was trained on (read-only, computed once): the
+    paper's `default_basis` for 4096, else ``make_basis(n_points)`` (same radius and seed). Every encoder
+    of a checkpoint's cloud (inference, evaluation, the Drake systems) takes its basis from here."""
+    if int(n_points) == NUM_BASIS_POINTS:
+        return default_basis()
+    basis = make_basis(int(n_points))
     basis.setflags(write=False)
     return basis
 
@@ -206,7 +219,7 @@ def encode(points, basis: np.ndarray | None = None, backend: str = "auto") -> np
     points: (P, 3) cloud already in its centroid frame (see `centroid_frame`). basis: (n_basis, 3),
     default the paper's 4096-point basis. Raises PointCloudError for unusable clouds (module docstring).
     """
-    if basis is None:
+    if basis is None or basis is default_basis():
         basis, radius = default_basis(), BASIS_RADIUS
     else:
         basis = np.asarray(basis, dtype=np.float64)

@@ -462,7 +462,7 @@ class GraspModel:
         self.pull_back_distance = float(pull_back_distance)
         self.fast_generator = FastGenerator(generator_module, precision) if fast else None
         self.fast_evaluator = FastEvaluator(self.evaluator_module, precision) if fast else None
-        self.basis = bps_module.default_basis() if self.bps_dim == bps_module.NUM_BASIS_POINTS else bps_module.make_basis(self.bps_dim)
+        self.basis = bps_module.basis_of_size(self.bps_dim)
 
     @classmethod
     def from_directory(cls, model_dir=None, device="cpu", fast: bool = True, precision: str = "auto") -> "GraspModel":

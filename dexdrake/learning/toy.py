@@ -41,7 +41,7 @@ class ToyConfig:
     camera_distance: float = 0.6
     # Surface points of the partial cloud (spread over the visible faces by area).
     cloud_points: int = 300
-    # Number of BPS basis points (the paper: 4096); the basis is bps.make_basis(bps_dim).
+    # Number of BPS basis points (the paper: 4096); the basis is bps.basis_of_size(bps_dim).
     bps_dim: int = 512
     # Faces that carry lifted grasps (names of FACES; the bottom "-z" rests on the table).
     grasp_faces: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z")
@@ -162,7 +162,7 @@ def make_toy_object(name: str, num_views: int, rng: np.random.Generator, config:
     size = rng.uniform(*config.size_range, 3)
     R_pos, p_pos, joints_pos = face_grasps(size, config, rng)
     R_fail, p_fail, joints_fail, outcomes_fail = failure_grasps(size, R_pos, p_pos, joints_pos, config.failures_per_object, rng)
-    basis = bps_module.make_basis(config.bps_dim) if basis is None else basis
+    basis = bps_module.basis_of_size(config.bps_dim) if basis is None else basis
     bps_rows, X_CO_rows, X_WCamera_rows = [], [], []
     for _ in range(num_views):
         azimuth = rng.uniform(*config.azimuth_range)
@@ -201,5 +201,5 @@ def make_toy_objects(count: int, num_views: int = 8, seed: int = 0, config: ToyC
                      split: str = "train", prefix: str = "box") -> list[ObjectRecord]:
     """`count` toy boxes named f"{prefix}_{i:03d}", `num_views` views each, all drawn from `seed`."""
     rng = np.random.default_rng(seed)
-    basis = bps_module.make_basis(config.bps_dim)
+    basis = bps_module.basis_of_size(config.bps_dim)
     return [make_toy_object(f"{prefix}_{i:03d}", num_views, rng, config, split, basis) for i in range(count)]
