@@ -5,7 +5,7 @@
 # In plain simulation (`dexdrake run scenarios/hardware.yaml`) it is the default scenario.
 Loopback:
   random_seed: 0
-  simulation_duration: 10.0
+  simulation_duration: 15.0
   objects:
   - name: tomato_soup_can
     target: true
@@ -50,5 +50,6 @@ Loopback:
     camera: {lcm_url: "udpm://239.255.76.67:7668?ttl=0&recv_buf_size=4194304"}
   hardware:
     # The emulator renders the camera in the same process as the physics, so its status is less
-    # regular than the robot's 5 ms: allow 20 periods (100 ms) here; the robot's default is 3.
-    iiwa_status_timeout_periods: 20
+    # regular than the robot's 5 ms, and far less on a loaded 2-core machine (gaps of 100 ms were
+    # seen): allow 100 periods (0.5 s) here; the robot's default is 3.
+    iiwa_status_timeout_periods: 100

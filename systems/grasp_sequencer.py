@@ -55,8 +55,9 @@ class SequencerOptions:
     # Finger position request when closing (rPR* of A, B, C; 255 = fully closed).
     close_position: int = 255
     # With a hand.state input: seconds to wait for the hand to report its preshape / its close before
-    # the sequence fails.
-    hand_timeout: float = 5.0
+    # the sequence fails. A full stroke takes 2 s at speed 255 and 10 s at speed 0 (the datasheet's
+    # 110-22 mm/s); 128 needs about 3.3 s, and the fingers stop only once they have wrapped.
+    hand_timeout: float = 10.0
     # With a hand.state input: seconds the arm keeps still after the hand reported closed, before lifting.
     close_settle_time: float = 0.1
 

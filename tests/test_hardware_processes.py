@@ -69,7 +69,7 @@ def test_killed_sim_hardware_stops_the_controller_with_the_stale_status_message(
     robot = _start_robot(overrides, duration=60.0)
     try:
         controller = _dexdrake("run", "--hardware", SCENARIO, "--scenario_text", overrides, "--json")
-        # Connecting, perception, generation and planning take a few seconds; the motion lasts ~11 s.
+        # Connecting, perception, generation and planning take a few seconds; the motion lasts ~13 s.
         time.sleep(9.0)
         assert controller.poll() is None, controller.communicate()[1][-2000:]
         robot.kill()
