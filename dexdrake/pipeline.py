@@ -18,8 +18,22 @@ from __future__ import annotations
 
 import dataclasses as dc
 import time
+import typing
 
 import numpy as np
+
+if typing.TYPE_CHECKING:  # the field types of Pipeline; imported where the pipeline is built
+    from pydrake.systems.framework import Diagram
+
+    from dexdrake.planning import PlanningScene
+    from dexdrake.station import PlacedObject
+    from dexdrake.systems.affordance_filter import AffordanceFilter
+    from dexdrake.systems.approach_planner import ApproachPlanner
+    from dexdrake.systems.grasp_generator import GraspGenerator
+    from dexdrake.systems.grasp_ranker import GraspRanker
+    from dexdrake.systems.grasp_sequencer import GraspSequencer
+    from dexdrake.systems.lift_check import LiftCheck
+    from dexdrake.systems.object_cloud import ObjectCloud
 
 # Simulated seconds after the plan's trajectory ends (the hold included) before the run stops anyway.
 END_MARGIN = 0.5
@@ -86,18 +100,21 @@ class RunResult:
 class Pipeline:
     """The built diagram and its named parts (systems of the diagram, and the planning scene)."""
 
-    diagram: object
-    station: object
-    object_cloud: object
-    generator: object
-    affordance: object
-    ranker: object
-    planner: object
-    sequencer: object
-    lift_check: object
-    scene: object
-    # The station's target object (a dexdrake.station.PlacedObject).
-    target: object
+    # The whole diagram ("dexdrake_pipeline"): the station and every grasp system, wired.
+    diagram: Diagram
+    # The station subsystem (`dexdrake.station.MakeStation`: simulated, or the hardware interface).
+    station: Diagram
+    object_cloud: ObjectCloud
+    generator: GraspGenerator
+    affordance: AffordanceFilter
+    ranker: GraspRanker
+    planner: ApproachPlanner
+    sequencer: GraspSequencer
+    lift_check: LiftCheck
+    # The planning scene the ApproachPlanner solves IK in.
+    scene: PlanningScene
+    # The station's target object.
+    target: PlacedObject
 
 
 def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline:

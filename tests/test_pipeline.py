@@ -48,6 +48,30 @@ def test_pipeline_wires_every_system_and_leaves_no_input_open():
     assert built.target.name == "tomato_soup_can"
 
 
+def test_pipeline_fields_hold_what_their_types_say():
+    import dataclasses
+    import typing
+
+    from pydrake.systems.framework import Diagram
+
+    from dexdrake import pipeline as module
+    from dexdrake.planning import PlanningScene
+    from dexdrake.station import PlacedObject
+    from dexdrake.systems.affordance_filter import AffordanceFilter
+    from dexdrake.systems.approach_planner import ApproachPlanner
+    from dexdrake.systems.grasp_generator import GraspGenerator
+    from dexdrake.systems.grasp_ranker import GraspRanker
+    from dexdrake.systems.grasp_sequencer import GraspSequencer
+    from dexdrake.systems.lift_check import LiftCheck
+    from dexdrake.systems.object_cloud import ObjectCloud
+
+    built = module.BuildPipeline(_default())
+    hints = typing.get_type_hints(module.Pipeline, localns=locals())
+    assert set(hints) == {field.name for field in dataclasses.fields(module.Pipeline)}
+    for name, kind in hints.items():
+        assert isinstance(getattr(built, name), kind), (name, type(getattr(built, name)), kind)
+
+
 def test_perception_settings_come_from_the_scenario():
     from dexdrake.errors import DexdrakeError
 
