@@ -60,6 +60,43 @@ class PlacedObject:
     target: bool
 
 
+@dc.dataclass
+class StationParts:
+    """What MakeStation built besides the Diagram's ports: one typed object, read through
+    `station_parts` (and `station_objects`, `station_plant`), instead of loose attributes."""
+
+    # The MultibodyPlant: the simulated plant, or on hardware the model plant the interface poses from
+    # the measured joints (same bodies, same indices).
+    plant: object
+    # The placed scenario objects, in scenario order.
+    objects: list[PlacedObject]
+    # Objects the station's systems refer to without owning them (the iiwa drivers' controller plants,
+    # the visualizer's in-process LCM, the hardware's LCM buses): they live as long as the station.
+    keep_alive: list = dc.field(default_factory=list)
+    # On hardware, the interface's links and settings (dexdrake.hardware.interface.HardwareLinks); None
+    # in simulation.
+    hardware: object | None = None
+
+
+# The one attribute MakeStation sets on its Diagram (pydrake Diagrams accept Python attributes; the
+# systems inside hold only references to what it keeps alive).
+_PARTS_ATTRIBUTE = "dexdrake_parts"
+
+
+def attach_station_parts(station, parts: StationParts):
+    """Gives the station Diagram its `StationParts` (MakeStation and the hardware interface do); -> station."""
+    setattr(station, _PARTS_ATTRIBUTE, parts)
+    return station
+
+
+def station_parts(station) -> StationParts:
+    """The `StationParts` of a station MakeStation built; DexdrakeError for any other diagram."""
+    parts = getattr(station, _PARTS_ATTRIBUTE, None)
+    if parts is None:
+        raise DexdrakeError(f"'{station.get_name()}' is not a station built by dexdrake.station.MakeStation")
+    return parts
+
+
 def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
     """Builds the station Diagram of ``scenario`` (ports: module docstring), named "station".
 
@@ -73,8 +110,9 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
             initialized.
 
     Returns:
-        The Diagram. ``station_plant(station)`` is its MultibodyPlant (in simulation also the subsystem
-        "plant"; "scene_graph" is the SceneGraph); ``station_objects(station)`` lists the placed objects.
+        The Diagram, with its `StationParts` (``station_parts(station)``): ``station_plant(station)`` is
+        its MultibodyPlant (in simulation also the subsystem "plant"; "scene_graph" is the SceneGraph),
+        ``station_objects(station)`` lists the placed objects.
 
     Raises:
         DexdrakeError: a model file or object that cannot be loaded, a driver for a model that is not in
@@ -112,24 +150,19 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
 
     station = builder.Build()
     station.set_name("station")
-    station.dexdrake_objects = placed
-    station.dexdrake_plant = plant
-    # The iiwa drivers refer to their controller plants; the station keeps them alive.
-    station.dexdrake_controller_plants = controller_plants
-    station.dexdrake_visualization_lcm = visualization_lcm
-    return station
+    return attach_station_parts(station, StationParts(plant=plant, objects=placed,
+                                                      keep_alive=[*controller_plants, visualization_lcm]))
 
 
 def station_objects(station) -> list[PlacedObject]:
     """The objects MakeStation placed in ``station``, in scenario order."""
-    return list(getattr(station, "dexdrake_objects", []))
+    return list(station_parts(station).objects)
 
 
 def station_plant(station):
     """The MultibodyPlant of a station from MakeStation: the simulated plant, or on hardware the model
     plant the interface poses from the measured joints (same bodies, same indices)."""
-    plant = getattr(station, "dexdrake_plant", None)
-    return plant if plant is not None else station.GetSubsystemByName("plant")
+    return station_parts(station).plant
 
 
 def build_station_plant(plant, scenario: Scenario) -> list[PlacedObject]:

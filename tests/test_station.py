@@ -53,6 +53,26 @@ def test_exported_port_names(default_scenario):
     assert station.GetOutputPort("hand.state").size() == STATUS_SIZE
 
 
+def test_the_station_parts_are_one_typed_object(default_scenario):
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+
+    from dexdrake.station import StationParts, station_objects, station_parts, station_plant
+
+    station = _station(default_scenario)
+    parts = station_parts(station)
+    assert isinstance(parts, StationParts) and parts.hardware is None
+    assert isinstance(parts.plant, MultibodyPlant) and station_plant(station) is station.GetSubsystemByName("plant")
+    assert [item.name for item in station_objects(station)] == [item.name for item in parts.objects] == [
+        "tomato_soup_can"]
+    assert not any(name.startswith("dexdrake_") and name != "dexdrake_parts" for name in vars(station))
+    builder = DiagramBuilder()
+    builder.AddSystem(MultibodyPlant(0.0)).Finalize()
+    other = builder.Build()
+    with pytest.raises(DexdrakeError, match="not a station built by"):
+        station_plant(other)
+
+
 def test_iiwa_holds_its_position(default_scenario):
     from pydrake.systems.analysis import Simulator
 

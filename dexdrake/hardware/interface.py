@@ -25,12 +25,31 @@ images and the hand's activation and raises a `DexdrakeError` naming what did no
 
 from __future__ import annotations
 
+import dataclasses as dc
 import time
 
 from dexdrake.errors import DexdrakeError
 
 IIWA_COMMAND_CHANNEL = "IIWA_COMMAND"
 IIWA_STATUS_CHANNEL = "IIWA_STATUS"
+
+
+@dc.dataclass
+class HardwareLinks:
+    """What `connect` and `close` need of a hardware station (its `dexdrake.station.StationParts.hardware`)."""
+
+    # The Robotiq 3F Modbus driver system (its ``link`` is the connection thread).
+    hand_driver: object
+    # The IiwaCommandGuard system (reads IIWA_STATUS).
+    guard: object
+    # (camera name, depth image port name) pairs checked for a first image.
+    image_checks: list
+    # The iiwa's LCM URL and the hand's host:port, for the messages.
+    iiwa_url: str
+    hand_address: str
+    # Seconds: the hand's activation, and each first message.
+    activation_timeout: float
+    connect_timeout: float
 
 
 def camera_channel(name: str) -> str:
@@ -77,7 +96,7 @@ def MakeHardwareInterface(scenario, meshcat=None):
     from pydrake.systems.sensors import LcmImageArrayToImages
 
     from dexdrake.hardware.camera_replay import load_replay
-    from dexdrake.station import _frame, _port_prefixes, build_station_plant
+    from dexdrake.station import StationParts, _frame, _port_prefixes, attach_station_parts, build_station_plant
     from dexdrake.systems.camera_replay import CameraReplay
     from dexdrake.systems.fault_collector import FaultCollector
     from dexdrake.systems.iiwa_command_guard import IiwaCommandGuard
@@ -206,18 +225,21 @@ def MakeHardwareInterface(scenario, meshcat=None):
 
     station = builder.Build()
     station.set_name("station")
-    station.dexdrake_objects = placed
-    station.dexdrake_plant = plant
-    station.dexdrake_hardware = {
-        "lcm_buses": lcm_buses, "hand_driver": hand, "guard": guard, "image_checks": image_checks,
-        "iiwa_url": scenario.lcm_buses[iiwa_driver.lcm_bus].lcm_url, "hand_address": hand.link.address,
-        "activation_timeout": float(hand_driver.activation_timeout), "connect_timeout": timeout,
-    }
-    return station
+    links = HardwareLinks(hand_driver=hand, guard=guard, image_checks=image_checks,
+                          iiwa_url=scenario.lcm_buses[iiwa_driver.lcm_bus].lcm_url, hand_address=hand.link.address,
+                          activation_timeout=float(hand_driver.activation_timeout), connect_timeout=timeout)
+    return attach_station_parts(station, StationParts(plant=plant, objects=placed, keep_alive=[lcm_buses],
+                                                      hardware=links))
+
+
+def _links(station) -> "HardwareLinks | None":
+    from dexdrake.station import station_parts
+
+    return station_parts(station).hardware
 
 
 def is_hardware(station) -> bool:
-    return hasattr(station, "dexdrake_hardware")
+    return _links(station) is not None
 
 
 def connect(station, simulator) -> None:
@@ -227,7 +249,7 @@ def connect(station, simulator) -> None:
     initializes again so every system starts from the measured state, then waits for the hand's
     activation. Raises `DexdrakeError` naming what did not come.
     """
-    info = station.dexdrake_hardware
+    info = _links(station)
     try:
         simulator.Initialize()
     except RuntimeError as error:
@@ -237,39 +259,39 @@ def connect(station, simulator) -> None:
             raise
         channel = message.split("on channel ", 1)[-1].split(" ", 1)[0]
         if channel == IIWA_STATUS_CHANNEL:
-            raise DexdrakeError(f"hardware: no IIWA_STATUS on {info['iiwa_url'] or 'the default LCM URL'} within "
-                                f"{info['connect_timeout']:g} s; is the robot driver (or `dexdrake sim-hardware`) "
+            raise DexdrakeError(f"hardware: no IIWA_STATUS on {info.iiwa_url or 'the default LCM URL'} within "
+                                f"{info.connect_timeout:g} s; is the robot driver (or `dexdrake sim-hardware`) "
                                 "running?") from None
-        raise DexdrakeError(f"hardware: nothing on {channel} within {info['connect_timeout']:g} s; is the camera "
+        raise DexdrakeError(f"hardware: nothing on {channel} within {info.connect_timeout:g} s; is the camera "
                             "driver (or `dexdrake sim-hardware`) publishing?") from None
     root = simulator.get_mutable_context()
     context = station.GetMyMutableContextFromRoot(root)
-    guard = info["guard"]
+    guard = info.guard
     status = guard.GetInputPort("iiwa_status").Eval(guard.GetMyContextFromRoot(root))
     if status.num_joints != 7:
         close(station)
-        raise DexdrakeError(f"hardware: no IIWA_STATUS on {info['iiwa_url'] or 'the default LCM URL'} within "
-                            f"{info['connect_timeout']:g} s; is the robot driver (or `dexdrake sim-hardware`) running?")
-    for name, port in info["image_checks"]:
+        raise DexdrakeError(f"hardware: no IIWA_STATUS on {info.iiwa_url or 'the default LCM URL'} within "
+                            f"{info.connect_timeout:g} s; is the robot driver (or `dexdrake sim-hardware`) running?")
+    for name, port in info.image_checks:
         image = station.GetOutputPort(port).Eval(context)
         if image.width() == 0 or image.height() == 0:
             close(station)
             raise DexdrakeError(f"hardware: no image from camera '{name}' on {camera_channel(name)} within "
-                                f"{info['connect_timeout']:g} s; is its driver publishing?")
+                                f"{info.connect_timeout:g} s; is its driver publishing?")
     # Again, now that the status is in: the sequencer and the guard start from the measured position.
     simulator.Initialize()
-    link = info["hand_driver"].link
-    snapshot = link.wait_until(lambda s: s.activated, info["activation_timeout"] + info["connect_timeout"])
+    link = info.hand_driver.link
+    snapshot = link.wait_until(lambda s: s.activated, info.activation_timeout + info.connect_timeout)
     if not snapshot.activated:
         close(station)
         reason = snapshot.fault or "no status"
-        raise DexdrakeError(f"hardware: the Robotiq 3F at {info['hand_address']} did not activate: {reason}")
+        raise DexdrakeError(f"hardware: the Robotiq 3F at {info.hand_address} did not activate: {reason}")
     # Let the driver's next event see the activated status (gACT = 1, gIMC = 3).
     time.sleep(0.02)
 
 
 def close(station) -> None:
     """Stops the hand link's thread (the LCM buses close with the diagram)."""
-    info = getattr(station, "dexdrake_hardware", None)
+    info = _links(station)
     if info is not None:
-        info["hand_driver"].close()
+        info.hand_driver.close()

@@ -35,6 +35,8 @@ class SimulatedRobot:
     server: object
     device: object
     modbus_address: str
+    # The LCM buses the diagram's publishers and subscribers use (kept alive with it).
+    lcm_buses: object = None
 
 
 def MakeSimulatedRobot(scenario, *, modbus_host: str = "127.0.0.1", modbus_port: int | None = None,
@@ -111,9 +113,8 @@ def MakeSimulatedRobot(scenario, *, modbus_host: str = "127.0.0.1", modbus_port:
 
     diagram = builder.Build()
     diagram.set_name("sim_hardware")
-    diagram.dexdrake_lcm_buses = lcm_buses
     return SimulatedRobot(diagram=diagram, station=station, server=server, device=device,
-                          modbus_address=f"{modbus_host}:{port}")
+                          modbus_address=f"{modbus_host}:{port}", lcm_buses=lcm_buses)
 
 
 def target_report(robot: SimulatedRobot, context) -> dict:
