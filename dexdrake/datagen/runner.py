@@ -214,7 +214,9 @@ def _run_on_cluster(options, scratch: Path, pending, settings, writer, run: dict
 def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resumed=False) -> dict:
     """Per-object trials, outcome counts, positive rate and views of everything on disk, plus this run's
     timing. positive_rate = lifted / simulated trials (collisions are not simulated and kept apart);
-    collision_rate = collisions / all trials."""
+    risen_rate = trials whose object rose more than 15 cm (the paper's criterion, recorded from
+    datagen/2 on) / simulated trials; collision_rate = collisions / all trials; ``poses`` gives trials
+    and lifted grasps per stable pose index."""
     from dexdrake.learning.dataset import OUTCOMES
 
     per_object: dict[str, dict] = {}
@@ -227,8 +229,13 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
             continue
         done += 1
         entry = per_object.setdefault(record.name, {"split": record.split, "trials": 0, "views": 0, "shards": 0,
-                                                    "outcomes": {name: 0 for name in OUTCOMES}})
+                                                    "outcomes": {name: 0 for name in OUTCOMES}, "risen": 0,
+                                                    "poses": {}})
         entry["trials"] += record.num_grasps
+        entry["risen"] += int(record.risen_mask.sum())
+        pose = entry["poses"].setdefault(str(spec.stable_pose_index), {"trials": 0, "lifted": 0})
+        pose["trials"] += record.num_grasps
+        pose["lifted"] += int(record.positive_mask.sum())
         entry["views"] += record.num_views
         entry["shards"] += 1
         for code, name in enumerate(OUTCOMES):
@@ -245,6 +252,7 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
     for entry in per_object.values():
         simulated = entry["trials"] - entry["outcomes"]["collision"]
         entry["positive_rate"] = round(entry["outcomes"]["lifted"] / simulated, 4) if simulated else 0.0
+        entry["risen_rate"] = round(entry["risen"] / simulated, 4) if simulated else 0.0
         entry["collision_rate"] = round(entry["outcomes"]["collision"] / entry["trials"], 4) if entry["trials"] else 0.0
     totals = {name: sum(e["outcomes"][name] for e in per_object.values()) for name in OUTCOMES}
     trials = sum(e["trials"] for e in per_object.values())
@@ -258,6 +266,7 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
                    "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed)},
         "totals": {"objects": len(per_object), "trials": trials, "outcomes": totals, "views": sum(e["views"] for e in per_object.values()),
                    "positive_rate": round(totals["lifted"] / simulated, 4) if simulated else 0.0,
+                   "risen_rate": round(sum(e["risen"] for e in per_object.values()) / simulated, 4) if simulated else 0.0,
                    "collision_rate": round(totals["collision"] / trials, 4) if trials else 0.0,
                    "views_skipped": skipped_views},
         "timing": {"wall_time_s": round(wall_time, 3), "trials_this_run": run["trials"], "workers": workers,
@@ -285,15 +294,19 @@ def summary_markdown(summary: dict) -> str:
         f"- seed {summary['settings']['seed']}, {totals['objects']} objects, {shards['done']}/{shards['planned']} shards"
         + ("" if summary["complete"] else " (incomplete: rerun the same command)"),
         f"- {totals['trials']} trials: " + ", ".join(f"{k} {v}" for k, v in totals["outcomes"].items()),
-        f"- positive rate (lifted / simulated) {totals['positive_rate']:.1%}, collision rate {totals['collision_rate']:.1%}",
+        f"- positive rate (lifted / simulated) {totals['positive_rate']:.1%}, by the paper's criterion (rose > 15 cm) "
+        f"{totals.get('risen_rate', 0.0):.1%}, collision rate {totals['collision_rate']:.1%}",
         f"- {totals['views']} views" + (f" (skipped: {totals['views_skipped']})" if any(totals["views_skipped"].values()) else ""),
         f"- this run: {timing['wall_time_s']:.1f} s wall, {timing['trials_this_run']} trials, {timing['workers']} workers, "
         f"{timing['trials_per_s']:.2f} trials/s ({timing['trials_per_s_per_worker']:.2f} per worker)",
-        "", "| object | split | trials | lifted | slipped | dropped | collision | positive rate | views |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+        "", "| object | split | trials | lifted | slipped | dropped | collision | positive rate | risen rate | "
+        "poses without a lifted grasp | views |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|",
     ]
     for name, entry in summary["per_object"].items():
         o = entry["outcomes"]
+        empty = [k for k, pose in sorted(entry.get("poses", {}).items()) if pose["lifted"] == 0]
         lines.append(f"| {name} | {entry['split']} | {entry['trials']} | {o['lifted']} | {o['slipped']} | {o['dropped']} | "
-                     f"{o['collision']} | {entry['positive_rate']:.1%} | {entry['views']} |")
+                     f"{o['collision']} | {entry['positive_rate']:.1%} | {entry.get('risen_rate', 0.0):.1%} | "
+                     f"{', '.join(empty) or '-'} | {entry['views']} |")
     return "\n".join(lines) + "\n"
