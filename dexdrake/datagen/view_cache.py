@@ -92,7 +92,11 @@ def _plan_sources(directory: Path) -> tuple[dict[str, str], dict]:
     plan_path = directory / "plan.json"
     if not plan_path.exists():
         return {}, {}
-    plan = json.loads(plan_path.read_text())
+    try:
+        plan = json.loads(plan_path.read_text())
+    except (OSError, ValueError) as error:
+        raise DexdrakeError(f"{plan_path} is not a readable plan ({error}); restore it from the repository "
+                            "or rerun the dataset's datagen command") from None
     sources = {shard["name"]: shard["source"] for shard in plan.get("shards", [])}
     return sources, dict(plan.get("settings", {}).get("view_config", {}))
 
