@@ -511,7 +511,7 @@ def summarize(records: list[dict], object_names, methods, seeds) -> dict:
     of all objects; ``std[method]``: the standard deviation of those per-seed fractions (ddof = 1; 0
     with one seed); ``per_object[object][method]``: success fraction over all seeds' trials;
     ``per_seed[seed][method]``: each seed's fraction; ``outcomes[method][outcome]``: counts;
-    ``average_risen[method]``: the same mean as ``average_success`` by the paper's criterion (the
+    ``average_success_rise[method]``: the same mean as ``average_success`` by the paper's criterion (the
     object rose more than 15 cm, held or not).
     """
     per_seed = {str(s): {} for s in seeds}
@@ -535,7 +535,7 @@ def summarize(records: list[dict], object_names, methods, seeds) -> dict:
         risen[method] = float(np.mean([np.mean([bool(r.get("risen", False)) for r in records
                                                 if r["method"] == method and r["seed"] == seed] or [np.nan])
                                        for seed in seeds]))
-    return {"average_success": average, "average_risen": risen, "per_object": per_object, "seeds": list(seeds), "std": spread,
+    return {"average_success": average, "average_success_rise": risen, "per_object": per_object, "seeds": list(seeds), "std": spread,
             "std_ddof": 1, "per_seed": per_seed, "outcomes": outcomes, "methods": list(methods),
             "objects": list(object_names)}
 

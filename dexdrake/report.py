@@ -62,9 +62,9 @@ def markdown_table(results: dict) -> str:
     average = " | ".join(f"**{_percent(results['average_success'][m])}** ± {_percent(results['std'][m])}"
                          for m in methods)
     lines.append(f"| **average** | {average} |")
-    if "average_risen" in results:
+    if "average_success_rise" in results:
         lines.append("| paper's criterion (rose > 15 cm) | "
-                     + " | ".join(_percent(results["average_risen"][m]) for m in methods) + " |")
+                     + " | ".join(_percent(results["average_success_rise"][m]) for m in methods) + " |")
     lines += ["", "Success in percent (outcome `lifted`: rose >= 15 cm and held); the average row is the mean "
               "over seeds ± the standard deviation over seeds (ddof 1); the last row counts every trial "
               "whose object rose more than 15 cm, the paper's own criterion."]
