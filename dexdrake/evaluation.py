@@ -109,12 +109,26 @@ class EvaluationConfig:
     # before contact. The paper's 2.5 cm pull-back distance. Lifted grasps of the data shifted by 1 cm /
     # 2 cm lift 77 % / 47 % of the time when placed, 80 % / 57 % with this approach (docs/training.md).
     approach_distance: float = 0.025
+    # The scene-consistency check before ranking (dexdrake.scene_check), for every method alike:
+    # candidates whose hand meets the table, the observed cloud or occluded space along the approach
+    # are dropped first. False turns it off (ablation).
+    scene_check: bool = True
+    # Its settings (dexdrake.scene_check.SceneCheckConfig); None: the defaults with the approach of
+    # the lift trial (`lift_config().approach_distance`).
+    scene_check_config: object = None
 
     def lift_config(self):
         """The LiftTrialConfig trials run with: `lift`, or the defaults with `approach_distance`."""
         from dexdrake.datagen.lift_trial import LiftTrialConfig
 
         return self.lift or LiftTrialConfig(approach_distance=self.approach_distance)
+
+    def check_config(self):
+        """The SceneCheckConfig candidates are checked with (enabled as `scene_check` says)."""
+        from dexdrake.scene_check import SceneCheckConfig
+
+        config = self.scene_check_config or SceneCheckConfig(approach_distance=self.lift_config().approach_distance)
+        return dc.replace(config, enabled=bool(self.scene_check) and config.enabled)
 
 
 # --- seeds and frames ----------------------------------------------------------------------------
@@ -155,7 +169,9 @@ def grasps_centroid_to_object(grasps_Centroid, X_CO: np.ndarray):
 @dc.dataclass(frozen=True)
 class TrialScene:
     """One trial's scene: the stable pose index and yaw (rad) given to the lift trial, X_WO (4, 4),
-    the camera X_WCamera (4, 4) and the segmented object cloud points_Camera (P, 3), metres."""
+    the camera X_WCamera (4, 4) and the segmented object cloud points_Camera (P, 3), metres; for the
+    scene check, the view's depth image (H, W) and intrinsics and the RANSAC table plane fitted to the
+    view's other points (unit normal n_W up, offset d_W: n_W · p_W + d_W = 0), None when absent."""
 
     object_name: str
     trial: int
@@ -164,6 +180,17 @@ class TrialScene:
     X_WO: np.ndarray
     X_WCamera: np.ndarray | None
     points_Camera: np.ndarray
+    depth: np.ndarray | None = None
+    intrinsics: object = None
+    table_normal_W: np.ndarray | None = None
+    table_offset_W: float = 0.0
+
+    def observation(self):
+        """The scene check's `SceneObservation` (camera frame) of this view."""
+        from dexdrake.scene_check import SceneObservation
+
+        return SceneObservation.from_world(self.X_WCamera, self.points_Camera, self.table_normal_W,
+                                           self.table_offset_W, self.depth, self.intrinsics)
 
 
 def sample_scene(obj, seed: int, trial: int, config: EvaluationConfig) -> TrialScene:
@@ -185,8 +212,25 @@ def sample_scene(obj, seed: int, trial: int, config: EvaluationConfig) -> TrialS
         X_WCamera = sample_camera_pose(rng, renderer.p_WCenter, view_config)
         points_Camera = renderer.object_cloud(X_WCamera)
         if len(points_Camera) >= view_config.min_points:
-            return TrialScene(obj.name, trial, index, yaw, X_WO, X_WCamera, points_Camera)
+            scene = TrialScene(obj.name, trial, index, yaw, X_WO, X_WCamera, points_Camera)
+            return _with_depth(scene, renderer) if config.scene_check else scene
     return TrialScene(obj.name, trial, index, yaw, X_WO, None, np.zeros((0, 3)))
+
+
+def _with_depth(scene: TrialScene, renderer) -> TrialScene:
+    """The scene with its view's depth image, intrinsics and RANSAC table plane (fitted by perception's
+    `fit_table_plane` to the back-projected pixels that are not the object's)."""
+    from dexdrake.perception import CameraIntrinsics, PerceptionConfig, depth_to_points_C, fit_table_plane, transform_points
+
+    depth, label = renderer.render(scene.X_WCamera)
+    intrinsics = CameraIntrinsics.from_camera_info(renderer.camera_info)
+    points_C, pixels = depth_to_points_C(depth, intrinsics)
+    background = label.reshape(-1)[pixels] != renderer.object_label
+    points_W = transform_points(scene.X_WCamera, points_C[background])
+    near = np.linalg.norm(points_W[:, :2] - renderer.p_WCenter[:2], axis=1) < 0.4  # the table around the object
+    plane = fit_table_plane(points_W[near], PerceptionConfig())
+    normal, offset = (None, 0.0) if plane is None else (plane.normal, plane.offset)
+    return dc.replace(scene, depth=depth, intrinsics=intrinsics, table_normal_W=normal, table_offset_W=offset)
 
 
 # --- methods -------------------------------------------------------------------------------------
@@ -333,31 +377,57 @@ class MethodSuite:
     def propose(self, method: str, scene: TrialScene, seed: int):
         """The one grasp `method` executes in `scene`, in the Camera frame (GraspCandidates of length 1,
         with its score where a scorer ranked it), or None when the method produced none."""
+        return self.propose_checked(method, scene, seed)[0]
+
+    def _checked(self, grasps, scene: TrialScene, X_CameraF, counts: dict):
+        """The candidates the scene check keeps (all when it is off); adds its counts to `counts`."""
+        from dexdrake.scene_check import filter_grasps
+
+        config = self.config.check_config()
+        if not config.enabled or grasps is None or len(grasps) == 0:
+            return grasps
+        kept, result = filter_grasps(grasps, scene.observation(), X_CameraF, config)
+        for name, value in result.counts().items():
+            counts[name] = counts.get(name, 0) + value
+        return kept
+
+    def propose_checked(self, method: str, scene: TrialScene, seed: int):
+        """(`propose`'s grasp, the scene check's counts {kept, table, cloud, occluded}, empty when off).
+
+        With the check on, the single-grasp methods (``dexgan``, ``ffhnet``, ``heuristic``) draw
+        ``batch`` candidates and execute the first one the check keeps (in draw order)."""
         if method not in self.methods:
             raise ValueError(f"method {method!r} was not loaded; loaded: {self.methods}")
         latent_seed = int(trial_seed_sequence(seed, scene.object_name, scene.trial, 2).generate_state(1)[0])
         batch = max(int(self.config.batch), 1)
+        checking = self.config.check_config().enabled
+        counts: dict = {}
+        single = "+" not in method
         if method.startswith("heuristic"):
             rng = trial_rng(seed, scene.object_name, scene.trial, 1)
-            grasps_Camera = self._heuristic(scene, 1 if method == "heuristic" else batch, rng)
-            if grasps_Camera is None:
-                return None
-            if method == "heuristic":
-                return grasps_Camera[:1]
+            grasps_Camera = self._heuristic(scene, batch if checking or not single else 1, rng)
+            grasps_Camera = self._checked(grasps_Camera, scene, None, counts)
+            if grasps_Camera is None or len(grasps_Camera) == 0:
+                return None, counts
+            if single:
+                return grasps_Camera[:1], counts
             bps_vector, X_CameraCentroid = self.encode(scene.points_Camera)
             grasps_Centroid = grasps_Camera.transformed(np.linalg.inv(X_CameraCentroid), "centroid")
             scores = self._score("evaluator", bps_vector, grasps_Centroid)
-            return grasps_Camera.with_scores(scores).sorted_by_score()[:1]
+            return grasps_Camera.with_scores(scores).sorted_by_score()[:1], counts
         generator_need = "ffhnet" if method.startswith("ffhnet") else "generator"
         bps_vector, X_CameraCentroid = self.encode(scene.points_Camera)
-        if "+" not in method:
-            grasps_Centroid = self._generate(generator_need, bps_vector, 1, latent_seed)
+        grasps_Centroid = self._generate(generator_need, bps_vector, batch if checking or not single else 1, latent_seed)
+        grasps_Centroid = self._checked(grasps_Centroid, scene, X_CameraCentroid, counts)
+        if len(grasps_Centroid) == 0:
+            return None, counts
+        if single:
+            grasps_Centroid = grasps_Centroid[:1]
         else:
             scorer = method.split("+", 1)[1]
-            grasps_Centroid = self._generate(generator_need, bps_vector, batch, latent_seed)
             grasps_Centroid = grasps_Centroid.with_scores(self._score(scorer, bps_vector, grasps_Centroid))
             grasps_Centroid = grasps_Centroid.sorted_by_score()[:1]
-        return grasps_Centroid.transformed(X_CameraCentroid, "camera")
+        return grasps_Centroid.transformed(X_CameraCentroid, "camera"), counts
 
 
 # --- trials --------------------------------------------------------------------------------------
@@ -379,10 +449,10 @@ def run_trial(obj, suite: MethodSuite, seed: int, trial: int) -> list[dict]:
                   "stable_pose_index": scene.stable_pose_index, "yaw": round(scene.yaw, 6),
                   "num_points": int(len(scene.points_Camera)), "score": None, "outcome": NO_VIEW,
                   "success": False, "risen": False, "object_rise": 0.0, "palm_pose": None, "joints": None,
-                  "note": ""}
+                  "note": "", "scene_check": {}}
         if scene.X_WCamera is not None:
             try:
-                grasp_Camera = suite.propose(method, scene, seed)
+                grasp_Camera, record["scene_check"] = suite.propose_checked(method, scene, seed)
             except PointCloudError as error:
                 grasp_Camera, record["note"] = None, str(error)
             if grasp_Camera is None or len(grasp_Camera) == 0:
@@ -499,9 +569,29 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
     results["trials_per_object"] = config.trials
     results["batch"] = config.batch
     results["approach_distance_m"] = config.lift_config().approach_distance
+    results["scene_check"] = bool(config.check_config().enabled)
+    results["scene_check_counts"] = scene_check_counts(records, methods)
     results["model"] = "dexdrake/learning/pretrained (shipped default)" if model_dir is None else str(model_dir)
     results["wall_time_s"] = round(time.perf_counter() - start, 2)
     return results, records
+
+
+def scene_check_counts(records: list[dict], methods) -> dict:
+    """Per method, the scene check's candidate counts summed over trials: {candidates, removed,
+    removed_fraction, table, cloud, occluded} (all zero when the check was off)."""
+    totals = {}
+    for method in methods:
+        sums = {"kept": 0, "table": 0, "cloud": 0, "occluded": 0}
+        for record in records:
+            if record["method"] == method:
+                for name, value in (record.get("scene_check") or {}).items():
+                    sums[name] = sums.get(name, 0) + int(value)
+        candidates = sum(sums.values())
+        removed = candidates - sums["kept"]
+        totals[method] = {"candidates": candidates, "removed": removed,
+                          "removed_fraction": round(removed / candidates, 4) if candidates else 0.0,
+                          "table": sums["table"], "cloud": sums["cloud"], "occluded": sums["occluded"]}
+    return totals
 
 
 def summarize(records: list[dict], object_names, methods, seeds) -> dict:

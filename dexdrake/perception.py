@@ -112,7 +112,9 @@ class SegmentedCloud:
     camera pose; ``X_W_Centroid`` (4, 4) the centroid frame (origin at the cloud centroid, camera axes);
     ``table_height`` the table plane's world z (m) at the workspace centre, or None when no table was
     found; ``status`` "ok", or a one-line reason why the cloud is empty; ``num_scene_points`` the
-    valid depth pixels, ``num_cropped_points`` those inside the workspace box.
+    valid depth pixels, ``num_cropped_points`` those inside the workspace box; ``table_plane`` the
+    RANSAC `TablePlane` (W) or None, ``depth_image`` (H, W) the depth image (m) the cloud came from and
+    ``intrinsics`` its camera's `CameraIntrinsics` (for the scene check's occlusion test), or None.
     """
 
     points_C: np.ndarray
@@ -125,6 +127,9 @@ class SegmentedCloud:
     status: str
     num_scene_points: int = 0
     num_cropped_points: int = 0
+    table_plane: typing.Optional["TablePlane"] = None
+    depth_image: typing.Optional[np.ndarray] = None
+    intrinsics: typing.Optional[CameraIntrinsics] = None
 
     def __post_init__(self):
         for field in ("points_C", "points_W", "normals_C", "normals_W", "X_WC", "X_W_Centroid"):
@@ -150,11 +155,11 @@ class SegmentedCloud:
 
     @classmethod
     def empty(cls, status: str, X_WC=None, table_height=None, num_scene_points: int = 0,
-              num_cropped_points: int = 0) -> "SegmentedCloud":
+              num_cropped_points: int = 0, table_plane=None) -> "SegmentedCloud":
         X_WC = np.eye(4) if X_WC is None else np.asarray(X_WC, dtype=np.float64)
         zeros = np.zeros((0, 3))
         return cls(zeros, zeros, zeros, zeros, X_WC, X_WC, table_height, status, num_scene_points,
-                   num_cropped_points)
+                   num_cropped_points, table_plane)
 
 
 def as_pose(X) -> np.ndarray:
@@ -317,7 +322,7 @@ def segment_object_cloud(depth, intrinsics: CameraIntrinsics, X_WC, config: Perc
         points_C, points_W, pixels = points_C[above], points_W[above], pixels[above]
 
     def empty(status):
-        return SegmentedCloud.empty(status, X_WC, table_height, num_scene, num_cropped)
+        return SegmentedCloud.empty(status, X_WC, table_height, num_scene, num_cropped, plane)
 
     if len(points_W) == 0:
         return empty("no object: every point in the workspace box lies on the table plane; "
@@ -353,5 +358,7 @@ def segment_object_cloud(depth, intrinsics: CameraIntrinsics, X_WC, config: Perc
     normals_W = np.einsum("ij,nj->ni", X_WC[:3, :3], normals_C)
     X_C_Centroid = np.eye(4)
     X_C_Centroid[:3, 3] = points_C.mean(axis=0)
+    depth_image = np.asarray(depth, dtype=np.float32)
+    depth_image = depth_image[..., 0] if depth_image.ndim == 3 else depth_image
     return SegmentedCloud(points_C, points_W, normals_C, normals_W, X_WC, X_WC @ X_C_Centroid, table_height,
-                          STATUS_OK, num_scene, num_cropped)
+                          STATUS_OK, num_scene, num_cropped, plane, depth_image, intrinsics)

@@ -41,6 +41,7 @@ from dexdrake.datagen.lift_trial import LiftTrialConfig
 from dexdrake.errors import DexdrakeError
 from dexdrake.perception import PerceptionConfig
 from dexdrake.planning import PlannerOptions
+from dexdrake.scene_check import SceneCheckConfig
 from dexdrake.paths import PACKAGE_NAME, resolve_package_uri, scenarios_dir
 from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
 
@@ -121,6 +122,9 @@ class GraspingConfig:
     camera: str = "camera0"
     # Segmentation of the target's cloud from that camera's depth image (workspace box, table RANSAC, ...).
     perception: PerceptionConfig = dc.field(default_factory=PerceptionConfig)
+    # The scene-consistency check before ranking: drop candidates whose hand meets the table, the
+    # observed cloud or occluded space along the approach (dexdrake.scene_check; enabled: false = off).
+    scene_check: SceneCheckConfig = dc.field(default_factory=SceneCheckConfig)
     # Torch device for the networks ("cpu", "cuda", "cuda:1", ...).
     device: str = "cpu"
     # Success: the target rose at least this high (m) above its resting pose and stayed in the hand

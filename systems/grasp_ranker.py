@@ -94,7 +94,10 @@ class GraspRanker(LeafSystem):
         output_ports:
         - ranked_grasps
 
-    ``grasps`` is a `GraspCandidates` in the world frame (X_WG, m; 12 joints, rad); ``object_cloud`` the
+    Before scoring, the scene-consistency check (`dexdrake.scene_check`, ``scene_check``; on by
+    default) drops candidates whose hand boxes, at the grasp pose or along the approach from
+    ``approach_distance`` behind it, meet the cloud's RANSAC table plane, the observed cloud or the
+    space its depth image shows to be occluded. ``grasps`` is a `GraspCandidates` in the world frame (X_WG, m; 12 joints, rad); ``object_cloud`` the
     `dexdrake.perception.SegmentedCloud` they were generated for. ``ranked_grasps`` holds the same
     grasps in the world frame with ``scores`` set, sorted descending, only those with score >= the
     threshold. With an evaluator checkpoint (the scenario's ``grasping.evaluator.checkpoint``) the score
@@ -108,8 +111,12 @@ class GraspRanker(LeafSystem):
 
     def __init__(self, *, evaluator_checkpoint=None, threshold: float = 0.5,
                  geometric_threshold: float = DEFAULT_GEOMETRIC_THRESHOLD, p_W_base=(0.0, 0.0, 0.0),
-                 device: str = "cpu", base_dir=None):
+                 device: str = "cpu", base_dir=None, scene_check=None):
         super().__init__()
+        from dexdrake.scene_check import SceneCheckConfig
+
+        self._scene_check = scene_check if scene_check is not None else SceneCheckConfig()
+        self._scene_check.validate()
         self._device = device
         self._p_W_base = np.asarray(p_W_base, dtype=float).reshape(3)
         self._evaluator = None
@@ -174,7 +181,18 @@ class GraspRanker(LeafSystem):
         """The grasps scored, best first, score >= threshold (what ``ranked_grasps`` outputs)."""
         if len(grasps_W) == 0:
             return GraspCandidates.empty(frame=WORLD_FRAME)
+        grasps_W = self.scene_checked(grasps_W, cloud)
         return grasps_W.with_scores(self.score(grasps_W, cloud)).filter(threshold=self._threshold)
+
+    def scene_checked(self, grasps_W: GraspCandidates, cloud: SegmentedCloud) -> GraspCandidates:
+        """The world-frame candidates the scene check keeps for this cloud (all when it is off)."""
+        from dexdrake.scene_check import SceneObservation, filter_grasps
+
+        if not self._scene_check.enabled or len(grasps_W) == 0 or not cloud.ok:
+            return grasps_W
+        kept, _ = filter_grasps(grasps_W, SceneObservation.from_segmented_cloud(cloud),
+                                np.linalg.inv(cloud.X_WC), self._scene_check)
+        return kept
 
     @staticmethod
     def AddToBuilder(*, builder, grasping=None, grasps_port=None, object_cloud_port=None, p_W_base=(0.0, 0.0, 0.0),
@@ -186,7 +204,7 @@ class GraspRanker(LeafSystem):
         grasping = grasping or GraspingConfig()
         system = builder.AddNamedSystem(name, GraspRanker(
             evaluator_checkpoint=grasping.evaluator.checkpoint, threshold=grasping.evaluator.threshold,
-            p_W_base=p_W_base, device=grasping.device, base_dir=base_dir))
+            p_W_base=p_W_base, device=grasping.device, base_dir=base_dir, scene_check=grasping.scene_check))
         if grasps_port is not None:
             builder.Connect(grasps_port, system.GetInputPort("grasps"))
         if object_cloud_port is not None:

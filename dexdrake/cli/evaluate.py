@@ -33,6 +33,9 @@ def register(subparsers) -> None:
     parser.add_argument("--seed", type=seed, default=None, help="one seed, 0 to 2**32-1 (default 0)")
     parser.add_argument("--seeds", type=seed, nargs="+", default=None,
                         help="several seeds: each is run and the report gives the mean and spread")
+    parser.add_argument("--no-scene-check", action="store_true",
+                        help="skip the scene-consistency check before ranking (ablation): keep candidates whose "
+                             "hand meets the table, the observed cloud or occluded space")
     parser.add_argument("--batch", type=int_range(1, MAX_BATCH), default=200,
                         help="grasps generated per trial for the ranked (+evaluator/+discriminator) methods (default 200)")
     parser.add_argument("--model", default=None, metavar="DIR",
@@ -90,7 +93,8 @@ def run(args) -> int:
     else:
         methods = evaluation.check_methods(args.methods, args.model)
     config = evaluation.EvaluationConfig(trials=args.trials, batch=args.batch, device=args.device, lift=lift,
-                                         approach_distance=args.approach_distance)
+                                         approach_distance=args.approach_distance,
+                                         scene_check=not args.no_scene_check)
     objects = evaluation.resolve_objects(args.objects)
     results, records = evaluation.run_protocol(
         objects, methods, seeds=seeds, model_dir=args.model, config=config, workers=args.workers,
