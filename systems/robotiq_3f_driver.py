@@ -1,6 +1,6 @@
 """The simulated Robotiq 3-finger hand driver: the real hand's command in, the real hand's status out.
 
-The command and status vectors carry the fields of the hand's Modbus registers (ANCHORS §5), decoded,
+The command and status vectors carry the fields of the hand's Modbus registers (the Robotiq 3F instruction manual's Modbus TCP map), decoded,
 so that a hardware interface can produce and consume exactly the same ports:
 
 ``hand.command`` (13 values; `COMMAND_SIZE`), every value a count 0-255 except the mode::

@@ -2,8 +2,8 @@
 
 Frames: W world = table-top frame (z up, the table surface is z = 0), O the object frame, Camera the
 camera's optical frame as Drake's RgbdSensor uses it (+z out of the lens, +x right, +y down in the
-image), Centroid the view's centroid frame (ANCHORS §1: the axes of Camera, origin at the centroid of
-the segmented object cloud). Lengths in metres, angles in radians unless a name says ``_deg``.
+image), Centroid the view's centroid frame (as the paper defines it: the axes of Camera, origin at
+the centroid of the segmented object cloud). Lengths in metres, angles in radians unless a name says ``_deg``.
 
 A `ViewRenderer` builds the render scene once per object pose (a MultibodyPlant holding the object as
 a posed body and the table top as a world visual, a SceneGraph with a headless RenderEngineVtk, one

@@ -1,4 +1,4 @@
-"""The Robotiq 3F's Modbus register map (ANCHORS §5), packed and decoded; no I/O, no pydrake.
+"""The Robotiq 3F's Modbus TCP register map (the instruction manual's), packed and decoded; no I/O, no pydrake.
 
 The hand takes its request as 15 bytes written with function code 16 (write multiple registers) from
 register 0, and reports its status as 15 bytes read with function code 4 (read input registers) from
