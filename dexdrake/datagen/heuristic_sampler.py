@@ -3,9 +3,9 @@
 FFHNet's planner puts the palm on an outward surface normal n with noise, approach = -n, and a random
 preshape between open and half closed, skipping bottom faces and faces wider than the hand. Done
 naively with this hand, ~90 % of samples put it inside the object or the table (measured on a prototype
-of this hand): the grasp
-frame's origin is inside the palm, the finger opening is centred ~2 cm off the approach axis (toward
-+z of the grasp frame), the palm is 13 cm wide and the fingers reach 0.156 m. This sampler therefore:
+of this hand): the grasp frame's origin is inside the palm, the finger opening is centred ~2 cm off the
+approach axis (toward +z of the grasp frame), the palm is 13 cm wide and the fingers reach 0.156 m.
+This sampler therefore:
 
 * closes the fingers across the object's narrowest local width: the grasp frame's z (the closing
   direction, thumb at -z, scissor fingers at +z) is the tangent direction with the smallest extent of
