@@ -444,3 +444,51 @@ def _occluded_points(pyramid: DepthPyramid, intrinsics, points_C, margin: float)
     inside = ahead & (u >= 0) & (v >= 0) & (u <= pyramid.width - 1) & (v <= pyramid.height - 1)
     index = np.where(inside, v * pyramid.width + u, 0).astype(np.int64)
     return inside & (pyramid.flat[index] < z - margin)
+
+
+def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
+    """Median milliseconds of `check_grasps` on `num_grasps` candidates around the inference benchmark's
+    synthetic 2,000-point box cloud (dexdrake.learning.benchmark.synthetic_cloud), with a 640 x 480
+    depth image of that cloud and a table under it: palms 8-14 cm from a cloud point, approaching it
+    within 40 deg of the camera ray, random preshapes. ``prepare_ms``: the KD-tree, voxel table and
+    depth pyramid (once per cloud); ``check_ms``: the three tests; ``counts``: the reasons."""
+    import statistics
+    import time
+
+    from dexdrake import hand
+    from dexdrake.learning.benchmark import synthetic_cloud
+    from dexdrake.learning.grasps import GraspCandidates
+    from dexdrake.perception import CameraIntrinsics
+
+    rng = np.random.default_rng(seed)
+    points = synthetic_cloud(seed=seed)
+    intrinsics = CameraIntrinsics(640, 480, 500.0, 500.0, 319.5, 239.5)
+    depth = np.full((480, 640), np.inf, dtype=np.float32)
+    u = np.floor(500.0 * points[:, 0] / points[:, 2] + 320.0).astype(int)
+    v = np.floor(500.0 * points[:, 1] / points[:, 2] + 240.0).astype(int)
+    for du in (-1, 0, 1):  # splat each point on 3 x 3 pixels
+        for dv in (-1, 0, 1):
+            np.minimum.at(depth, (np.clip(v + dv, 0, 479), np.clip(u + du, 0, 639)), points[:, 2].astype(np.float32))
+    scene = SceneObservation(points, np.array([0.0, -1.0, 0.0]), float(points[:, 1].max() + 0.001), depth, intrinsics)
+    targets = points[rng.integers(0, len(points), num_grasps)]
+    ray = targets / np.linalg.norm(targets, axis=1, keepdims=True)
+    approach = ray + rng.normal(scale=0.35, size=ray.shape)
+    approach /= np.linalg.norm(approach, axis=1, keepdims=True)
+    helper = rng.normal(size=approach.shape)
+    closing = np.cross(approach, helper)
+    closing /= np.linalg.norm(closing, axis=1, keepdims=True)
+    R = np.stack([approach, np.cross(closing, approach), closing], axis=2)
+    translations = targets - approach * rng.uniform(0.08, 0.14, size=(num_grasps, 1)) - 0.02 * closing
+    joints = np.array([hand.random_preshape(rng) for _ in range(num_grasps)])
+    grasps = GraspCandidates.unscored(R, translations, joints, frame="camera")
+    prepare, check = [], []
+    for _ in range(max(int(repeats), 1)):
+        start = time.perf_counter()
+        prepared = _PreparedScene(scene)
+        middle = time.perf_counter()
+        result = check_grasps(grasps, prepared)
+        prepare.append(1e3 * (middle - start))
+        check.append(1e3 * (time.perf_counter() - middle))
+    return {"scene_check_prepare_ms": round(statistics.median(prepare), 3),
+            "scene_check_ms": round(statistics.median(check), 3), "scene_check_grasps": int(num_grasps),
+            "scene_check_counts": result.counts()}

@@ -30,7 +30,14 @@ def _print_figures(figures: dict, as_json: bool) -> None:
 def _bench_inference(args) -> int:
     from dexdrake.learning.benchmark import inference_benchmark
 
-    _print_figures(inference_benchmark(num_samples=args.n, repeats=args.repeats, precision=args.precision), args.json)
+    from dexdrake import scene_check
+
+    figures = inference_benchmark(num_samples=args.n, repeats=args.repeats, precision=args.precision)
+    # The scene check on as many candidates, in the same run: its cost against the inference path's.
+    figures.update(scene_check.benchmark(num_grasps=args.n, repeats=max(3, args.repeats // 6)))
+    total = figures["scene_check_prepare_ms"] + figures["scene_check_ms"]
+    figures["scene_check_ratio"] = round(total / figures["total_ms"], 3)
+    _print_figures(figures, args.json)
     return 0
 
 
