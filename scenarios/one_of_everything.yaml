@@ -95,9 +95,10 @@ OneOfEverything:
       status_period: 0.01
       min_speed: 25.5
       max_speed: 127.4
-      min_force_fraction: 0.25
-      stiffness: 20.0
-      damping: 1.0
+      controller:
+        stiffness: 20.0
+        damping: 1.0
+        min_force_fraction: 0.25
       stopped_speed: 0.05
       settle_time: 0.05
       position_tolerance: 4.0

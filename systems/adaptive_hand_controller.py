@@ -7,8 +7,6 @@ unblocked phalanges (joint_2, then joint_3), and every blocked joint squeezes wi
 The scissor joints hold the position their command asks for.
 """
 
-from __future__ import annotations
-
 import dataclasses as dc
 
 import numpy as np

@@ -31,6 +31,7 @@ import numpy as np
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
 from dexdrake import hand
+from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
 
 COMMAND_FIELDS = (
     "rPRA", "rSPA", "rFRA", "rPRB", "rSPB", "rFRB", "rPRC", "rSPC", "rFRC", "rPRS", "rSPS", "rFRS", "rMOD",
@@ -66,13 +67,11 @@ class Robotiq3FDriver:
     min_speed: float = float(hand.closing_rate(0))
     # Finger drive rate (counts/s) at speed byte 255: the datasheet's 110 mm/s (a full stroke in 2 s).
     max_speed: float = float(hand.closing_rate(255))
-    # Squeezing torque, as a fraction of each joint's effort limit, at force byte 0 (the datasheet's
-    # 15 N of 60 N, ``hand.MIN_FORCE_FRACTION``).
-    min_force_fraction: float = hand.MIN_FORCE_FRACTION
-    # PD stiffness (N·m/rad) of the hand's joint actuators (SAP implicit PD).
-    stiffness: float = 20.0
-    # PD damping (N·m·s/rad) of the hand's joint actuators.
-    damping: float = 1.0
+    # The adaptive closing in simulation: the joints' PD gains (stiffness N·m/rad, damping N·m·s/rad;
+    # SAP implicit PD) and the squeeze at force byte 0 (min_force_fraction, the datasheet's 15 of 60 N).
+    # The driver sets its force, closing speed and update period itself from the requests.
+    controller: AdaptiveHandControllerConfig = dc.field(
+        default_factory=lambda: AdaptiveHandControllerConfig(damping=1.0))
     # A finger counts as stopped when all its joint speeds are below this (rad/s).
     stopped_speed: float = 0.05
     # After a new request, a finger reports "moving" for at least this long (s) unless already there.
@@ -250,7 +249,8 @@ class Robotiq3FSimInterface(LeafSystem):
 
     def _force_fraction(self, force_byte: np.ndarray) -> np.ndarray:
         c = self._config
-        return c.min_force_fraction + (1.0 - c.min_force_fraction) * force_byte / 255.0
+        fraction = c.controller.min_force_fraction
+        return fraction + (1.0 - fraction) * force_byte / 255.0
 
     # --- events and outputs -------------------------------------------------------------------------
     def _update(self, context, discrete_state):
@@ -274,7 +274,7 @@ class Robotiq3FSimInterface(LeafSystem):
         q, _ = self._joints(context)
         command = self._command(context)
         fraction = self._force_fraction(command[[2, 5, 8, 11]])[self._actuator_owner]
-        leash = fraction * self._effort / self._config.stiffness
+        leash = fraction * self._effort / self._config.controller.stiffness
         q_actuated = q[self._actuator_rows]
         n = self._num_actuators
         desired[:n] = np.clip(desired[:n], q_actuated - leash, q_actuated + leash)
@@ -295,7 +295,7 @@ class Robotiq3FSimInterface(LeafSystem):
             mask = self._actuator_rows == self._current_rows[a]
             if np.any(mask):
                 k = int(np.flatnonzero(mask)[0])
-                torque = c.stiffness * abs(desired[k] - q[self._actuator_rows[k]])
+                torque = c.controller.stiffness * abs(desired[k] - q[self._actuator_rows[k]])
                 torque_fraction[a] = min(1.0, torque / max(self._effort[k], 1e-9))
         detection = np.zeros(4)
         for a in range(4):
@@ -340,14 +340,8 @@ def AddRobotiq3FSimDriver(*, builder: DiagramBuilder, plant, hand_instance, conf
     (`ApplyRobotiq3FGains`, before Finalize). Returns the `Robotiq3FSimInterface`, whose ``command``
     input and ``status`` output the caller exports (as ``hand.command`` / ``hand.state``).
     """
-    from dexdrake.systems.adaptive_hand_controller import (
-        AdaptiveHandController,
-        AdaptiveHandControllerConfig,
-    )
-
-    controller_config = AdaptiveHandControllerConfig(
-        stiffness=config.stiffness, damping=config.damping, force=1.0,
-        min_force_fraction=config.min_force_fraction,
+    controller_config = dc.replace(
+        config.controller, force=1.0,
         # The interface ramps the requests at the commanded speed; the controller just follows.
         closing_speed=max(config.max_speed, 1.0) * 4.0, update_period=config.status_period,
     )
@@ -369,7 +363,7 @@ def ApplyRobotiq3FGains(plant, hand_instance, config: Robotiq3FDriver) -> None:
     """Makes the hand's joint actuators SAP implicit-PD actuators with ``config``'s gains (before Finalize)."""
     from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
 
-    gains = PdControllerGains(p=config.stiffness, d=config.damping)
+    gains = PdControllerGains(p=config.controller.stiffness, d=config.controller.damping)
     # (GetJointActuatorIndices(instance) is empty before Finalize, so walk every actuator.)
     for i in range(plant.num_actuators()):
         actuator = plant.get_joint_actuator(JointActuatorIndex(i))
