@@ -13,7 +13,7 @@ import typing
 from dexdrake.errors import DexdrakeError
 
 # The KNN filter's costs (dexdrake.affordance.knn): "palm" is the paper's, "contact" the contact-aware one.
-FILTERS = ("contact", "palm")
+FILTERS = ("palm", "contact")
 # The paper's crop of the part points around the object centroid (m, per axis) and its k.
 PART_CROP_HALF_WIDTH = 0.2
 DEFAULT_NUM_NEAREST = 30
@@ -91,9 +91,9 @@ class AffordanceConfig:
     reasoning: typing.Union[TableReasoning, OpenAIReasoning] = dc.field(default_factory=TableReasoning)
     # Part segmentation: !LabelSegmentation {} (per-part render labels) or !MaskSegmentation {file}.
     segmentation: typing.Union[LabelSegmentation, MaskSegmentation] = dc.field(default_factory=LabelSegmentation)
-    # The KNN filter's cost: "contact" (the hand's closing region on the part points; measured better,
-    # docs/affordance.md) or "palm" (the paper's: palm position to the part points' centroid).
-    filter: str = "contact"
+    # The KNN filter's cost: "palm" (the paper's: palm position to the part points' centroid; measured
+    # the better task success, docs/affordance.md) or "contact" (the hand's closing region on the part).
+    filter: str = "palm"
     # Part points farther than this (m, per axis) from the object cloud's centroid are dropped (the paper's crop).
     crop_half_width: float = PART_CROP_HALF_WIDTH
 

@@ -181,9 +181,9 @@ def main(argv=None) -> int:
                         help=f"tasks to run (default: all: {', '.join(TASK_CASES)})")
     parser.add_argument("--trials", type=int, default=10, help="trials per task (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes (default 0)")
-    parser.add_argument("--filter", dest="filters", nargs="+", default=["contact"], choices=["contact", "palm", "none"],
+    parser.add_argument("--filter", dest="filters", nargs="+", default=["palm"], choices=["palm", "contact", "none"],
                         help="KNN filter cost(s); several compare them on the same scenes; 'none' keeps every grasp "
-                        "(the baseline without the filter) (default: contact)")
+                        "(the baseline without the filter) (default: palm, the scenario default)")
     parser.add_argument("--generator", default="heuristic", choices=["heuristic", "dexgan"],
                         help="grasp generator: the heuristic sampler or the shipped DexGAN (default heuristic)")
     parser.add_argument("--evaluator", action="store_true", help="rank with the shipped DexEvaluator")

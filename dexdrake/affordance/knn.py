@@ -7,10 +7,13 @@ the object centroid:
   of the part points; the k smallest are kept, nearest first.
 - ``contact`` (contact-aware): what the fingers would close on. The closing region is a box in the
   grasp frame G (`CLOSING_REGION_G`: from the palm to the open fingertips along +x, the thumb-to-
-  scissor gap along z); the object cloud's points inside it are the ones the hand closes around. A
-  grasp closes on the part when at least half of those points are part points; among those the palm
-  cost orders, and every other grasp (also one whose region holds no object point) comes after them.
-  Without the whole object cloud it is the ``palm`` cost.
+  scissor gap along z); the object cloud's points inside it are the ones the hand closes around. Cost
+  = 1 - (part points inside / object points inside), in steps of 0.1, then the squared distance from
+  the region's centre to the part centroid (a grasp with no object point in its region costs 1 + that
+  distance). Without the whole object cloud it is the ``palm`` cost. (A variant that ordered the
+  grasps with at least half part points by the palm cost measured worse: docs/affordance.md.)
+
+The scenario default is ``palm``: it measured the better task success (docs/affordance.md).
 
 Frames: everything in the world frame W (m); grasps are `GraspCandidates` X_WG.
 """
@@ -29,14 +32,12 @@ from dexdrake.learning.grasps import GraspCandidates
 # centred on hand.OPENING_CENTER's z.
 CLOSING_REGION_G = (np.array([0.0, -0.045, float(hand.OPENING_CENTER[2]) - 0.5 * hand.SPAN]),
                     np.array([float(hand.FINGERTIP_REACH), 0.045, float(hand.OPENING_CENTER[2]) + 0.5 * hand.SPAN]))
-# The closing region's centre in G (m).
+# The region's centre in G (m), for the distance tie-break.
 CLOSING_CENTER_G = np.array([0.09, 0.0, float(hand.OPENING_CENTER[2])])
-# A grasp closes on the part when at least this fraction of the object points in its closing region
-# are part points; the others get OFF_PART_PENALTY (m², more than any distance on a table) added.
-MIN_PART_FRACTION = 0.5
-OFF_PART_PENALTY = 10.0
 # The closing-region fractions use at most this many object points (evenly strided).
 MAX_REGION_POINTS = 1024
+# The part fraction is compared in steps of this (then the distance decides).
+FRACTION_STEP = 0.1
 
 
 def crop_part_points(part_points_W, p_W_object=None, crop_half_width: float = PART_CROP_HALF_WIDTH) -> np.ndarray:
@@ -81,11 +82,14 @@ def closing_region_fractions(grasps: GraspCandidates, object_points_W: np.ndarra
 
 def contact_costs(grasps: GraspCandidates, part_points_W: np.ndarray, object_points_W: np.ndarray,
                   part_mask: np.ndarray) -> np.ndarray:
-    """The contact-aware cost (N,) (module docstring): the palm cost (m²) among the grasps whose closing
-    region holds mostly part points, + `OFF_PART_PENALTY` for the others."""
+    """The contact-aware cost (N,) (module docstring): the missing part fraction, then the distance (m²)."""
+    centroid = np.asarray(part_points_W, float).reshape(-1, 3).mean(axis=0)
     counts, fractions = closing_region_fractions(grasps, object_points_W, part_mask)
-    on_part = (counts > 0) & (fractions >= MIN_PART_FRACTION)
-    return palm_costs(grasps, part_points_W) + np.where(on_part, 0.0, OFF_PART_PENALTY)
+    p_WC = grasps.translations + np.einsum("nij,j->ni", grasps.rotations, CLOSING_CENTER_G)
+    distance = np.sum((p_WC - centroid) ** 2, axis=1)
+    missing = np.where(counts > 0, np.round((1.0 - fractions) / FRACTION_STEP) * FRACTION_STEP, 1.0)
+    # The distance (< 1 m² on a table) only orders grasps with the same rounded fraction.
+    return missing * 10.0 + np.minimum(distance, 9.0)
 
 
 def filter_grasps(grasps: GraspCandidates, part_points_W, *, method: str = "palm",
