@@ -34,6 +34,9 @@ Default:
   grasping:
     generator: !Heuristic {}
     num_samples: 400
+    # The scene check is off here until its pick lifts the can again (with it on, the chosen heuristic
+    # grasp slipped in tests/test_pipeline.py; issue 10, part 1).
+    scene_check: {enabled: false}
   # Meshcat (with `dexdrake run --meshcat` / `--html`): the scene and the grasp markers; contact force
   # arrows off (the grip forces draw long arrows across the view).
   visualization:

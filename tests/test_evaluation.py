@@ -132,9 +132,12 @@ def test_learned_methods_with_tiny_random_checkpoints_run_end_to_end(tmp_path):
     assert evaluation.available_methods(model) == list(evaluation.METHODS)
     methods = ["dexgan", "dexgan+evaluator", "dexgan+discriminator", "ffhnet", "ffhnet+evaluator", "heuristic+evaluator"]
     obj = get_object("tomato_soup_can")
+    # The scene check off: random weights put every palm into the cloud, and this test follows the
+    # generated grasp through the frames (the check itself: tests/test_scene_check.py).
     results, records = evaluation.run_protocol([obj], methods, seeds=[0], model_dir=model,
-                                               config=small_config(trials=1), progress=False)
+                                               config=small_config(trials=1, scene_check=False), progress=False)
     assert [r["method"] for r in records] == methods
+    assert results["scene_check"] is False and results["scene_check_counts"]["dexgan"]["candidates"] == 0
     assert set(results["average_success"]) == set(methods)
     scene = evaluation.sample_scene(obj, 0, 0, small_config())
     X_OCamera = evaluation.camera_to_object(scene.X_WO, scene.X_WCamera)

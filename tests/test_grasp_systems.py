@@ -13,6 +13,7 @@ from dexdrake.learning.grasps import GraspCandidates
 from dexdrake.learning.inference import GraspModel
 from dexdrake.perception import SegmentedCloud, transform_points
 from dexdrake.scenario import DexGan, FFHNet, GraspingConfig, Heuristic
+from dexdrake.scene_check import SceneCheckConfig
 from dexdrake.systems.affordance_filter import AffordanceFilter, PartSelection, keep_nearest_to_part
 from dexdrake.systems.grasp_generator import GraspGenerator
 from dexdrake.systems.grasp_ranker import GraspRanker, geometric_scores
@@ -208,7 +209,8 @@ def test_geometric_ranking_prefers_centred_aligned_grasps_and_drops_misses():
     assert scores[4] > 0.8
     assert scores[4] > scores[3] > scores[2]  # from above > from the robot's side > 6 cm off the box
     assert scores[4] > scores[5]
-    system = GraspRanker()
+    # Scoring only: these hand-placed grasps overlap the synthetic cloud, so the scene check is off.
+    system = GraspRanker(scene_check=SceneCheckConfig(enabled=False))
     assert not system.uses_evaluator
     ranked = system.GetOutputPort("ranked_grasps").Eval(_fixed_system(system, grasps=grasps, object_cloud=cloud))
     assert ranked.frame == "world"
@@ -232,6 +234,7 @@ def test_evaluator_ranking_sorts_descending_and_applies_the_threshold(tiny_check
     grasping = GraspingConfig()
     grasping.evaluator.checkpoint = str(tiny_checkpoints / "evaluator")
     grasping.evaluator.threshold = threshold
+    grasping.scene_check.enabled = False  # scoring only (random grasps overlap the cloud)
     system = GraspRanker.AddToBuilder(builder=DiagramBuilder(), grasping=grasping)
     assert system.uses_evaluator and system.threshold == threshold
     ranked = system.GetOutputPort("ranked_grasps").Eval(_fixed_system(system, grasps=grasps, object_cloud=cloud))
