@@ -245,6 +245,9 @@ for _array in (OPEN, HALF_CLOSED, CLOSED):
 # -0.12 keeps at least 6 mm between them for every preshape between OPEN and HALF_CLOSED.
 RANDOM_SCISSOR_RANGE = (-0.12, float(UPPER_LIMITS[_INDEX[SCISSOR_JOINTS[0]]]))
 
+# G x (m) of the palm's front face, where the fingers leave it (the module docstring).
+PALM_FRONT_X = 0.0426
+
 # Measured on the model by forward kinematics at OPEN (tests/test_hand.py checks them):
 # FINGERTIP_REACH: fingertip (finger_*_tip frame) x in the grasp frame, m (0.1556 at all joints 0).
 FINGERTIP_REACH = 0.1578

@@ -13,7 +13,7 @@ from dexdrake.perception import SegmentedCloud
 
 WORLD_FRAME = "world"
 # x of the palm's front face in the grasp frame G (m): fingers leave the palm there.
-PALM_FRONT = 0.0426
+PALM_FRONT = hand.PALM_FRONT_X
 # Length scales (m) of the geometric score's centring and depth terms.
 CENTRE_SCALE = 0.02
 DEPTH_SCALE = 0.02

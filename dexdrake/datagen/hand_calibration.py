@@ -226,8 +226,6 @@ HANDLE_LENGTH = 0.2
 WHEEL_RADIUS = 0.1
 WHEEL_THICKNESS = 0.02
 PALM_GAP = 0.005
-# G x of the palm's front face (dexdrake.hand module docstring).
-_PALM_FACE_X = 0.0426
 
 
 def _payload_object(grip: str, mass: float):
@@ -263,7 +261,7 @@ def _payload_scene(grip: str, mass: float):
     else:
         index = int(np.argmin([abs(X_TO[2, 0]) - 1e-3 * X_TO[2, 3] for X_TO, _ in poses]))
         along = 0  # the handle (O x) runs along G y
-        palm_height = HANDLE_RADIUS + PALM_GAP + _PALM_FACE_X
+        palm_height = HANDLE_RADIUS + PALM_GAP + hand.PALM_FRONT_X
     X_TO = poses[index][0]
     x_G = np.array([0.0, 0.0, -1.0])
     y_G = X_TO[:3, along] - (X_TO[:3, along] @ x_G) * x_G

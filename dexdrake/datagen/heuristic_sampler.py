@@ -236,7 +236,7 @@ def _closing_directions(p_O, n_O, angle0, probes_O, config):
     hand-wide band fits max_width, the one with the narrowest slab.
     """
     reach = float(hand.FINGERTIP_REACH)
-    palm_front = 0.0426
+    palm_front = hand.PALM_FRONT_X
     max_width = float(hand.SPAN) - config.span_margin
     D = config.num_closing_directions
     count = len(p_O)
@@ -293,7 +293,7 @@ def _evaluate(draws: _Draws, points_O, normals_O, probes_O, levels, table: _Tabl
     count = len(draws)
     boxes = hand_boxes()
     opening_z = float(hand.OPENING_CENTER[2])
-    palm_front = 0.0426
+    palm_front = hand.PALM_FRONT_X
     reach = float(hand.FINGERTIP_REACH)
     p_O, n_O = points_O[draws.index], normals_O[draws.index]
     code, z_O, mid, object_depth = _closing_directions(p_O, n_O, draws.angle, probes_O, config)
