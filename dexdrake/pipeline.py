@@ -436,8 +436,9 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
         reason = _eval(pipeline.sequencer, "status", context).reason
         if hardware:
             # One device's fault often comes with another's (a dead robot process drops both links):
-            # hold a moment and report every fault the station has then.
-            clock.advance_to(context.get_time() + ADVANCE_CHUNK)
+            # hold long enough for the slowest detector (stale IIWA_STATUS) and report every fault
+            # the station has then.
+            clock.advance_to(context.get_time() + max(ADVANCE_CHUNK, 2.0 * _stale_status_window(scenario)))
             reason = pipeline.station.GetOutputPort("faults").Eval(
                 pipeline.station.GetMyContextFromRoot(context)) or reason
         message = f"stopped: {reason} (sequencer FAILED at t = {context.get_time():.2f} s)"
@@ -452,6 +453,14 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
         message=message,
         affordance=affordance,
     )
+
+
+def _stale_status_window(scenario) -> float:
+    """Seconds without IIWA_STATUS after which the hardware interface reports it stale (0 without an iiwa)."""
+    from pydrake.manipulation import IiwaDriver
+
+    periods = [driver.lcm_status_period for driver in scenario.model_drivers.values() if isinstance(driver, IiwaDriver)]
+    return float(scenario.hardware.iiwa_status_timeout_periods) * max(periods, default=0.0)
 
 
 def _message(cloud, generator_status, generated, ranked, plan, phase, lift, sim_time: float) -> str:

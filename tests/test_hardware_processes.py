@@ -52,7 +52,7 @@ def test_run_hardware_lifts_the_can_across_two_processes():
     try:
         controller = _dexdrake("run", "--hardware", SCENARIO, "--scenario_text", overrides, "--json")
         out, err = controller.communicate(timeout=150)
-        assert controller.returncode == 0, err[-2000:]
+        assert controller.returncode == 0, (out[-1500:], err[-1500:])
         result = json.loads(out)
         assert set(result) >= {"success", "object", "grasp", "candidates", "reachable", "timings_ms", "message"}
         assert result["success"] and result["object"] == "tomato_soup_can", result["message"]
