@@ -57,9 +57,33 @@ def register(subparsers) -> None:
                         help="lift-trial plant time step in s, in (0, 0.01] (default 0.002)")
     parser.add_argument("--report", default=None, metavar="DIR",
                         help="write sim_benchmark.json, per_object.md, per_object.csv, trials.csv and success.png here")
+    parser.add_argument("--tasks", nargs="*", default=None, metavar="TASK",
+                        help="instead: the paper's task-oriented table (DexAfford-Prompt) over these tasks of "
+                             "scenarios/tasks.yaml (none named: all), --trials per task (use 10), --seed, "
+                             "--workers; --report DIR writes task_oriented.json / .md")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     parser.add_argument("--json", action="store_true", help="print the results document as JSON on stdout")
     parser.set_defaults(handler=run)
+
+
+def _run_tasks(args) -> int:
+    """`dexdrake evaluate --tasks`: the task-oriented table (dexdrake.affordance.evaluate)."""
+    from dexdrake.affordance.evaluate import TASK_CASES, main as evaluate_tasks
+    from dexdrake.errors import DexdrakeError
+
+    unknown = [task for task in args.tasks if task not in TASK_CASES]
+    if unknown:
+        raise DexdrakeError(f"unknown task {unknown[0]!r} for --tasks; the tasks are {', '.join(TASK_CASES)}")
+    argv = ["--trials", str(args.trials), "--seed", str(0 if args.seed is None else args.seed),
+            "--workers", str(args.workers)]
+    if args.tasks:
+        argv += ["--tasks", *args.tasks]
+    if args.report is not None:
+        check_output_dir(args.report, what="--report", allow_existing=True)
+        argv += ["--out", args.report]
+    if args.json:
+        argv.append("--json")
+    return evaluate_tasks(argv)
 
 
 def run(args) -> int:
@@ -71,6 +95,8 @@ def run(args) -> int:
 
     if args.seed is not None and args.seeds is not None:
         raise DexdrakeError("pass either --seed S or --seeds S1 S2 ..., not both")
+    if args.tasks is not None:
+        return _run_tasks(args)
     seeds = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
     if args.metrics and args.data is None:
         raise DexdrakeError("--metrics compares against a dataset's lifted grasps; pass --data DIR")
