@@ -9,7 +9,6 @@ its part: the first primitive of part "handle" is "handle", the next ones "handl
 from __future__ import annotations
 
 import dataclasses as dc
-import re
 import warnings
 
 import numpy as np
@@ -18,6 +17,8 @@ import trimesh
 from dexdrake import hand
 from dexdrake.errors import DexdrakeError
 from dexdrake.objects.inertia import MassProperties, composite
+from dexdrake.objects.names import NAME_PATTERN as _NAME_PATTERN
+from dexdrake.objects.names import VISUAL_SUFFIX, sanitize_name  # noqa: F401 (re-exported)
 from dexdrake.objects.shapes import Primitive
 from dexdrake.objects.stable import compute_stable_poses, smooth_primitive_stable_poses
 
@@ -29,8 +30,6 @@ MIN_GRASP_WIDTH = 0.015
 # Surface faces whose centroid is deeper than this inside another primitive are buried (m).
 _BURIED_DEPTH = 5e-4
 
-_NAME_PATTERN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
-VISUAL_SUFFIX = "_visual"
 
 
 class ObjectSizeWarning(UserWarning):
@@ -40,12 +39,6 @@ class ObjectSizeWarning(UserWarning):
 def hand_span() -> float:
     """Widest object (m) the Robotiq 3F closes around (``dexdrake.hand.SPAN``, the one place it is defined)."""
     return float(hand.SPAN)
-
-
-def sanitize_name(text: str) -> str:
-    """A Drake/SDF-safe identifier from any text (letters, digits, underscores; no leading digit)."""
-    name = re.sub(r"[^A-Za-z0-9_]+", "_", text).strip("_") or "object"
-    return name if not name[0].isdigit() else f"object_{name}"
 
 
 @dc.dataclass(frozen=True, eq=False)

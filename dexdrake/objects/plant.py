@@ -9,7 +9,12 @@ with Coulomb friction in their proximity properties, coloured illustration/perce
 from __future__ import annotations
 
 from dexdrake.errors import DexdrakeError
-from dexdrake.objects.model import ObjectModel, sanitize_name
+from typing import TYPE_CHECKING
+
+from dexdrake.objects.names import sanitize_name
+
+if TYPE_CHECKING:
+    from dexdrake.objects.model import ObjectModel
 
 
 def add_object_to_plant(model: ObjectModel, plant, model_name: str | None = None):

@@ -10,7 +10,12 @@ from __future__ import annotations
 
 from xml.sax.saxutils import escape
 
-from dexdrake.objects.model import VISUAL_SUFFIX, ObjectModel
+from typing import TYPE_CHECKING
+
+from dexdrake.objects.names import VISUAL_SUFFIX
+
+if TYPE_CHECKING:
+    from dexdrake.objects.model import ObjectModel
 
 
 def _collision(name: str, primitive, mu_static: float, mu_dynamic: float) -> str:
