@@ -448,7 +448,7 @@ def _occluded_points(pyramid: DepthPyramid, intrinsics, points_C, margin: float)
 
 def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
     """Median milliseconds of `check_grasps` on `num_grasps` candidates around the inference benchmark's
-    synthetic 2,000-point box cloud (dexdrake.learning.benchmark.synthetic_cloud), with a 640 x 480
+    synthetic 2,000-point box cloud (dexdrake.benchmarks.inference.synthetic_cloud), with a 640 x 480
     depth image of that cloud and a table under it: palms 8-14 cm from a cloud point, approaching it
     within 40 deg of the camera ray, random preshapes. ``prepare_ms``: the KD-tree, voxel table and
     depth pyramid (once per cloud); ``check_ms``: the three tests; ``counts``: the reasons."""
@@ -456,7 +456,7 @@ def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
     import time
 
     from dexdrake import hand
-    from dexdrake.learning.benchmark import synthetic_cloud
+    from dexdrake.benchmarks.inference import synthetic_cloud
     from dexdrake.learning.grasps import GraspCandidates
     from dexdrake.perception import CameraIntrinsics
 

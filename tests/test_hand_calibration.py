@@ -5,7 +5,7 @@ import json
 import pytest
 
 from dexdrake import hand
-from dexdrake.datagen import hand_calibration
+from dexdrake.benchmarks import hand as hand_calibration
 
 
 @pytest.mark.parametrize("force_byte, datasheet", [(0, hand.DATASHEET_FINGERTIP_FORCE[0]),

@@ -90,7 +90,7 @@ def test_planned_trials_are_deterministic():
 def test_lifted_fraction_on_training_objects_is_at_least_a_quarter():
     # Every training object, 4 heuristic grasps each (~2 min); grasps the sampler cannot produce
     # count as collisions. docs/trials.md holds the per-object table of this run.
-    from dexdrake.datagen.benchmark import heuristic_yield
+    from dexdrake.benchmarks.trials import heuristic_yield
 
     report = heuristic_yield("train", trials_per_object=4, seed=0)
     assert report["total"]["trials"] >= 4 * 60

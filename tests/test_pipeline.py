@@ -142,7 +142,7 @@ def test_cli_run_json_prints_the_result_dict():
 
 
 def test_pipeline_benchmark_reports_every_stage():
-    from dexdrake.pipeline_benchmark import pipeline_benchmark
+    from dexdrake.benchmarks.pipeline import pipeline_benchmark
 
     figures = pipeline_benchmark(num_samples=20, repeats=1, seed=0)
     for key in ("perception", "generation", "ranking", "planning", "total"):

@@ -1,7 +1,7 @@
 """`dexdrake bench {inference,trials,hand,pipeline}`: latency and throughput figures (benchmarks, not tests).
 
-Each benchmark is a function in the library (dexdrake.learning.benchmark, dexdrake.datagen.benchmark,
-dexdrake.datagen.hand_calibration, dexdrake.pipeline_benchmark); this module only parses arguments and
+Each benchmark is a function in the library (dexdrake.benchmarks.inference, dexdrake.benchmarks.trials,
+dexdrake.benchmarks.hand, dexdrake.benchmarks.pipeline); this module only parses arguments and
 prints the dict it returns.
 """
 
@@ -28,7 +28,7 @@ def _print_figures(figures: dict, as_json: bool) -> None:
 
 
 def _bench_inference(args) -> int:
-    from dexdrake.learning.benchmark import inference_benchmark
+    from dexdrake.benchmarks.inference import inference_benchmark
 
     from dexdrake import scene_check
 
@@ -42,21 +42,21 @@ def _bench_inference(args) -> int:
 
 
 def _bench_trials(args) -> int:
-    from dexdrake.datagen.benchmark import trials_benchmark
+    from dexdrake.benchmarks.trials import trials_benchmark
 
     _print_figures(trials_benchmark(num_trials=args.n, seed=args.seed, contact=args.contact), args.json)
     return 0
 
 
 def _bench_hand(args) -> int:
-    from dexdrake.datagen.hand_calibration import hand_benchmark
+    from dexdrake.benchmarks.hand import hand_benchmark
 
     _print_figures(hand_benchmark(), args.json)
     return 0
 
 
 def _bench_pipeline(args) -> int:
-    from dexdrake.pipeline_benchmark import pipeline_benchmark
+    from dexdrake.benchmarks.pipeline import pipeline_benchmark
 
     _print_figures(pipeline_benchmark(num_samples=args.n, repeats=args.repeats, seed=args.seed), args.json)
     return 0
