@@ -87,14 +87,6 @@ class RunResult:
         values["timings_ms"] = dict(self.timings_ms)
         return values
 
-    # Read-only item access to the JSON form (``result["success"]``), for callers written against the
-    # plain dict `run` returned before; new code reads the attributes.
-    def __getitem__(self, key: str):
-        return self.to_json()[key]
-
-    def get(self, key: str, default=None):
-        return self.to_json().get(key, default)
-
 
 @dc.dataclass
 class Pipeline:

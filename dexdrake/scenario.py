@@ -98,10 +98,6 @@ class RankerConfig:
     threshold: float = 0.5
 
 
-# The name RankerConfig had before (it clashed with the network's EvaluatorConfig); kept only for
-# dexdrake/affordance/evaluate.py until it moves to RankerConfig.
-EvaluatorConfig = RankerConfig
-
 
 @dc.dataclass
 class GraspingConfig:

@@ -357,12 +357,12 @@ def test_a_task_scenario_end_to_end_lifts_by_the_part():
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             result = run(trial_scenario("hammer hand over", trial, 0))
-        affordance = result["affordance"]
+        affordance = result.affordance
         assert affordance["part"] == "head" and affordance["kept"] == 30 and affordance["segmentation_iou"] > 0.95
         results.append(result)
-        if result["success"] and affordance["contacts_on_part"]:
+        if result.success and affordance["contacts_on_part"]:
             return
-    pytest.fail("no scene lifted the hammer by its head: " + "; ".join(r["message"][:80] for r in results))
+    pytest.fail("no scene lifted the hammer by its head: " + "; ".join(r.message[:80] for r in results))
 
 
 def test_meshcat_shows_the_part_points_and_the_kept_grasps_by_score():

@@ -113,7 +113,7 @@ def test_default_scenario_lifts_the_object():
     printed = json.loads(json.dumps(result.to_json()))  # JSON-serialisable as `--json` prints it
     assert list(printed) == JSON_KEYS and np.allclose(printed["grasp"]["X_WG"], X_WG, atol=1e-6)
     assert printed["grasp"]["index"] == grasp.index and len(printed["grasp"]["joints"]) == 12
-    assert result["success"] is True and result.get("affordance") is None  # the dict-style reads still work
+    assert result.success is True and result.affordance is None
 
 
 def test_out_of_reach_ends_with_no_reachable_grasp():

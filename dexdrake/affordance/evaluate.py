@@ -72,7 +72,7 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
     from pydrake.common.schema import Transform
     from pydrake.math import RigidTransform, RotationMatrix
 
-    from dexdrake.scenario import DexGan, EvaluatorConfig, LoadScenario
+    from dexdrake.scenario import DexGan, LoadScenario, RankerConfig
 
     name, _ = TASK_CASES[task]
     scenario = base or LoadScenario(filename=tasks_file(), scenario_name=name)
@@ -100,7 +100,7 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
     if generator == "dexgan":
         scenario.grasping.generator = DexGan()
     if evaluator:
-        scenario.grasping.evaluator = EvaluatorConfig(checkpoint="pretrained://evaluator")
+        scenario.grasping.evaluator = RankerConfig(checkpoint="pretrained://evaluator")
     return scenario
 
 
@@ -120,14 +120,14 @@ def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = 
         return {"task": task, "trial": trial, "part": None, "part_correct": False, "segmentation_iou": 0.0,
                 "lifted": False, "on_part": False, "task_success": False, "message": str(error),
                 "seconds": time.perf_counter() - started}
-    affordance = result.get("affordance") or {}
-    lifted = bool(result["success"])
+    affordance = result.affordance or {}
+    lifted = bool(result.success)
     on_part = bool(affordance.get("contacts_on_part", False))
     return {"task": task, "trial": trial, "part": affordance.get("part"),
             "part_correct": affordance.get("part") == expected_part,
             "segmentation_iou": float(affordance.get("segmentation_iou", 0.0)),
             "lifted": lifted, "on_part": on_part, "task_success": lifted and on_part,
-            "hand_contacts": affordance.get("hand_contacts", {}), "message": result["message"],
+            "hand_contacts": affordance.get("hand_contacts", {}), "message": result.message,
             "seconds": round(time.perf_counter() - started, 2)}
 
 
