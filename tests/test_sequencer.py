@@ -294,8 +294,14 @@ def test_station_planner_sequencer_and_lift_check_lift_the_default_object():
     simulator.AdvanceTo(0.1)
     plan = planner.GetOutputPort("plan").Eval(planner.GetMyContextFromRoot(context))
     assert plan.success, plan.message
-    simulator.AdvanceTo(plan.trajectory.end_time + 0.5)
-    assert Phase(sequencer.GetOutputPort("phase").Eval(sequencer.GetMyContextFromRoot(context))[0]) == Phase.DONE
+    # The sequencer waits for the hand to report closed (a finger closes in up to 3.3 s at speed 128),
+    # so the motion ends later than the trajectory alone says.
+    deadline = plan.trajectory.end_time + SequencerOptions().hand_timeout
+    phase = Phase.WAIT_FOR_PLAN
+    while context.get_time() < deadline and phase not in (Phase.DONE, Phase.FAILED):
+        simulator.AdvanceTo(context.get_time() + 0.5)
+        phase = Phase(sequencer.GetOutputPort("phase").Eval(sequencer.GetMyContextFromRoot(context))[0])
+    assert phase == Phase.DONE
     status = check.GetOutputPort("status").Eval(check.GetMyContextFromRoot(context))
     assert status.success, status
 
