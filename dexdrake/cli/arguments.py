@@ -91,6 +91,16 @@ fraction = float_range(0.0, 1.0)
 _DEVICE = re.compile(r"^(cpu|cuda|mps|xpu)(:\d+)?$")
 
 
+def add_scenario_arguments(parser) -> None:
+    """The scenario selection every scenario command takes: SCENARIO file, --scenario_name, --scenario_text."""
+    parser.add_argument("scenario", nargs="?", default=None,
+                        help="scenario YAML file (default: the shipped scenarios/default.yaml)")
+    parser.add_argument("--scenario_name", default=None,
+                        help="which named scenario of the file (default: 'Default' for the shipped file, else the first)")
+    parser.add_argument("--scenario_text", default=None,
+                        help="YAML overrides applied last, e.g. '{random_seed: 3, simulation_duration: 5}'")
+
+
 def device(text: str) -> str:
     """A torch device name: cpu, cuda, cuda:N (mps, xpu); whether it exists is checked when it is used."""
     if not _DEVICE.match(text):

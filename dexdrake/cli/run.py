@@ -14,18 +14,15 @@ import time
 
 
 def register(subparsers) -> None:
+    from dexdrake.cli.arguments import add_scenario_arguments
+
     parser = subparsers.add_parser(
         "run",
         help="simulate a scenario end to end (default: the shipped default scenario)",
         description="Builds the station of a scenario (iiwa + Robotiq 3F, table, objects, cameras), runs the "
         "grasp pipeline on the target object and reports whether it was lifted.",
     )
-    parser.add_argument("scenario", nargs="?", default=None,
-                        help="scenario YAML file (default: the shipped scenarios/default.yaml)")
-    parser.add_argument("--scenario_name", default=None,
-                        help="which named scenario of the file (default: 'Default' for the shipped file, else the first)")
-    parser.add_argument("--scenario_text", default=None,
-                        help="YAML overrides applied last, e.g. '{random_seed: 3, simulation_duration: 5}'")
+    add_scenario_arguments(parser)
     parser.add_argument("--meshcat", action="store_true",
                         help="serve Meshcat (the URL goes to stderr) and keep it up after the run until Ctrl-C")
     parser.add_argument("--html", metavar="FILE", default=None, help="save a static Meshcat recording of the run")

@@ -16,7 +16,7 @@ import sys
 
 
 def register(subparsers) -> None:
-    from dexdrake.cli.arguments import float_range, int_range
+    from dexdrake.cli.arguments import add_scenario_arguments, float_range, int_range
 
     parser = subparsers.add_parser(
         "sim-hardware",
@@ -24,11 +24,7 @@ def register(subparsers) -> None:
         description="Simulates a scenario at real time and talks to it like the real robot, so that "
         "`dexdrake run --hardware` in another process can drive it.",
     )
-    parser.add_argument("scenario", nargs="?", default=None,
-                        help="scenario YAML file (default: the shipped scenarios/default.yaml)")
-    parser.add_argument("--scenario_name", default=None,
-                        help="which named scenario of the file (default: 'Default' for the shipped file, else the first)")
-    parser.add_argument("--scenario_text", default=None, help="YAML overrides applied last")
+    add_scenario_arguments(parser)
     parser.add_argument("--modbus-host", default="127.0.0.1",
                         help="address the Robotiq 3F emulator listens on (default 127.0.0.1: this machine only)")
     parser.add_argument("--modbus-port", type=int_range(0, 65535), default=None,
