@@ -26,7 +26,7 @@ if typing.TYPE_CHECKING:  # the field types of Pipeline; imported where the pipe
     from pydrake.systems.framework import Diagram
 
     from dexdrake.planning import PlanningScene
-    from dexdrake.station import PlacedObject
+    from dexdrake.station import PlacedObject, Station
     from dexdrake.systems.affordance_filter import AffordanceFilter
     from dexdrake.systems.approach_planner import ApproachPlanner
     from dexdrake.systems.grasp_generator import GraspGenerator
@@ -96,6 +96,9 @@ class Pipeline:
     diagram: Diagram
     # The station subsystem (`dexdrake.station.MakeStation`: simulated, or the hardware interface).
     station: Diagram
+    # What MakeStation returned (``station_parts.diagram is station``): its plant, placed objects and,
+    # on hardware, the interface's links.
+    station_parts: Station
     object_cloud: ObjectCloud
     generator: GraspGenerator
     affordance: AffordanceFilter
@@ -122,7 +125,7 @@ def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline
     from pydrake.systems.framework import DiagramBuilder
 
     from dexdrake.errors import DexdrakeError
-    from dexdrake.station import MakeStation, station_objects, station_plant
+    from dexdrake.station import MakeStation
     from dexdrake.systems.affordance_filter import AffordanceFilter
     from dexdrake.systems.approach_planner import ApproachPlanner, planning_scene_for_station
     from dexdrake.systems.grasp_generator import GraspGenerator
@@ -140,18 +143,19 @@ def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline
         raise DexdrakeError(f"scenario: camera '{grasping.camera}' has depth: false; the pipeline needs depth")
 
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat, hardware=hardware))
-    target = next((item for item in station_objects(station) if item.target), None)
+    parts = MakeStation(scenario, meshcat=meshcat, hardware=hardware)
+    station = builder.AddNamedSystem("station", parts.diagram)
+    target = parts.target
     if target is None:
         raise DexdrakeError("scenario: no objects on the table; add one under 'objects' to pick it")
-    plant = station_plant(station)
+    plant = parts.plant
     p_W_base = plant.GetFrameByName("iiwa_link_0").CalcPoseInWorld(plant.CreateDefaultContext()).translation()
 
-    label = target_render_label(station) if camera.label else None
+    label = target_render_label(parts) if camera.label else None
     # Task-oriented grasping: the affordance stage (and, in simulation, per-part render labels).
-    stage, part_labels = _affordance_stage(scenario, station, target, camera, hardware)
+    stage, part_labels = _affordance_stage(scenario, parts, camera, hardware)
     relabelled = part_labels is not None and part_labels.parts and label is not None
-    object_cloud = ObjectCloud.AddToBuilder(builder=builder, camera_config=camera, station=station,
+    object_cloud = ObjectCloud.AddToBuilder(builder=builder, camera_config=camera, station=parts,
                                             camera_name=grasping.camera, config=getattr(grasping, "perception", None), target_label=label,
                                             seed=scenario.random_seed, use_labels=not relabelled)
     cloud_port = object_cloud.GetOutputPort("object_cloud")
@@ -167,25 +171,26 @@ def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline
     ranker = GraspRanker.AddToBuilder(builder=builder, grasping=grasping,
                                       grasps_port=affordance.GetOutputPort("grasps"), object_cloud_port=cloud_port,
                                       p_W_base=p_W_base)
-    scene = planning_scene_for_station(scenario, station)
+    scene = planning_scene_for_station(scenario, parts)
     planner = ApproachPlanner.AddToBuilder(builder=builder, scene=scene,
                                            options=grasping.ik,
-                                           grasps_port=ranker.GetOutputPort("ranked_grasps"), station=station)
+                                           grasps_port=ranker.GetOutputPort("ranked_grasps"), station=parts)
     sequencer = GraspSequencer.AddToBuilder(builder=builder, plan_port=planner.GetOutputPort("plan"),
-                                            station=station)
-    lift_check = LiftCheck.AddToBuilder(builder=builder, station=station, object_body_name=target.body_name,
+                                            station=parts)
+    lift_check = LiftCheck.AddToBuilder(builder=builder, station=parts, object_body_name=target.body_name,
                                         object_model_name=target.model_name,
                                         phase_port=sequencer.GetOutputPort("phase"),
                                         options=LiftCheckOptions(success_height=grasping.lift_success_height))
     diagram = builder.Build()
     diagram.set_name("dexdrake_pipeline")
-    return Pipeline(diagram=diagram, station=station, object_cloud=object_cloud, generator=generator,
-                    affordance=affordance, ranker=ranker, planner=planner, sequencer=sequencer,
+    return Pipeline(diagram=diagram, station=station, station_parts=parts, object_cloud=object_cloud,
+                    generator=generator, affordance=affordance, ranker=ranker, planner=planner, sequencer=sequencer,
                     lift_check=lift_check, scene=scene, target=target)
 
 
-def _affordance_stage(scenario, station, target, camera, hardware: bool):
-    """(AffordanceStage or None, PartLabels or None) for the scenario's ``grasping.affordance``.
+def _affordance_stage(scenario, station, camera, hardware: bool):
+    """(AffordanceStage or None, PartLabels or None) for the scenario's ``grasping.affordance`` and the
+    target of ``station`` (the `dexdrake.station.Station`).
 
     With a task or part, builds the stage for the target (its library name, family and parts) and raises
     the one-line error for an unknown task or a part the object lacks now, before anything runs. In
@@ -201,21 +206,20 @@ def _affordance_stage(scenario, station, target, camera, hardware: bool):
     from dexdrake.objects import get_object
     from dexdrake.objects.plant import assign_part_render_labels
     from dexdrake.perception import CameraIntrinsics
-    from dexdrake.station import station_objects, station_plant
 
+    target = station.target
+    plant = station.plant
     model = get_object(target.name)
     labels = {}
-    if not hardware and camera.label and station.HasSubsystemNamed("scene_graph"):
-        plant = station_plant(station)
-        scene_graph = station.GetSubsystemByName("scene_graph")
-        for item in station_objects(station):
+    if not hardware and camera.label and station.diagram.HasSubsystemNamed("scene_graph"):
+        scene_graph = station.diagram.GetSubsystemByName("scene_graph")
+        for item in station.objects:
             instance = plant.GetModelInstanceByName(item.model_name)
             (body_index,) = plant.GetBodyIndices(instance)
             for label, part in assign_part_render_labels(get_object(item.name), plant, scene_graph, instance).items():
                 labels[label] = (int(body_index), part)
     part_labels = PartLabels(labels)
-    target_body = station_plant(station).GetBodyByName(target.body_name,
-                                                       station_plant(station).GetModelInstanceByName(target.model_name))
+    target_body = plant.GetBodyByName(target.body_name, plant.GetModelInstanceByName(target.model_name))
     _, depth_camera = camera.MakeCameras()
     intrinsics = CameraIntrinsics.from_camera_info(depth_camera.core().intrinsics())
     info = TargetInfo(name=target.name, family=model.family, parts=model.part_names,
@@ -249,9 +253,8 @@ def _hand_contacts_by_part(pipeline, context) -> dict:
     """The hand's contacts with the target at this moment, counted per target part ({part: count})."""
     from dexdrake.objects import get_object
     from dexdrake.scenario import HAND_MODEL_NAME
-    from dexdrake.station import station_plant
 
-    plant = station_plant(pipeline.station)
+    plant = pipeline.station_parts.plant
     if not plant.HasModelInstanceNamed(HAND_MODEL_NAME):
         return {}
     plant_context = plant.GetMyContextFromRoot(context)
@@ -334,7 +337,7 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20, hardware: boo
         if hardware:
             from dexdrake.hardware.interface import close
 
-            close(pipeline.station)
+            close(pipeline.station_parts)
 
 
 def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool) -> RunResult:
@@ -353,7 +356,7 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
 
         # Real time, paced in Python so that the hand's Modbus thread keeps running.
         simulator.set_target_realtime_rate(0.0)
-        connect(pipeline.station, simulator)
+        connect(pipeline.station_parts, simulator)
         clock = RealTimeClock(simulator)
     else:
         simulator.Initialize()

@@ -35,6 +35,7 @@ body indices (``int(body.index())``), as Drake labels every body's perception ge
 
 import copy
 import dataclasses as dc
+import typing
 
 import numpy as np
 
@@ -42,6 +43,12 @@ from dexdrake.errors import DexdrakeError
 from dexdrake.paths import register_package
 from dexdrake.scenario import TABLE_TOP_FRAME, Scenario, SceneObject
 from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
+
+if typing.TYPE_CHECKING:  # the field types of Station; pydrake is imported where the station is built
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.systems.framework import Diagram
+
+    from dexdrake.hardware.interface import HardwareLinks
 
 
 @dc.dataclass
@@ -60,45 +67,45 @@ class PlacedObject:
     target: bool
 
 
-@dc.dataclass
-class StationParts:
-    """What MakeStation built besides the Diagram's ports: one typed object, read through
-    `station_parts` (and `station_objects`, `station_plant`), instead of loose attributes."""
+@dc.dataclass(frozen=True)
+class Station:
+    """What `MakeStation` returns: the station Diagram and what was built besides its ports, typed.
 
-    # The MultibodyPlant: the simulated plant, or on hardware the model plant the interface poses from
-    # the measured joints (same bodies, same indices).
-    plant: object
+    Add ``diagram`` to a builder (``builder.AddNamedSystem("station", station.diagram)``) or simulate it
+    alone; the other fields stay valid as long as the diagram lives. Everything the diagram's systems
+    refer to without owning (the iiwa drivers' controller plants, the visualizer's in-process LCM, the
+    hardware's LCM buses) is held inside the diagram by ``SharedPointerSystem``s, as Drake's
+    hardware_sim does, so the diagram alone is enough to simulate.
+    """
+
+    # The station Diagram, named "station" (ports: the module docstring).
+    diagram: "Diagram"
+    # The MultibodyPlant: the simulated plant (the subsystem "plant"), or on hardware the model plant
+    # the interface poses from the measured joints (same bodies, same indices).
+    plant: "MultibodyPlant"
     # The placed scenario objects, in scenario order.
-    objects: list[PlacedObject]
-    # Objects the station's systems refer to without owning them (the iiwa drivers' controller plants,
-    # the visualizer's in-process LCM, the hardware's LCM buses): they live as long as the station.
-    keep_alive: list = dc.field(default_factory=list)
+    objects: tuple[PlacedObject, ...]
     # On hardware, the interface's links and settings (dexdrake.hardware.interface.HardwareLinks); None
     # in simulation.
-    hardware: object | None = None
+    hardware: "HardwareLinks | None" = None
+
+    @property
+    def target(self) -> PlacedObject | None:
+        """The placed grasp target, or None when the scenario has no objects."""
+        return next((item for item in self.objects if item.target), None)
 
 
-# The one attribute MakeStation sets on its Diagram (pydrake Diagrams accept Python attributes; the
-# systems inside hold only references to what it keeps alive).
-_PARTS_ATTRIBUTE = "dexdrake_parts"
+def keep_alive(builder, name: str, value) -> None:
+    """Makes the diagram ``builder`` builds hold ``value`` (a subsystem named ``name``): for objects its
+    systems refer to without owning them."""
+    from pydrake.systems.primitives import SharedPointerSystem
+
+    if value is not None:
+        builder.AddNamedSystem(name, SharedPointerSystem(value))
 
 
-def attach_station_parts(station, parts: StationParts):
-    """Gives the station Diagram its `StationParts` (MakeStation and the hardware interface do); -> station."""
-    setattr(station, _PARTS_ATTRIBUTE, parts)
-    return station
-
-
-def station_parts(station) -> StationParts:
-    """The `StationParts` of a station MakeStation built; DexdrakeError for any other diagram."""
-    parts = getattr(station, _PARTS_ATTRIBUTE, None)
-    if parts is None:
-        raise DexdrakeError(f"'{station.get_name()}' is not a station built by dexdrake.station.MakeStation")
-    return parts
-
-
-def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
-    """Builds the station Diagram of ``scenario`` (ports: module docstring), named "station".
+def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False) -> Station:
+    """Builds the station of ``scenario``: its Diagram (ports: module docstring), named "station", and parts.
 
     Args:
         scenario: a loaded `Scenario`.
@@ -110,9 +117,8 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
             initialized.
 
     Returns:
-        The Diagram, with its `StationParts` (``station_parts(station)``): ``station_plant(station)`` is
-        its MultibodyPlant (in simulation also the subsystem "plant"; "scene_graph" is the SceneGraph),
-        ``station_objects(station)`` lists the placed objects.
+        A `Station`: ``diagram`` (in simulation its subsystems "plant" and "scene_graph" are the
+        MultibodyPlant and SceneGraph), ``plant``, the placed ``objects`` and, on hardware, ``hardware``.
 
     Raises:
         DexdrakeError: a model file or object that cannot be loaded, a driver for a model that is not in
@@ -129,7 +135,8 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     placed = build_station_plant(plant, scenario)
-    controller_plants = _add_drivers(builder, plant, scenario)
+    for model_name, controller_plant in _add_drivers(builder, plant, scenario).items():
+        keep_alive(builder, f"{model_name}.controller_plant", controller_plant)
     for name, camera in scenario.cameras.items():
         _add_camera(builder, plant, scene_graph, name, camera)
 
@@ -138,7 +145,6 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
     builder.ExportOutput(plant.get_state_output_port(), "plant_state")
     _export_no_faults(builder)
 
-    visualization_lcm = None
     if meshcat is not None:
         from pydrake.lcm import DrakeLcm
         from pydrake.visualization import ApplyVisualizationConfig
@@ -146,23 +152,12 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False):
         # In-process LCM: the Meshcat visualizer needs no network; nothing listens to the messages.
         # The station must keep it alive (the LCM publisher systems only refer to it).
         visualization_lcm = DrakeLcm("memq://")
+        keep_alive(builder, "visualization_lcm", visualization_lcm)
         ApplyVisualizationConfig(scenario.visualization, builder, meshcat=meshcat, lcm=visualization_lcm)
 
     station = builder.Build()
     station.set_name("station")
-    return attach_station_parts(station, StationParts(plant=plant, objects=placed,
-                                                      keep_alive=[*controller_plants, visualization_lcm]))
-
-
-def station_objects(station) -> list[PlacedObject]:
-    """The objects MakeStation placed in ``station``, in scenario order."""
-    return list(station_parts(station).objects)
-
-
-def station_plant(station):
-    """The MultibodyPlant of a station from MakeStation: the simulated plant, or on hardware the model
-    plant the interface poses from the measured joints (same bodies, same indices)."""
-    return station_parts(station).plant
+    return Station(diagram=station, plant=plant, objects=tuple(placed))
 
 
 def build_station_plant(plant, scenario: Scenario) -> list[PlacedObject]:
@@ -330,17 +325,17 @@ def _port_prefixes(scenario: Scenario) -> dict[str, str]:
     return prefixes
 
 
-def _add_drivers(builder, plant, scenario: Scenario) -> list:
-    """Adds every driver; returns the iiwa controller plants (the caller keeps them alive)."""
+def _add_drivers(builder, plant, scenario: Scenario) -> dict:
+    """Adds every driver; returns the iiwa controller plants by model name (the caller keeps them alive)."""
     from pydrake.manipulation import IiwaDriver
 
     prefixes = _port_prefixes(scenario)
-    controller_plants = []
+    controller_plants = {}
     for model_name, driver in scenario.model_drivers.items():
         instance = plant.GetModelInstanceByName(model_name)
         prefix = prefixes[model_name]
         if isinstance(driver, IiwaDriver):
-            controller_plants.append(_add_iiwa_driver(builder, plant, instance, driver, prefix))
+            controller_plants[model_name] = _add_iiwa_driver(builder, plant, instance, driver, prefix)
         elif isinstance(driver, Robotiq3FDriver):
             _add_hand_driver(builder, plant, instance, driver, prefix)
         else:  # the Scenario's union only admits the two kinds

@@ -97,35 +97,32 @@ class ApproachPlanner(LeafSystem):
             grasps_port: the ranked world-frame grasps (an output port), or None to connect later.
             iiwa_position_port: the measured iiwa positions; with ``station`` and None, its
                 ``iiwa.position_measured``.
-            station: the station diagram (its subsystem "plant" and output "body_poses" place the
-                objects), or None to plan with the scene's default object poses.
+            station: the `dexdrake.station.Station` (its plant and its diagram's output "body_poses"
+                place the objects), or None to plan with the scene's default object poses.
         """
-        from dexdrake.station import station_plant as plant_of
-
-        station_plant = plant_of(station) if station is not None else None
+        station_plant = station.plant if station is not None else None
         planner = builder.AddNamedSystem(name, ApproachPlanner(scene, options, station_plant=station_plant,
                                                                plan_time=plan_time, period=period))
         if grasps_port is not None:
             builder.Connect(grasps_port, planner.GetInputPort("grasps"))
         if iiwa_position_port is None and station is not None:
-            iiwa_position_port = station.GetOutputPort("iiwa.position_measured")
+            iiwa_position_port = station.diagram.GetOutputPort("iiwa.position_measured")
         if iiwa_position_port is not None:
             builder.Connect(iiwa_position_port, planner.GetInputPort("iiwa.position_measured"))
         if station_plant is not None:
-            builder.Connect(station.GetOutputPort("body_poses"), planner.GetInputPort("body_poses"))
+            builder.Connect(station.diagram.GetOutputPort("body_poses"), planner.GetInputPort("body_poses"))
         return planner
 
 
 def planning_scene_for_station(scenario, station) -> PlanningScene:
-    """A planning scene with the same models as ``station`` (built by dexdrake.station.MakeStation from
-    ``scenario``): the scenario's model directives and its objects, placed at their initial poses; the
-    target object is the one the hand may touch at the grasp."""
+    """A planning scene with the same models as ``station`` (the `dexdrake.station.Station` MakeStation
+    built from ``scenario``): the scenario's model directives and its objects, placed at their initial
+    poses; the target object is the one the hand may touch at the grasp."""
     from pydrake.multibody.parsing import ModelDirectives, ProcessModelDirectives
 
     from dexdrake.objects import get_object
-    from dexdrake.station import station_objects
 
-    placed = station_objects(station)
+    placed = station.objects
 
     def add_models(plant, parser):
         ProcessModelDirectives(ModelDirectives(directives=scenario.directives), plant, parser)

@@ -258,21 +258,22 @@ class GraspSequencer(LeafSystem):
     def AddToBuilder(*, builder, plan_port=None, station=None, iiwa_position_port=None,
                      options: SequencerOptions | None = None, period: float = 0.01,
                      name: str = "grasp_sequencer") -> "GraspSequencer":
-        """Adds a GraspSequencer; connects ``plan_port`` and, with ``station``, its iiwa.position_measured
-        (or ``iiwa_position_port``), hand.state and faults in, and the sequencer's iiwa.position and
-        hand.command to the station's inputs of the same names."""
+        """Adds a GraspSequencer; connects ``plan_port`` and, with ``station`` (a `dexdrake.station.Station`),
+        its diagram's iiwa.position_measured (or ``iiwa_position_port``), hand.state and faults in, and the
+        sequencer's iiwa.position and hand.command to the station's inputs of the same names."""
+        diagram = station.diagram if station is not None else None
         sequencer = builder.AddNamedSystem(name, GraspSequencer(options, period=period))
         if plan_port is not None:
             builder.Connect(plan_port, sequencer.GetInputPort("plan"))
-        if iiwa_position_port is None and station is not None:
-            iiwa_position_port = station.GetOutputPort("iiwa.position_measured")
+        if iiwa_position_port is None and diagram is not None:
+            iiwa_position_port = diagram.GetOutputPort("iiwa.position_measured")
         if iiwa_position_port is not None:
             builder.Connect(iiwa_position_port, sequencer.GetInputPort("iiwa.position_measured"))
-        if station is not None:
-            builder.Connect(sequencer.GetOutputPort("iiwa.position"), station.GetInputPort("iiwa.position"))
-            builder.Connect(sequencer.GetOutputPort("hand.command"), station.GetInputPort("hand.command"))
-            if station.HasOutputPort("hand.state"):
-                builder.Connect(station.GetOutputPort("hand.state"), sequencer.GetInputPort("hand.state"))
-            if station.HasOutputPort("faults"):
-                builder.Connect(station.GetOutputPort("faults"), sequencer.GetInputPort("faults"))
+        if diagram is not None:
+            builder.Connect(sequencer.GetOutputPort("iiwa.position"), diagram.GetInputPort("iiwa.position"))
+            builder.Connect(sequencer.GetOutputPort("hand.command"), diagram.GetInputPort("hand.command"))
+            if diagram.HasOutputPort("hand.state"):
+                builder.Connect(diagram.GetOutputPort("hand.state"), sequencer.GetInputPort("hand.state"))
+            if diagram.HasOutputPort("faults"):
+                builder.Connect(diagram.GetOutputPort("faults"), sequencer.GetInputPort("faults"))
         return sequencer

@@ -153,14 +153,11 @@ class LiftCheck(LeafSystem):
     def AddToBuilder(*, builder, station, object_body_name: str, object_model_name: str | None = None,
                      phase_port=None, options: LiftCheckOptions | None = None, period: float = 0.01,
                      name: str = "lift_check") -> "LiftCheck":
-        """Adds a LiftCheck for the station's object; connects the station's body_poses and ``phase_port``
-        (the GraspSequencer's phase) when given."""
-        from dexdrake.station import station_plant
-
-        plant = station_plant(station)
-        check = builder.AddNamedSystem(name, LiftCheck.from_plant(plant, object_body_name, object_model_name, options,
-                                                                  period=period))
-        builder.Connect(station.GetOutputPort("body_poses"), check.GetInputPort("body_poses"))
+        """Adds a LiftCheck for an object of ``station`` (a `dexdrake.station.Station`); connects the
+        station's body_poses and ``phase_port`` (the GraspSequencer's phase) when given."""
+        check = builder.AddNamedSystem(name, LiftCheck.from_plant(station.plant, object_body_name, object_model_name,
+                                                                  options, period=period))
+        builder.Connect(station.diagram.GetOutputPort("body_poses"), check.GetInputPort("body_poses"))
         if phase_port is not None:
             builder.Connect(phase_port, check.GetInputPort("phase"))
         return check

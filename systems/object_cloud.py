@@ -136,8 +136,8 @@ class ObjectCloud(LeafSystem):
         Args:
             builder: the DiagramBuilder.
             camera_config: the camera's pydrake CameraConfig (its depth intrinsics and X_BD are used).
-            station: the station diagram exporting ``<camera>.depth_image``, ``<camera>.label_image``
-                and ``<camera>.X_WC``; None leaves the inputs unconnected (then the camera pose is
+            station: the `dexdrake.station.Station` whose diagram exports ``<camera>.depth_image``,
+                ``<camera>.label_image`` and ``<camera>.X_WC``; None leaves the inputs unconnected (then the camera pose is
                 fixed: the config's X_PB when its base frame is the world).
             camera_name: the port prefix; default ``camera_config.name``.
             target_label: the target's render label (its plant body index); None clusters instead.
@@ -155,24 +155,22 @@ class ObjectCloud(LeafSystem):
         system = builder.AddNamedSystem(name, ObjectCloud(
             intrinsics, X_WC=fixed_X_WC, X_BC=X_BC, config=config, target_label=target_label, seed=seed))
         if station is not None:
-            builder.Connect(station.GetOutputPort(f"{camera_name}.depth_image"), system.GetInputPort("depth_image"))
-            if station.HasOutputPort(f"{camera_name}.X_WC"):
-                builder.Connect(station.GetOutputPort(f"{camera_name}.X_WC"), system.GetInputPort("camera_pose"))
-            if use_labels and target_label is not None and station.HasOutputPort(f"{camera_name}.label_image"):
-                builder.Connect(station.GetOutputPort(f"{camera_name}.label_image"), system.GetInputPort("label_image"))
+            diagram = station.diagram
+            builder.Connect(diagram.GetOutputPort(f"{camera_name}.depth_image"), system.GetInputPort("depth_image"))
+            if diagram.HasOutputPort(f"{camera_name}.X_WC"):
+                builder.Connect(diagram.GetOutputPort(f"{camera_name}.X_WC"), system.GetInputPort("camera_pose"))
+            if use_labels and target_label is not None and diagram.HasOutputPort(f"{camera_name}.label_image"):
+                builder.Connect(diagram.GetOutputPort(f"{camera_name}.label_image"), system.GetInputPort("label_image"))
         return system
 
 
 def target_render_label(station) -> int | None:
     """The render label of the station's grasp target (its plant body index), or None without a target.
 
-    ``station``: a diagram from `dexdrake.station.MakeStation` (its subsystem "plant").
+    ``station``: the `dexdrake.station.Station` from MakeStation.
     """
-    from dexdrake.station import station_objects, station_plant
-
-    plant = station_plant(station)
-    for item in station_objects(station):
-        if item.target:
-            body = plant.GetBodyByName(item.body_name, plant.GetModelInstanceByName(item.model_name))
-            return int(body.index())
-    return None
+    target = station.target
+    if target is None:
+        return None
+    plant = station.plant
+    return int(plant.GetBodyByName(target.body_name, plant.GetModelInstanceByName(target.model_name)).index())

@@ -302,13 +302,14 @@ def test_rendered_box_through_object_cloud_generator_filter_and_ranker():
 def test_default_scenario_station_camera_gives_the_target_cloud_and_ranked_grasps():
     """The default scenario's station camera (label image, target label) through perception and ranking."""
     from dexdrake.scenario import LoadScenario, default_scenario_file
-    from dexdrake.station import MakeStation, station_objects
+    from dexdrake.station import MakeStation
     from dexdrake.systems.object_cloud import ObjectCloud, target_render_label
 
     scenario = LoadScenario(filename=default_scenario_file())
     scenario.grasping.num_samples = 20
     builder = DiagramBuilder()
-    station = builder.AddSystem(MakeStation(scenario))
+    station = MakeStation(scenario)
+    builder.AddSystem(station.diagram)
     label = target_render_label(station)
     assert label is not None
     camera = scenario.cameras[scenario.grasping.camera]
@@ -321,7 +322,7 @@ def test_default_scenario_station_camera_gives_the_target_cloud_and_ranked_grasp
     context = builder.Build().CreateDefaultContext()
     cloud = cloud_port.Eval(object_cloud.GetMyContextFromRoot(context))
     assert cloud.ok, cloud.status
-    target = next(item for item in station_objects(station) if item.target)
+    target = station.target
     # The visible side of the can: within its radius + half height of its centre, above the table.
     assert np.linalg.norm(cloud.points_W.mean(axis=0)[:2] - target.X_WO[:2, 3]) < 0.05
     assert cloud.points_W[:, 2].min() > 0.005

@@ -35,7 +35,16 @@ def _ports(diagram):
 
 def test_sim_and_hardware_export_the_same_ports():
     scenario = LoadScenario(filename=default_scenario_file(), scenario_name="Default", scenario_text=MEMQ)
-    sim, hw = MakeStation(scenario), MakeStation(scenario, hardware=True)
+    from dexdrake.hardware.interface import HardwareLinks
+
+    sim_station, hw_station = MakeStation(scenario), MakeStation(scenario, hardware=True)
+    assert sim_station.hardware is None and isinstance(hw_station.hardware, HardwareLinks)
+    # The same plant on both sides: same bodies, same indices, same placed objects.
+    assert hw_station.plant.num_bodies() == sim_station.plant.num_bodies()
+    assert [(item.model_name, item.body_name) for item in hw_station.objects] == [
+        (item.model_name, item.body_name) for item in sim_station.objects]
+    np.testing.assert_allclose(hw_station.target.X_WO, sim_station.target.X_WO)
+    sim, hw = sim_station.diagram, hw_station.diagram
     assert _ports(sim) == _ports(hw)
     names = {name for name, _ in _ports(hw)[1]}
     assert {"iiwa.position_measured", "hand.state", "camera0.depth_image", "camera0.X_WC", "faults"} <= names
@@ -362,7 +371,7 @@ def test_camera_replay_feeds_the_same_cloud_as_the_camera(tmp_path):
     from dexdrake.pipeline import BuildPipeline
 
     scenario = LoadScenario(filename=default_scenario_file(), scenario_name="Default", scenario_text=MEMQ)
-    sim = MakeStation(scenario)
+    sim = MakeStation(scenario).diagram
     context = sim.CreateDefaultContext()
     camera = scenario.cameras["camera0"]
     depth = sim.GetOutputPort("camera0.depth_image").Eval(context).data[:, :, 0].copy()
@@ -372,7 +381,7 @@ def test_camera_replay_feeds_the_same_cloud_as_the_camera(tmp_path):
     save_replay(tmp_path / "replay", depth=depth, label=label, X_WC=X_WC, camera_config=camera)
     replayed = LoadScenario(filename=default_scenario_file(), scenario_name="Default",
                             scenario_text=MEMQ[:-1] + f', hardware: {{camera_replay: {{camera0: "{tmp_path / "replay"}"}}}}}}')
-    station = MakeStation(replayed, hardware=True)
+    station = MakeStation(replayed, hardware=True).diagram
     station_context = station.CreateDefaultContext()
     np.testing.assert_allclose(station.GetOutputPort("camera0.depth_image").Eval(station_context).data[:, :, 0], depth)
     np.testing.assert_allclose(station.GetOutputPort("camera0.X_WC").Eval(station_context).GetAsMatrix4(),

@@ -56,7 +56,7 @@ def test_pipeline_fields_hold_what_their_types_say():
 
     from dexdrake import pipeline as module
     from dexdrake.planning import PlanningScene
-    from dexdrake.station import PlacedObject
+    from dexdrake.station import PlacedObject, Station
     from dexdrake.systems.affordance_filter import AffordanceFilter
     from dexdrake.systems.approach_planner import ApproachPlanner
     from dexdrake.systems.grasp_generator import GraspGenerator

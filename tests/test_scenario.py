@@ -41,10 +41,11 @@ def test_the_shipped_scenarios_cover_the_issue():
 def test_every_scenario_builds_and_simulates(path, name):
     from pydrake.systems.analysis import Simulator
 
-    from dexdrake.station import MakeStation, station_objects
+    from dexdrake.station import MakeStation
 
     scenario = LoadScenario(filename=path, scenario_name=name)
-    station = MakeStation(scenario)
+    made = MakeStation(scenario)
+    station = made.diagram
     context = station.CreateDefaultContext()
     q0 = station.GetOutputPort("iiwa.position_measured").Eval(context).copy()
     station.GetInputPort("iiwa.position").FixValue(context, q0)
@@ -57,7 +58,7 @@ def test_every_scenario_builds_and_simulates(path, name):
     assert np.all(np.abs(q - q0) < 0.01)
     plant = station.GetSubsystemByName("plant")
     plant_context = plant.GetMyContextFromRoot(context)
-    objects = station_objects(station)
+    objects = made.objects
     assert len(objects) == len(scenario.objects) and sum(item.target for item in objects) == 1
     for item in objects:
         body = plant.GetBodyByName(item.body_name, plant.GetModelInstanceByName(item.model_name))

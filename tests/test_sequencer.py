@@ -270,14 +270,15 @@ def test_station_planner_sequencer_and_lift_check_lift_the_default_object():
     from dexdrake.objects import get_object
     from dexdrake.paths import scenarios_dir
     from dexdrake.scenario import LoadScenario
-    from dexdrake.station import MakeStation, station_objects
+    from dexdrake.station import MakeStation
     from dexdrake.systems.approach_planner import planning_scene_for_station
 
     scenario = LoadScenario(filename=scenarios_dir() / "default.yaml")
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeStation(scenario))
+    station = MakeStation(scenario)
+    builder.AddNamedSystem("station", station.diagram)
     scene = planning_scene_for_station(scenario, station)
-    target = next(item for item in station_objects(station) if item.target)
+    target = station.target
     top = target.X_WO[2, 3] + get_object(target.name).size[2] / 2
     p_WG = np.array([target.X_WO[0, 3], target.X_WO[1, 3], top + hand.FINGERTIP_REACH - 0.06])
     p_WG -= R_WG_TOP @ [0.0, 0.0, hand.OPENING_CENTER[2]]

@@ -3,7 +3,6 @@
 import numpy as np
 import pytest
 
-from dexdrake.errors import DexdrakeError
 from dexdrake.scenario import LoadScenario, default_scenario_file
 from dexdrake.systems.robotiq_3f_driver import (
     AT_REQUEST,
@@ -25,9 +24,10 @@ def default_scenario():
 
 
 def _station(scenario, **kwargs):
+    """The station Diagram of ``scenario`` (MakeStation's ``diagram``)."""
     from dexdrake.station import MakeStation
 
-    return MakeStation(scenario, **kwargs)
+    return MakeStation(scenario, **kwargs).diagram
 
 
 def _fixed_context(station, hand_command):
@@ -53,24 +53,45 @@ def test_exported_port_names(default_scenario):
     assert station.GetOutputPort("hand.state").size() == STATUS_SIZE
 
 
-def test_the_station_parts_are_one_typed_object(default_scenario):
+def test_make_station_returns_a_typed_station_and_hangs_nothing_on_the_diagram(default_scenario):
+    import dataclasses
+    import typing
+
     from pydrake.multibody.plant import MultibodyPlant
-    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.framework import Diagram
 
-    from dexdrake.station import StationParts, station_objects, station_parts, station_plant
+    from dexdrake.hardware.interface import HardwareLinks
+    from dexdrake.station import MakeStation, Station
 
-    station = _station(default_scenario)
-    parts = station_parts(station)
-    assert isinstance(parts, StationParts) and parts.hardware is None
-    assert isinstance(parts.plant, MultibodyPlant) and station_plant(station) is station.GetSubsystemByName("plant")
-    assert [item.name for item in station_objects(station)] == [item.name for item in parts.objects] == [
-        "tomato_soup_can"]
-    assert not any(name.startswith("dexdrake_") and name != "dexdrake_parts" for name in vars(station))
-    builder = DiagramBuilder()
-    builder.AddSystem(MultibodyPlant(0.0)).Finalize()
-    other = builder.Build()
-    with pytest.raises(DexdrakeError, match="not a station built by"):
-        station_plant(other)
+    station = MakeStation(default_scenario)
+    assert isinstance(station, Station) and station.hardware is None
+    hints = typing.get_type_hints(Station, localns=locals())
+    for field in dataclasses.fields(Station):
+        if field.name != "objects":
+            assert isinstance(getattr(station, field.name), hints[field.name]), field.name
+    assert station.plant is station.diagram.GetSubsystemByName("plant")
+    assert [item.name for item in station.objects] == ["tomato_soup_can"] and station.target is station.objects[0]
+    # No Python attribute on the pydrake Diagram: what the systems need kept alive is a subsystem.
+    assert not [name for name in vars(station.diagram) if not name.startswith("_pydrake_internal")]
+    from pydrake.manipulation import IiwaDriver
+
+    (iiwa_name,) = [name for name, driver in default_scenario.model_drivers.items() if isinstance(driver, IiwaDriver)]
+    assert station.diagram.HasSubsystemNamed(f"{iiwa_name}.controller_plant")
+
+
+def test_the_station_diagram_alone_outlives_the_station_object(default_scenario):
+    """Only the Diagram kept (the iiwa driver's controller plant lives inside it): it still simulates."""
+    import gc
+
+    from pydrake.systems.analysis import Simulator
+
+    from dexdrake.station import MakeStation
+
+    diagram = MakeStation(default_scenario).diagram
+    gc.collect()
+    context, q0 = _fixed_context(diagram, make_command(0))
+    Simulator(diagram, context).AdvanceTo(0.2)
+    assert np.max(np.abs(diagram.GetOutputPort("iiwa.position_measured").Eval(context) - q0)) < 2e-3
 
 
 def test_iiwa_holds_its_position(default_scenario):
@@ -163,12 +184,13 @@ def test_actuator_positions_invert_the_contact_free_path():
 
 
 def test_camera_sees_the_object(default_scenario):
-    from dexdrake.station import station_objects
+    from dexdrake.station import MakeStation
 
-    station = _station(default_scenario)
+    made = MakeStation(default_scenario)
+    station = made.diagram
     context, _ = _fixed_context(station, make_command(0))
-    plant = station.GetSubsystemByName("plant")
-    (target,) = [item for item in station_objects(station) if item.target]
+    plant = made.plant
+    target = made.target
     body = plant.GetBodyByName(target.body_name, plant.GetModelInstanceByName(target.model_name))
     label = np.asarray(station.GetOutputPort("camera0.label_image").Eval(context).data)[..., 0]
     depth = np.asarray(station.GetOutputPort("camera0.depth_image").Eval(context).data)[..., 0]

@@ -27,8 +27,12 @@ from __future__ import annotations
 
 import dataclasses as dc
 import time
+import typing
 
 from dexdrake.errors import DexdrakeError
+
+if typing.TYPE_CHECKING:
+    from dexdrake.station import Station
 
 IIWA_COMMAND_CHANNEL = "IIWA_COMMAND"
 IIWA_STATUS_CHANNEL = "IIWA_STATUS"
@@ -36,7 +40,7 @@ IIWA_STATUS_CHANNEL = "IIWA_STATUS"
 
 @dc.dataclass
 class HardwareLinks:
-    """What `connect` and `close` need of a hardware station (its `dexdrake.station.StationParts.hardware`)."""
+    """What `connect` and `close` need of a hardware station (its `dexdrake.station.Station.hardware`)."""
 
     # The Robotiq 3F Modbus driver system (its ``link`` is the connection thread).
     hand_driver: object
@@ -78,8 +82,9 @@ def lcm_bus(lcm_buses, scenario, bus_name: str, who: str):
     return lcm_buses.Find(who, bus_name)
 
 
-def MakeHardwareInterface(scenario, meshcat=None):
-    """The hardware interface Diagram of ``scenario`` (module docstring), named "station"."""
+def MakeHardwareInterface(scenario, meshcat=None) -> Station:
+    """The hardware interface of ``scenario`` (module docstring): a `dexdrake.station.Station` whose
+    diagram is named "station" and whose ``hardware`` holds the `HardwareLinks`."""
     from drake import lcmt_iiwa_command, lcmt_iiwa_status, lcmt_image_array
     from pydrake.geometry import SceneGraph
     from pydrake.manipulation import (
@@ -96,7 +101,7 @@ def MakeHardwareInterface(scenario, meshcat=None):
     from pydrake.systems.sensors import LcmImageArrayToImages
 
     from dexdrake.hardware.camera_replay import load_replay
-    from dexdrake.station import StationParts, _frame, _port_prefixes, attach_station_parts, build_station_plant
+    from dexdrake.station import Station, _frame, _port_prefixes, build_station_plant, keep_alive
     from dexdrake.systems.camera_replay import CameraReplay
     from dexdrake.systems.fault_collector import FaultCollector
     from dexdrake.systems.iiwa_command_guard import IiwaCommandGuard
@@ -120,6 +125,7 @@ def MakeHardwareInterface(scenario, meshcat=None):
     plant.set_name("plant")
     placed = build_station_plant(plant, scenario)
     lcm_buses = ApplyLcmBusConfig(scenario.lcm_buses, builder)
+    keep_alive(builder, "lcm_buses", lcm_buses)
     timeout = float(config.connect_timeout)
 
     # The iiwa over LCM.
@@ -228,28 +234,19 @@ def MakeHardwareInterface(scenario, meshcat=None):
     links = HardwareLinks(hand_driver=hand, guard=guard, image_checks=image_checks,
                           iiwa_url=scenario.lcm_buses[iiwa_driver.lcm_bus].lcm_url, hand_address=hand.link.address,
                           activation_timeout=float(hand_driver.activation_timeout), connect_timeout=timeout)
-    return attach_station_parts(station, StationParts(plant=plant, objects=placed, keep_alive=[lcm_buses],
-                                                      hardware=links))
+    return Station(diagram=station, plant=plant, objects=tuple(placed), hardware=links)
 
 
-def _links(station) -> "HardwareLinks | None":
-    from dexdrake.station import station_parts
-
-    return station_parts(station).hardware
-
-
-def is_hardware(station) -> bool:
-    return _links(station) is not None
-
-
-def connect(station, simulator) -> None:
-    """Initializes ``simulator`` (of a diagram holding ``station``) against the robot.
+def connect(station: Station, simulator) -> None:
+    """Initializes ``simulator`` (of a diagram holding ``station.diagram``) against the robot.
 
     Waits (up to ``hardware.connect_timeout`` s each) for the first IIWA_STATUS and camera images,
     initializes again so every system starts from the measured state, then waits for the hand's
     activation. Raises `DexdrakeError` naming what did not come.
     """
-    info = _links(station)
+    info = station.hardware
+    if info is None:
+        raise DexdrakeError("hardware: connect needs a station built with MakeStation(..., hardware=True)")
     try:
         simulator.Initialize()
     except RuntimeError as error:
@@ -265,7 +262,7 @@ def connect(station, simulator) -> None:
         raise DexdrakeError(f"hardware: nothing on {channel} within {info.connect_timeout:g} s; is the camera "
                             "driver (or `dexdrake sim-hardware`) publishing?") from None
     root = simulator.get_mutable_context()
-    context = station.GetMyMutableContextFromRoot(root)
+    context = station.diagram.GetMyMutableContextFromRoot(root)
     guard = info.guard
     status = guard.GetInputPort("iiwa_status").Eval(guard.GetMyContextFromRoot(root))
     if status.num_joints != 7:
@@ -273,7 +270,7 @@ def connect(station, simulator) -> None:
         raise DexdrakeError(f"hardware: no IIWA_STATUS on {info.iiwa_url or 'the default LCM URL'} within "
                             f"{info.connect_timeout:g} s; is the robot driver (or `dexdrake sim-hardware`) running?")
     for name, port in info.image_checks:
-        image = station.GetOutputPort(port).Eval(context)
+        image = station.diagram.GetOutputPort(port).Eval(context)
         if image.width() == 0 or image.height() == 0:
             close(station)
             raise DexdrakeError(f"hardware: no image from camera '{name}' on {camera_channel(name)} within "
@@ -290,8 +287,7 @@ def connect(station, simulator) -> None:
     time.sleep(0.02)
 
 
-def close(station) -> None:
-    """Stops the hand link's thread (the LCM buses close with the diagram)."""
-    info = _links(station)
-    if info is not None:
-        info.hand_driver.close()
+def close(station: Station) -> None:
+    """Stops the hand link's thread (the LCM buses close with the diagram); nothing for a simulated station."""
+    if station.hardware is not None:
+        station.hardware.hand_driver.close()

@@ -20,10 +20,14 @@ see (the target's rise), printed by sim-hardware when it ends.
 from __future__ import annotations
 
 import dataclasses as dc
+import typing
 
 import numpy as np
 
 from dexdrake.errors import DexdrakeError
+
+if typing.TYPE_CHECKING:
+    from dexdrake.station import Station
 
 
 @dc.dataclass
@@ -31,7 +35,8 @@ class SimulatedRobot:
     """The built simulated robot: its diagram, the station in it, and the (not yet started) hand server."""
 
     diagram: object
-    station: object
+    # The simulated station (`dexdrake.station.Station`); ``station.diagram`` is the subsystem "station".
+    station: Station
     server: object
     device: object
     modbus_address: str
@@ -65,7 +70,8 @@ def MakeSimulatedRobot(scenario, *, modbus_host: str = "127.0.0.1", modbus_port:
     prefixes = _port_prefixes(scenario)
     iiwa_prefix, hand_prefix = prefixes[iiwa_name], prefixes[hand_name]
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat))
+    made = MakeStation(scenario, meshcat=meshcat)
+    station = builder.AddNamedSystem("station", made.diagram)
     lcm_buses = ApplyLcmBusConfig(scenario.lcm_buses, builder)
 
     lcm = lcm_bus(lcm_buses, scenario, iiwa_driver.lcm_bus, f"model_drivers.{iiwa_name}")
@@ -113,18 +119,16 @@ def MakeSimulatedRobot(scenario, *, modbus_host: str = "127.0.0.1", modbus_port:
 
     diagram = builder.Build()
     diagram.set_name("sim_hardware")
-    return SimulatedRobot(diagram=diagram, station=station, server=server, device=device,
+    return SimulatedRobot(diagram=diagram, station=made, server=server, device=device,
                           modbus_address=f"{modbus_host}:{port}", lcm_buses=lcm_buses)
 
 
 def target_report(robot: SimulatedRobot, context) -> dict:
     """Ground truth of the target object now: its name, rise (m) above its initial height, position."""
-    from dexdrake.station import station_objects, station_plant
-
-    target = next((item for item in station_objects(robot.station) if item.target), None)
+    target = robot.station.target
     if target is None:
         return {"object": None}
-    plant = station_plant(robot.station)
+    plant = robot.station.plant
     plant_context = plant.GetMyContextFromRoot(context)
     body = plant.GetBodyByName(target.body_name, plant.GetModelInstanceByName(target.model_name))
     p_WO = body.EvalPoseInWorld(plant_context).translation()
