@@ -400,3 +400,44 @@ def test_camera_replay_feeds_the_same_cloud_as_the_camera(tmp_path):
     other.width = 320
     with pytest.raises(DexdrakeError, match="width 640 .* differs from the scenario camera's 320"):
         load_replay(tmp_path / "replay", other, name="camera0")
+
+
+def test_camera_replay_holds_the_camera_intrinsics_and_reads_a_hand_written_camera_yaml(tmp_path):
+    """camera.yaml keeps its flat keys (width ... center_y, X_WC, fps): a file written by hand, or before
+    the replay held one CameraIntrinsics, loads into the same CameraIntrinsics as save_replay's."""
+    from pydrake.systems.sensors import CameraConfig
+
+    from dexdrake.hardware.camera_replay import load_replay, save_replay
+    from dexdrake.perception import CameraIntrinsics
+
+    camera = CameraConfig(width=64, height=48, focal=CameraConfig.FovDegrees(y=45.0))
+    X_WC = np.eye(4)
+    X_WC[:3, 3] = [0.5, 0.0, 0.8]
+    depth = np.full((48, 64), 0.75, dtype=np.float32)
+    saved = load_replay(save_replay(tmp_path / "saved", depth=depth, X_WC=X_WC, camera_config=camera), camera)
+    _, depth_camera = camera.MakeCameras()
+    assert saved.intrinsics == CameraIntrinsics.from_camera_info(depth_camera.core().intrinsics())
+    assert saved.intrinsics.width == 64 and saved.intrinsics.height == 48 and saved.label is None
+
+    by_hand = tmp_path / "by_hand"
+    by_hand.mkdir()
+    i = saved.intrinsics
+    (by_hand / "camera.yaml").write_text(
+        f"width: {i.width}\nheight: {i.height}\nfocal_x: {i.focal_x}\nfocal_y: {i.focal_y}\n"
+        f"center_x: {i.center_x}\ncenter_y: {i.center_y}\nX_WC: {X_WC.tolist()}\n")  # no fps: 10
+    np.save(by_hand / "depth_0000.npy", depth)
+    replay = load_replay(by_hand, camera, name="camera0")
+    assert replay.intrinsics == saved.intrinsics and replay.fps == 10.0
+    np.testing.assert_allclose(replay.X_WC, X_WC)
+    np.testing.assert_allclose(replay.depth[0], depth)
+
+    (by_hand / "camera.yaml").write_text("width: 64\nheight: 48\nX_WC: []\n")
+    with pytest.raises(DexdrakeError, match="lacks focal_x, focal_y, center_x, center_y"):
+        load_replay(by_hand)
+    (by_hand / "camera.yaml").write_text((tmp_path / "saved" / "camera.yaml").read_text().replace(
+        "focal_x: ", "focal_x: wide # "))
+    with pytest.raises(DexdrakeError, match="non-numeric"):
+        load_replay(by_hand)
+    (by_hand / "camera.yaml").write_text("[1, 2]\n")
+    with pytest.raises(DexdrakeError, match="must be a YAML mapping"):
+        load_replay(by_hand)
