@@ -19,7 +19,8 @@ import pytest
 from dexdrake import hand
 from dexdrake.affordance import parts as part_table
 from dexdrake.affordance.backends import AffordanceWarning, OpenAINamer, OpenAIReasoner, read_mask_file
-from dexdrake.affordance.config import (AffordanceConfig, MaskSegmentation, OpenAINaming, OpenAIReasoning)
+from dexdrake.affordance.config import (AffordanceConfig, ChatEndpointConfig, MaskSegmentation, OpenAINaming,
+                                        OpenAIReasoning)
 from dexdrake.affordance.knn import CLOSING_CENTER_G, filter_grasps
 from dexdrake.affordance.segmentation import PartLabels, mask_points, merge_part_labels, pixels_of_points
 from dexdrake.affordance.stage import AffordanceStage, TargetInfo
@@ -152,7 +153,8 @@ IMAGE = np.zeros((24, 32, 4), dtype=np.uint8)
 def test_openai_naming_sends_the_image_and_the_papers_prompt(chat_server, monkeypatch):
     monkeypatch.setenv("DEXDRAKE_TEST_KEY", "sk-secret-123")
     server = chat_server(answer="A hammer.")
-    namer = OpenAINamer(OpenAINaming(base_url=server.url, model="llava", api_key_env="DEXDRAKE_TEST_KEY", timeout=5))
+    namer = OpenAINamer(OpenAINaming(ChatEndpointConfig(base_url=server.url, model="llava",
+                                                        api_key_env="DEXDRAKE_TEST_KEY", timeout=5)))
     answer = namer.name(IMAGE, truth="not used")
     assert part_table.family_of_name(answer.name) == "hammer" and answer.backend == "openai"
     (request,) = server.requests
@@ -168,7 +170,7 @@ def test_openai_naming_sends_the_image_and_the_papers_prompt(chat_server, monkey
 
 def test_openai_reasoning_is_constrained_to_the_parts_and_falls_back_on_garbage(chat_server):
     server = chat_server(answer="hammer head")
-    reasoner = OpenAIReasoner(OpenAIReasoning(base_url=server.url, model="gpt", timeout=5))
+    reasoner = OpenAIReasoner(OpenAIReasoning(ChatEndpointConfig(base_url=server.url, model="gpt", timeout=5)))
     choice = reasoner.choose("hand over", "hammer", HAMMER_PARTS, "hammer")
     assert choice.part == "head" and choice.backend == "openai"
     prompt = json.dumps(server.requests[0]["json"]["messages"])
@@ -186,7 +188,7 @@ def test_openai_endpoint_down_slow_or_garbage_is_one_clear_line(chat_server, mon
              (chat_server(body="this is not json").url, "not a chat completion"),
              (chat_server(body=json.dumps({"choices": []})).url, "no message text")]
     for url, expected in cases:
-        namer = OpenAINamer(OpenAINaming(base_url=url, api_key_env="DEXDRAKE_TEST_KEY", timeout=0.5))
+        namer = OpenAINamer(OpenAINaming(ChatEndpointConfig(base_url=url, api_key_env="DEXDRAKE_TEST_KEY", timeout=0.5)))
         with pytest.raises(DexdrakeError) as error:
             namer.name(IMAGE, truth="x")
         message = str(error.value)
@@ -196,11 +198,26 @@ def test_openai_endpoint_down_slow_or_garbage_is_one_clear_line(chat_server, mon
 
 def test_openai_backends_load_from_the_scenario():
     scenario = LoadScenario(filename="scenarios/tasks.yaml", scenario_name="HammerUse", scenario_text=(
-        "{grasping: {affordance: {task: use, naming: !OpenAINaming {base_url: 'http://127.0.0.1:8000/v1', "
-        "model: llava}, reasoning: !OpenAIReasoning {model: qwen}, filter: palm}}}"))
+        "{grasping: {affordance: {task: use, naming: !OpenAINaming {endpoint: {base_url: 'http://127.0.0.1:8000/v1', "
+        "model: llava}}, reasoning: !OpenAIReasoning {endpoint: {timeout: 5}}, filter: palm}}}"))
     config = scenario.grasping.affordance
-    assert isinstance(config.naming, OpenAINaming) and config.naming.model == "llava"
-    assert isinstance(config.reasoning, OpenAIReasoning) and config.filter == "palm"
+    # One endpoint schema for both backends; a key left out keeps that backend's default.
+    assert isinstance(config.naming, OpenAINaming) and config.naming.endpoint == ChatEndpointConfig(
+        base_url="http://127.0.0.1:8000/v1", model="llava")
+    assert isinstance(config.reasoning, OpenAIReasoning) and config.reasoning.endpoint == ChatEndpointConfig(
+        model="gpt-4", timeout=5.0)
+    assert OpenAINaming().endpoint.model == "gpt-4o" and config.filter == "palm"
+    assert OpenAINaming().endpoint is not OpenAINaming().endpoint  # default_factory, no shared instance
+    for text, expected in [
+            ("naming: !OpenAINaming {endpoint: {base_url: 'ftp://x'}}", "naming.endpoint.base_url must be an http"),
+            ("reasoning: !OpenAIReasoning {endpoint: {timeout: 0}}", "reasoning.endpoint.timeout must be > 0"),
+            # The endpoint keys live under endpoint: a flat one is named, with where it goes.
+            ("naming: !OpenAINaming {model: llava}",
+             r"unknown key 'grasping.affordance.naming.model' \(valid keys there: endpoint\)")]:
+        with pytest.raises(DexdrakeError, match=expected) as error:
+            LoadScenario(filename="scenarios/tasks.yaml", scenario_name="HammerUse",
+                         scenario_text=f"{{grasping: {{affordance: {{{text}}}}}}}")
+        assert "\n" not in str(error.value)
     with pytest.raises(DexdrakeError, match="filter must be one of"):
         LoadScenario(filename="scenarios/tasks.yaml", scenario_name="HammerUse",
                      scenario_text="{grasping: {affordance: {filter: fingertips}}}")

@@ -26,7 +26,7 @@ import warnings
 import numpy as np
 
 from dexdrake.affordance import parts as part_table
-from dexdrake.affordance.config import OpenAINaming, OpenAIReasoning, SceneNaming, TableReasoning
+from dexdrake.affordance.config import ChatEndpointConfig, OpenAINaming, OpenAIReasoning, SceneNaming, TableReasoning
 from dexdrake.errors import DexdrakeError
 
 # The paper's naming prompt (its "Affordance Prompting" block).
@@ -79,13 +79,14 @@ class TableReasoner:
 
 
 class ChatEndpoint:
-    """One OpenAI-compatible chat-completions endpoint (the `openai` client, no retries, a timeout)."""
+    """One OpenAI-compatible chat-completions endpoint (the `openai` client, no retries, a timeout), from
+    its `ChatEndpointConfig`; ``stage`` names the DexAfford-Prompt stage in error messages."""
 
-    def __init__(self, *, base_url: str, model: str, api_key_env: str, timeout: float, stage: str):
-        self.base_url = base_url.rstrip("/")
-        self.model = model
-        self.api_key_env = api_key_env
-        self.timeout = float(timeout)
+    def __init__(self, config: ChatEndpointConfig, *, stage: str):
+        self.base_url = config.base_url.rstrip("/")
+        self.model = config.model
+        self.api_key_env = config.api_key_env
+        self.timeout = float(config.timeout)
         self.stage = stage
         self._client = None
         self._answers: dict[str, str] = {}
@@ -100,7 +101,7 @@ class ChatEndpoint:
         if not key:
             if "api.openai.com" in self.base_url:
                 raise DexdrakeError(f"{self.stage}: {self.base_url} needs an API key; set the environment variable "
-                                    f"{self.api_key_env} (the scenario's api_key_env)")
+                                    f"{self.api_key_env} (the scenario's endpoint.api_key_env)")
             key = NO_KEY
         return openai.OpenAI(base_url=self.base_url, api_key=key, timeout=self.timeout, max_retries=0)
 
@@ -118,7 +119,7 @@ class ChatEndpoint:
                                                             max_tokens=32)
         except openai.APITimeoutError:
             raise DexdrakeError(f"{where} did not answer within {self.timeout:g} s; check that it is up "
-                                "(or raise the backend's timeout)") from None
+                                "(or raise the endpoint's timeout)") from None
         except openai.APIConnectionError as error:
             cause = error.__cause__ or error
             raise DexdrakeError(f"{where} is not reachable ({type(cause).__name__}); check base_url and that "
@@ -160,8 +161,7 @@ class OpenAINamer:
     backend = "openai"
 
     def __init__(self, config: OpenAINaming):
-        self.endpoint = ChatEndpoint(base_url=config.base_url, model=config.model, api_key_env=config.api_key_env,
-                                     timeout=config.timeout, stage="object naming")
+        self.endpoint = ChatEndpoint(config.endpoint, stage="object naming")
 
     def name(self, rgb_image, truth: str) -> NamingAnswer:
         if rgb_image is None:
@@ -196,8 +196,7 @@ class OpenAIReasoner:
     backend = "openai"
 
     def __init__(self, config: OpenAIReasoning):
-        self.endpoint = ChatEndpoint(base_url=config.base_url, model=config.model, api_key_env=config.api_key_env,
-                                     timeout=config.timeout, stage="part reasoning")
+        self.endpoint = ChatEndpoint(config.endpoint, stage="part reasoning")
 
     def choose(self, task: str, object_name: str, parts, family: str | None = None) -> part_table.PartChoice:
         parts = tuple(parts)

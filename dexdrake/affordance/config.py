@@ -1,9 +1,11 @@
 """The scenario's ``grasping.affordance``: the task and the backend of each DexAfford-Prompt stage.
 
-Backends are tagged unions, like the grasp generator: ``naming: !OpenAINaming {base_url: ...}``. The
-first member of each union is the offline default. Pure dataclasses (no pydrake import): the scenario
-loads them with ``yaml_load_typed``, so this module keeps real type annotations (no
-``from __future__ import annotations``).
+Backends are tagged unions, like the grasp generator: ``naming: !OpenAINaming {endpoint: {base_url:
+...}}``. The first member of each union is the offline default. Both OpenAI backends nest one
+`ChatEndpointConfig` (the way Drake nests its configs), so the endpoint keys are defined once. Pure
+dataclasses (no pydrake import): the scenario loads them with ``yaml_load_typed``, which can read a
+nested dataclass only from real type annotations, so this module has no
+``from __future__ import annotations``.
 """
 
 import dataclasses as dc
@@ -25,18 +27,33 @@ class SceneNaming:
 
 
 @dc.dataclass
-class OpenAINaming:
-    """Object naming by an OpenAI-compatible chat endpoint with image input, on the camera's RGB image."""
+class ChatEndpointConfig:
+    """An OpenAI-compatible chat-completions endpoint (`dexdrake.affordance.backends.ChatEndpoint`)."""
 
     # The endpoint's base URL: OpenAI's, or a local server's (vLLM, Ollama, llama.cpp: http://HOST:PORT/v1).
     base_url: str = "https://api.openai.com/v1"
-    # The model name the endpoint serves (the paper used GPT-4o for naming).
+    # The model name the endpoint serves (each backend has the paper's as its default).
     model: str = "gpt-4o"
     # The environment variable holding the API key (read at run time, never printed); a local server
     # without keys works with the variable unset.
     api_key_env: str = "OPENAI_API_KEY"
     # Seconds before a request counts as failed (the endpoint is down or too slow).
     timeout: float = 30.0
+
+    def validate(self, where: str) -> None:
+        """One-line errors naming ``where`` (the key path of this endpoint) for a bad URL or timeout."""
+        if not (math.isfinite(self.timeout) and self.timeout > 0):
+            raise DexdrakeError(f"scenario: {where}.timeout must be > 0 s, got {self.timeout}")
+        if not self.base_url.startswith(("http://", "https://")):
+            raise DexdrakeError(f"scenario: {where}.base_url must be an http(s) URL, got '{self.base_url}'")
+
+
+@dc.dataclass
+class OpenAINaming:
+    """Object naming by an OpenAI-compatible chat endpoint with image input, on the camera's RGB image."""
+
+    # The endpoint; the model defaults to GPT-4o, which the paper used for naming.
+    endpoint: ChatEndpointConfig = dc.field(default_factory=lambda: ChatEndpointConfig(model="gpt-4o"))
 
 
 @dc.dataclass
@@ -49,14 +66,8 @@ class OpenAIReasoning:
     """Part reasoning by an OpenAI-compatible chat endpoint: the paper's few-shot prompt, constrained to
     the object's known part names; an answer naming none of them falls back to the table (a warning)."""
 
-    # The endpoint's base URL (as OpenAINaming).
-    base_url: str = "https://api.openai.com/v1"
-    # The model name (the paper used GPT-4 for part reasoning).
-    model: str = "gpt-4"
-    # The environment variable holding the API key (never printed).
-    api_key_env: str = "OPENAI_API_KEY"
-    # Seconds before a request counts as failed.
-    timeout: float = 30.0
+    # The endpoint; the model defaults to GPT-4, which the paper used for part reasoning.
+    endpoint: ChatEndpointConfig = dc.field(default_factory=lambda: ChatEndpointConfig(model="gpt-4"))
 
 
 @dc.dataclass
@@ -85,9 +96,10 @@ class AffordanceConfig:
     part: typing.Optional[str] = None
     # How many grasps nearest to the part are kept (the paper's k).
     num_nearest: int = DEFAULT_NUM_NEAREST
-    # Object naming: !SceneNaming {} (ground truth) or !OpenAINaming {base_url, model, api_key_env, timeout}.
+    # Object naming: !SceneNaming {} (ground truth) or
+    # !OpenAINaming {endpoint: {base_url, model, api_key_env, timeout}}.
     naming: typing.Union[SceneNaming, OpenAINaming] = dc.field(default_factory=SceneNaming)
-    # Part reasoning: !TableReasoning {} (the built-in table) or !OpenAIReasoning {base_url, model, ...}.
+    # Part reasoning: !TableReasoning {} (the built-in table) or !OpenAIReasoning {endpoint: {...}}.
     reasoning: typing.Union[TableReasoning, OpenAIReasoning] = dc.field(default_factory=TableReasoning)
     # Part segmentation: !LabelSegmentation {} (per-part render labels) or !MaskSegmentation {file}.
     segmentation: typing.Union[LabelSegmentation, MaskSegmentation] = dc.field(default_factory=LabelSegmentation)
@@ -114,9 +126,4 @@ class AffordanceConfig:
         for key in ("naming", "reasoning"):
             backend = getattr(self, key)
             if isinstance(backend, (OpenAINaming, OpenAIReasoning)):
-                if not (math.isfinite(backend.timeout) and backend.timeout > 0):
-                    raise DexdrakeError(f"scenario: grasping.affordance.{key}.timeout must be > 0 s, got "
-                                        f"{backend.timeout}")
-                if not backend.base_url.startswith(("http://", "https://")):
-                    raise DexdrakeError(f"scenario: grasping.affordance.{key}.base_url must be an http(s) URL, "
-                                        f"got '{backend.base_url}'")
+                backend.endpoint.validate(f"grasping.affordance.{key}.endpoint")
