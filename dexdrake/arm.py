@@ -44,8 +44,8 @@ TABLE_MODEL_NAME = "table"
 TABLE_TOP_FRAME = "table_top"
 # Default p_WT (m) of the table-top frame T: the 0.8 m x 1.2 m top spans x in [0.15, 0.95] m (its back
 # edge 0.15 m in front of the base axis), y in [-0.6, 0.6] m, and lies 0.10 m below the base (the base
-# stands on a 10 cm riser). At HOME the open hand's fingertips are then about 9 cm above the top; with
-# the top at the base's height they would dip about 1.2 cm into it.
+# stands on a 10 cm riser). The scenarios put the top at the base's height instead (world z = 0); HOME
+# is clear of both.
 TABLE_TOP_POSITION = np.array([0.55, 0.0, -0.10])
 
 JOINT_NAMES = tuple(f"iiwa_joint_{i}" for i in range(1, 8))
@@ -59,9 +59,11 @@ VELOCITY_LIMITS = np.array([1.4835, 1.4835, 1.7453, 1.3090, 2.2689, 2.3562, 2.35
 # Effort limits (N·m), symmetric; the SDF parser makes one actuator per joint with these limits.
 EFFORT_LIMITS = np.array([320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0])
 
-# A common home configuration (rad): the flange about 0.52 m in front of the base, 0.21 m up,
-# pointing down.
-HOME = np.array([-0.2, 0.79, 0.32, -1.76, -0.36, 0.64, -0.73])
+# The home configuration (rad; the model's default, iiwa14_robotiq.dmd.yaml): the flange 0.52 m in front
+# of the base and 0.43 m up, pointing straight down, so the open hand's fingertips are 0.21 m above a
+# table top at the base's height (the scenarios'; 0.31 m above `add_table`'s) and clear every shipped
+# scenario's objects (by >= 3 cm; tests/test_arm.py).
+HOME = np.array([-0.29, 0.45, 0.44, -1.64, -0.19, 1.09, -0.86])
 
 # Base -> flange distance (m) with every joint at 0 (the arm straight up).
 BASE_TO_FLANGE_STRAIGHT = 1.306

@@ -178,6 +178,46 @@ def test_no_collision_at_home_with_the_hand_open():
         assert (X_WT.inverse() @ p_WTip).translation()[2] > 0.05
 
 
+def test_home_is_clear_of_the_table_and_the_objects_in_every_shipped_scenario():
+    """HOME is the model's default pose: in every scenario's station (the table top at the base's height,
+    the objects at their initial poses) the arm and the open hand keep >= 2 cm from everything else and
+    the fingertips are >= 15 cm above the table top."""
+    from dexdrake.paths import scenarios_dir
+    from dexdrake.scenario import HAND_MODEL_NAME, LoadScenario, scenario_names
+    from dexdrake.station import MakeStation
+
+    checked = 0
+    for path in sorted(scenarios_dir().glob("*.yaml")):
+        for name in scenario_names(path) or [None]:
+            scenario = LoadScenario(filename=path, scenario_name=name)
+            scenario.cameras = {}  # no renderer: only the geometry matters here
+            station = MakeStation(scenario)
+            plant, diagram = station.plant, station.diagram
+            context = diagram.CreateDefaultContext()
+            plant_context = plant.GetMyMutableContextFromRoot(context)
+            iiwa = plant.GetModelInstanceByName(arm.IIWA_MODEL_NAME)
+            hand_instance = plant.GetModelInstanceByName(HAND_MODEL_NAME)
+            plant.SetPositions(plant_context, iiwa, arm.HOME)
+            hand.set_joint_positions(plant, plant_context, hand_instance, hand.OPEN)
+            scene_graph = diagram.GetSubsystemByName("scene_graph")
+            query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+            robot = {*plant.GetBodyIndices(iiwa), *plant.GetBodyIndices(hand_instance)}
+
+            def body(geometry_id):
+                return plant.GetBodyFromFrameId(query.inspector().GetFrameId(geometry_id))
+
+            for result in query.ComputeSignedDistancePairwiseClosestPoints(max_distance=0.02):
+                a, b = body(result.id_A), body(result.id_B)
+                assert (a.index() in robot) == (b.index() in robot), (
+                    f"{path.name} {name}: {a.name()} and {b.name()} are {100 * result.distance:.1f} cm apart at HOME")
+            X_WT = plant.GetFrameByName(arm.TABLE_TOP_FRAME).CalcPoseInWorld(plant_context)
+            for frame in hand.FINGERTIP_FRAMES.values():
+                p_WTip = plant.GetFrameByName(frame, hand_instance).CalcPoseInWorld(plant_context)
+                assert (X_WT.inverse() @ p_WTip).translation()[2] > 0.15, (path.name, name, frame)
+            checked += 1
+    assert checked >= 25
+
+
 @pytest.mark.parametrize(
     "q_arm, pair",
     [

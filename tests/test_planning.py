@@ -16,6 +16,10 @@ from dexdrake.learning.grasps import GraspCandidates
 BOX_SIZE = np.array([0.06, 0.06, 0.12])
 # The box rests on the table top (world z = 0), 0.6 m in front of the arm's base.
 X_WBox = RigidTransform([0.6, 0.0, BOX_SIZE[2] / 2])
+# The planner's start: the open hand hangs low (flange 0.21 m up) just in front of the box, so the direct
+# joint-space move to the pre-grasp sweeps the fingers through it and the planner needs via points.
+# (arm.HOME until that pose was raised clear of the scenarios' table and objects; issue 13.)
+Q_START = np.array([-0.2, 0.79, 0.32, -1.76, -0.36, 0.64, -0.73])
 # Top grasp: approach (G +x) = world -z, G +y = world +x, G +z = world -y.
 R_WG_TOP = np.column_stack([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
@@ -40,7 +44,7 @@ def top_grasp(x=0.6, y=0.0, depth=0.04, joints=None) -> GraspCandidates:
 
 
 def plan(scene, grasps, **options):
-    return planning.plan_approach(scene, arm.HOME, grasps, planning.PlannerOptions(**options),
+    return planning.plan_approach(scene, Q_START, grasps, planning.PlannerOptions(**options),
                                   object_poses={"box::box_body": X_WBox})
 
 
@@ -129,7 +133,7 @@ def test_empty_candidates_and_bad_input(scene):
     result = plan(scene, GraspCandidates.empty(frame="world"))
     assert not result.success and result.message.startswith(planning.NO_REACHABLE_GRASP)
     with pytest.raises(DexdrakeError, match="world"):
-        planning.plan_approach(scene, arm.HOME, top_grasp().transformed(np.eye(4), "camera"))
+        planning.plan_approach(scene, Q_START, top_grasp().transformed(np.eye(4), "camera"))
     with pytest.raises(DexdrakeError, match="q_start"):
         planning.plan_approach(scene, np.zeros(6), top_grasp())
     with pytest.raises(DexdrakeError, match="not a free body"):
@@ -164,8 +168,8 @@ def test_trajectory_respects_velocity_limits_and_passes_through_the_configuratio
     assert np.all(np.abs(velocities) <= 0.5 * arm.VELOCITY_LIMITS * (1 + 1e-9))
     # Some joint actually moves near its allowed speed on the first segment (the durations are not padded).
     assert np.max(np.abs(velocities) / (0.5 * arm.VELOCITY_LIMITS)) > 0.95
-    np.testing.assert_allclose(approach.value(0.0), arm.HOME, atol=1e-12)
-    assert len(result.q_vias) == 2  # HOME's hand hangs right above the box: the direct move would hit it
+    np.testing.assert_allclose(approach.value(0.0), Q_START, atol=1e-12)
+    assert len(result.q_vias) == 2  # the start's hand hangs right by the box: the direct move would hit it
     np.testing.assert_allclose(approach.value(approach.pregrasp_time), result.q_pregrasp, atol=1e-12)
     np.testing.assert_allclose(approach.value(approach.grasp_time), result.q_grasp, atol=1e-12)
     np.testing.assert_allclose(approach.value(approach.close_end_time), result.q_grasp, atol=1e-12)
@@ -193,7 +197,7 @@ def test_the_move_to_the_pregrasp_goes_around_the_box(scene):
     result = plan(scene, top_grasp())
     assert result.success
     context = context_at(scene, result.hand_joints)
-    start, _ = scene.min_robot_distance(context, arm.HOME)
+    start, _ = scene.min_robot_distance(context, Q_START)
     # The direct joint-space move sweeps the fingers through the box: the planner says so ...
     direct = plan(scene, top_grasp(), via_clearance=0.0)
     assert not direct.success and "path to pregrasp in collision" in direct.failures[0]

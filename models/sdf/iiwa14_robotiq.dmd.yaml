@@ -9,13 +9,13 @@ directives:
     file: package://dexdrake/iiwa14.sdf
     # dexdrake.arm.HOME (rad).
     default_joint_positions:
-      iiwa_joint_1: [-0.2]
-      iiwa_joint_2: [0.79]
-      iiwa_joint_3: [0.32]
-      iiwa_joint_4: [-1.76]
-      iiwa_joint_5: [-0.36]
-      iiwa_joint_6: [0.64]
-      iiwa_joint_7: [-0.73]
+      iiwa_joint_1: [-0.29]
+      iiwa_joint_2: [0.45]
+      iiwa_joint_3: [0.44]
+      iiwa_joint_4: [-1.64]
+      iiwa_joint_5: [-0.19]
+      iiwa_joint_6: [1.09]
+      iiwa_joint_7: [-0.86]
 - add_weld:
     parent: world
     child: iiwa14::iiwa_link_0
