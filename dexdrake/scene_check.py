@@ -8,25 +8,42 @@ kinematics at the candidate's joints), anywhere along the approach from its star
 
 * the table: a box corner below the fitted table plane (perception's RANSAC plane) plus
   ``table_clearance`` (reason ``table``);
-* the observed cloud: a segmented object point inside a box grown by ``inflation`` (reason ``cloud``;
-  exact for the swept box, via a KD-tree of the cloud);
+* the observed cloud: a point of the segmented cloud, thinned to one point per 3 mm cube, inside a
+  box grown by ``inflation`` and swept along the approach (reason ``cloud``; exact);
 * occluded space: a point of a box whose projection into the depth image lands on a pixel whose
   measured depth is smaller than the point's depth by more than ``occlusion_margin`` (reason
-  ``occluded``), decided by a min-depth image pyramid: a box entirely in front of the nearest
-  measured depth in its image footprint is clear; otherwise it is split in eight and the halves are
-  tested again, down to boxes of ``occlusion_resolution``, where the centre decides.
+  ``occluded``). The points are each box's regular grid of cells no larger than
+  ``occlusion_resolution`` (their centres), at ``approach_samples`` poses along the approach. The
+  target's own pixels (those its cloud projects to, grown by a pixel) do not occlude unless
+  ``occluded_by_target``: an enclosing grasp's fingers reach around the target into the space behind
+  its visible surface, which the camera cannot see (measured in the default scene: with the target
+  occluding, the best-ranked heuristic grasp, which lifts the can, and 152 of its 400 candidates were
+  rejected, every one by a finger link 3-11 cm behind the can's visible side).
 
-The tests run in that order and each runs only on the candidates still kept (all vectorised over
-candidates and boxes). Frames: C the depth camera's optical frame (+z out of the lens, +x right, +y
-down), G the grasp frame ``palm_link_robotiq``, F the frame the candidates are expressed in (X_CF maps
-it to C). Metres. One function serves `dexdrake evaluate`, `dexdrake generate` and the GraspRanker.
+The tests run in that order and each runs only on the candidates still kept. `check_grasps` decides
+exactly that, vectorised over candidates and boxes, with bounds that settle most boxes without
+looking at a point: the boxes' poses by forward kinematics straight into the camera frame; the
+cloud test splits each swept box in eight while its axis-aligned bounds hold cloud points (a
+summed-volume table of occupied 4 mm voxels answers with 8 look-ups) and tests the points of 12 mm
+buckets exactly once a box's bounds fit in two buckets; the occlusion test first drops the pixels that
+cannot occlude a candidate that passed the table test (all the space behind them lies under the table
+plane: see `_table_implied`), and is settled at once when no occluding pixel is left in the
+candidates' image footprint (the usual case for one object on a table), else by a min-depth image
+pyramid over that footprint and the grid cells of the boxes it cannot clear. `reference_check_grasps`
+is the earlier, slower implementation of the same decisions (kept for the tests and the benchmark).
+
+Frames: C the depth camera's optical frame (+z out of the lens, +x right, +y down), G the grasp frame
+``palm_link_robotiq``, F the frame the candidates are expressed in (X_CF maps it to C). Metres. One
+function serves `dexdrake evaluate`, `dexdrake generate` and the GraspRanker.
 """
 
 # No `from __future__ import annotations`: Drake's yaml_load_typed reads SceneCheckConfig's field types
 # (a scenario field, GraspingConfig.scene_check).
 
 import dataclasses as dc
+import functools
 import itertools
+import types
 import typing
 
 import numpy as np
@@ -36,6 +53,17 @@ from dexdrake.errors import DexdrakeError
 # Rejection reasons; a candidate gets the first test it fails, in this order.
 KEPT, TABLE, CLOUD, OCCLUDED = 0, 1, 2, 3
 REASONS = ("kept", "table", "cloud", "occluded")
+
+# The cloud test's points: one per cube of this side (m), the first in the cloud's order.
+CLOUD_POINT_VOXEL = 0.003
+# The cloud test's summed-volume table: occupied voxels of this side (m).
+CLOUD_TABLE_VOXEL = 0.004
+# The cloud test's point buckets (m): a box whose swept bounds span at most CLOUD_BUCKET_SPAN buckets
+# per axis (full extent at most CLOUD_BUCKET_SPAN - 1 buckets) is tested against those buckets' points.
+CLOUD_BUCKET = 0.01
+CLOUD_BUCKET_SPAN = 5
+# Pixels around each target pixel that count as the target (for occluded_by_target false).
+TARGET_GROWTH_PIXELS = 1
 
 
 @dc.dataclass
@@ -52,19 +80,18 @@ class SceneCheckConfig:
     # Every box corner must stay at least this far above the fitted table plane (negative tolerates
     # that much penetration, e.g. for a noisy plane fit).
     table_clearance: float = -0.002
-    # The cloud test splits boxes whose bounds hold cloud points down to this size (largest full edge),
-    # then tests those boxes' points exactly.
-    cloud_resolution: float = 0.02
-    # Decide those small boxes by their points (exact, ~50x slower) instead of their bounds' voxels
-    # (conservative by about half a box and a voxel, 4 mm).
-    exact_cloud_test: bool = True
     # A point is occluded when the depth image's depth at its pixel is smaller than its own depth by
     # more than this.
     occlusion_margin: float = 0.02
-    # The occlusion test splits boxes down to this size (largest full edge) before the centre decides.
+    # The occlusion test's points: the centres of each box's regular grid of cells whose largest full
+    # edge is at most this (the box halved along every axis until it is).
     occlusion_resolution: float = 0.012
     # Approach poses sampled for the occlusion test (grasp pose and approach start included; >= 2).
     approach_samples: int = 3
+    # Whether the space behind the target's own pixels counts as occluded. False (default): only
+    # other surfaces occlude (the table, the robot, other objects); the fingers of an enclosing grasp
+    # go behind the target's visible surface, and the cloud test keeps the hand out of that surface.
+    occluded_by_target: bool = False
 
     def validate(self) -> None:
         if not self.approach_distance >= 0.0:
@@ -164,26 +191,145 @@ class SceneCheckResult:
         return {name: int(np.sum(self.reason == code)) for code, name in enumerate(REASONS)}
 
 
+def valid_depth(depth) -> np.ndarray:
+    """(H, W) float32 depth with invalid pixels (0, NaN, +inf) as +inf; a (H, W, 1) image is squeezed."""
+    depth = np.asarray(depth, dtype=np.float32)
+    if depth.ndim == 3:
+        depth = depth[..., 0]
+    return np.where(np.isfinite(depth) & (depth > 0), depth, np.float32(np.inf))
+
+
+def occluding_depth(scene: SceneObservation, occluded_by_target: bool = False) -> typing.Optional[np.ndarray]:
+    """The depth image whose finite pixels occlude (valid_depth); with ``occluded_by_target`` false the
+    target's pixels (where its cloud projects, grown by TARGET_GROWTH_PIXELS) are +inf. None without
+    a depth image and intrinsics."""
+    if scene.depth is None or scene.intrinsics is None:
+        return None
+    depth = valid_depth(scene.depth)
+    intrinsics = scene.intrinsics
+    if (depth.shape[1], depth.shape[0]) != (intrinsics.width, intrinsics.height):
+        raise DexdrakeError(
+            f"scene check: the depth image is {depth.shape[1]}x{depth.shape[0]} but the intrinsics are "
+            f"{intrinsics.width}x{intrinsics.height}; pass one camera's image and intrinsics")
+    if not occluded_by_target:
+        u, v = _target_pixels(scene)
+        depth[v, u] = np.inf
+    return depth
+
+
+def _target_pixels(scene: SceneObservation) -> tuple[np.ndarray, np.ndarray]:
+    """(u, v) int arrays: the pixels the target's cloud projects to, grown by TARGET_GROWTH_PIXELS
+    (some repeated), within the image."""
+    intrinsics = scene.intrinsics
+    points = np.asarray(scene.points_C, dtype=float).reshape(-1, 3)
+    points = points[points[:, 2] > 1e-3]
+    u = np.floor(intrinsics.focal_x * points[:, 0] / points[:, 2] + intrinsics.center_x + 0.5).astype(np.int64)
+    v = np.floor(intrinsics.focal_y * points[:, 1] / points[:, 2] + intrinsics.center_y + 0.5).astype(np.int64)
+    steps = np.arange(-TARGET_GROWTH_PIXELS, TARGET_GROWTH_PIXELS + 1)
+    u = (u[:, None, None] + steps[None, :, None]).repeat(len(steps), axis=2).reshape(-1)
+    v = (v[:, None, None] + steps[None, None, :]).repeat(len(steps), axis=1).reshape(-1)
+    inside = (u >= 0) & (v >= 0) & (u < intrinsics.width) & (v < intrinsics.height)
+    return u[inside], v[inside]
+
+
+class _HandKinematics:
+    """The hand's boxes (`dexdrake.hand_boxes.HandBoxes`) for N grasps at once, by forward kinematics
+    straight into the camera frame: each revolute joint as a constant transform, a rotation about z
+    (two columns mixed) and a constant transform, so every product is a batch times a constant (one
+    BLAS call) instead of a batch of 4 x 4 products."""
+
+    def __init__(self):
+        from dexdrake.hand_boxes import hand_boxes
+
+        boxes = hand_boxes()
+        self.half = np.array(boxes._half_extents, dtype=float)  # (K, 3)
+        # Per body in parent-first order: (parent slot or -1, constant after the parent's rotated
+        # frame, joint column or -1); its own constant after its rotation is kept in `post`.
+        steps, post = [], {}
+        for slot, parent, X_PF, axis, column, X_MC in boxes._steps:
+            if axis is None:
+                pre, own_post, column = X_PF, np.eye(4), -1
+            else:
+                Q = np.eye(4)
+                Q[:3, :3] = _frame_with_z(np.asarray(axis, dtype=float))
+                pre, own_post = X_PF @ Q, Q.T @ X_MC
+            constant = pre if parent < 0 else post[parent] @ pre
+            steps.append((slot, parent, constant, int(column)))
+            post[slot] = own_post
+        self.steps = steps
+        self.boxes = [(int(slot), post[int(slot)] @ X_BS) for slot, X_BS in zip(boxes._entry_slots, boxes._X_BS)]
+
+    def root_poses(self, X_CG: np.ndarray) -> tuple[np.ndarray, list]:
+        """(the poses (R, N, 4, 4) in C of the boxes on the root body (the palm), their indices): they do
+        not depend on the joints."""
+        slot, _, constant, _ = self.steps[0]
+        chosen = [k for k, (box_slot, _) in enumerate(self.boxes) if box_slot == slot]
+        out = np.empty((len(chosen), len(X_CG), 4, 4))
+        for row, k in enumerate(chosen):
+            np.matmul(X_CG.reshape(-1, 4), constant @ self.boxes[k][1], out=out[row].reshape(-1, 4))
+        return out, chosen
+
+    def poses(self, X_CG: np.ndarray, joints: np.ndarray) -> np.ndarray:
+        """(K, N, 4, 4) the boxes' poses in C (box axes as columns) for grasp poses X_CG (N, 4, 4) and
+        joints (N, 12) (rad)."""
+        count = len(X_CG)
+        frames = {}
+        for slot, parent, constant, column in self.steps:
+            base = X_CG if parent < 0 else frames[parent]
+            frame = (base.reshape(-1, 4) @ constant).reshape(count, 4, 4)
+            if column >= 0:
+                c, s = np.cos(joints[:, column])[:, None], np.sin(joints[:, column])[:, None]
+                x, y = frame[:, :, 0].copy(), frame[:, :, 1]
+                frame[:, :, 0] = c * x + s * y
+                frame[:, :, 1] = c * y - s * x
+            frames[slot] = frame
+        out = np.empty((len(self.boxes), count, 4, 4))
+        for k, (slot, constant) in enumerate(self.boxes):
+            np.matmul(frames[slot].reshape(-1, 4), constant, out=out[k].reshape(-1, 4))
+        return out
+
+
+def _frame_with_z(axis: np.ndarray) -> np.ndarray:
+    """A rotation whose third column is the unit vector ``axis`` (the identity for +z)."""
+    z = axis / np.linalg.norm(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = helper - (helper @ z) * z
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+@functools.lru_cache(maxsize=1)
+def _kinematics() -> _HandKinematics:
+    return _HandKinematics()
+
+
 class _PreparedScene:
-    """A SceneObservation with its KD-tree and depth pyramid built (once per observation)."""
+    """A SceneObservation with what the tests look up built once: the cloud test's points, voxel table
+    and buckets (`cloud`), and the target's pixels (`target_pixels`)."""
 
-    def __init__(self, scene: SceneObservation, voxel: float = 0.003):
-        from scipy.spatial import cKDTree
-
+    def __init__(self, scene: SceneObservation):
         self.scene = scene
-        points = np.asarray(scene.points_C, dtype=float).reshape(-1, 3)
-        # The exact test's points: one per cube of `voxel` (a dense camera cloud holds ~10 per cube).
-        self.points = points[_voxel_subset(points, voxel)] if len(points) else points
-        self.tree = cKDTree(self.points) if len(points) else None
-        self.grid = _VoxelCounts(points, 0.004) if len(points) else None
-        self.pyramid = None
+        self._cloud = None
+        self._target = None
         if scene.depth is not None and scene.intrinsics is not None:
-            self.pyramid = DepthPyramid(scene.depth)
-            intrinsics = scene.intrinsics
-            if (self.pyramid.width, self.pyramid.height) != (intrinsics.width, intrinsics.height):
+            height, width = np.shape(scene.depth)[:2]
+            if (width, height) != (scene.intrinsics.width, scene.intrinsics.height):
                 raise DexdrakeError(
-                    f"scene check: the depth image is {self.pyramid.width}x{self.pyramid.height} but the "
-                    f"intrinsics are {intrinsics.width}x{intrinsics.height}; pass one camera's image and intrinsics")
+                    f"scene check: the depth image is {width}x{height} but the intrinsics are "
+                    f"{scene.intrinsics.width}x{scene.intrinsics.height}; pass one camera's image and intrinsics")
+
+    def cloud(self) -> typing.Optional["_CloudIndex"]:
+        if self._cloud is None:
+            points = np.asarray(self.scene.points_C, dtype=float).reshape(-1, 3)
+            self._cloud = _CloudIndex(points[_first_per_voxel(points, CLOUD_POINT_VOXEL)]) if len(points) else False
+        return self._cloud or None
+
+    def target_pixels(self) -> tuple[np.ndarray, np.ndarray]:
+        """(u, v) of the target's pixels (where its cloud projects, grown by TARGET_GROWTH_PIXELS; some
+        repeated), within the image."""
+        if self._target is None:
+            self._target = _target_pixels(self.scene)
+        return self._target
 
 
 def _prepare(scene) -> _PreparedScene:
@@ -205,22 +351,36 @@ def check_grasps(grasps, scene: SceneObservation, X_CF=None, config: SceneCheckC
     config.validate()
     prepared = _prepare(scene)
     X_CF = np.eye(4) if X_CF is None else np.asarray(X_CF, dtype=float)
-    R_CG = np.einsum("ij,njk->nik", X_CF[:3, :3], grasps.rotations)
-    p_CG = np.einsum("ij,nj->ni", X_CF[:3, :3], grasps.translations) + X_CF[:3, 3]
-    from dexdrake.hand_boxes import hand_boxes
-
-    centers_G, rotations_G, half = hand_boxes().boxes_batch(grasps.joints)
-    centers_C = np.einsum("nij,nkj->nki", R_CG, centers_G) + p_CG[:, None, :]  # (N, K, 3)
-    rotations_C = np.einsum("nij,nkjl->nkil", R_CG, rotations_G)  # (N, K, 3, 3), box axes as columns
-    sweep_C = -float(config.approach_distance) * R_CG[:, :, 0]  # (N, 3): grasp pose -> approach start
-
+    X_FG = np.zeros((count, 4, 4))
+    X_FG[:, :3, :3] = grasps.rotations
+    X_FG[:, :3, 3] = grasps.translations
+    X_FG[:, 3, 3] = 1.0
+    X_CG = np.einsum("ij,njk->nik", X_CF, X_FG)
+    kinematics = _kinematics()
+    half = kinematics.half
+    sweep = -float(config.approach_distance) * X_CG[:, :3, 0]  # (N, 3): grasp pose -> approach start
     live = np.arange(count)
+    if prepared.scene.table_normal_C is not None:
+        # The palm's boxes first (no kinematics): a candidate whose palm meets the table is rejected.
+        palm, chosen = kinematics.root_poses(X_CG)
+        hit = _table_hits(prepared, palm, half[chosen], sweep, config, False)
+        reason[hit] = TABLE
+        live = live[~hit]
+    if len(live) == 0:
+        return SceneCheckResult(reason == KEPT, reason)
+    joints = np.asarray(grasps.joints, dtype=float)
+    X_C_boxes = kinematics.poses(X_CG if len(live) == count else X_CG[live], joints[live])  # (K, live, 4, 4)
+    posed = live.copy()  # the candidates X_C_boxes holds, in its order
+
+    table_tested = False
     for code, test in ((TABLE, _table_hits), (CLOUD, _cloud_hits), (OCCLUDED, _occluded_hits)):
         if len(live) == 0:
             break
-        hit = test(prepared, centers_C[live], rotations_C[live], half, sweep_C[live], config)
+        boxes = X_C_boxes if len(live) == len(posed) else X_C_boxes[:, np.searchsorted(posed, live)]
+        hit = test(prepared, boxes, half, sweep[live], config, table_tested)
         if hit is None:
             continue
+        table_tested |= code == TABLE
         reason[live[hit]] = code
         live = live[~hit]
     return SceneCheckResult(reason == KEPT, reason)
@@ -232,91 +392,426 @@ def filter_grasps(grasps, scene: SceneObservation, X_CF=None, config: SceneCheck
     return grasps[np.flatnonzero(result.keep)], result
 
 
-# --- the three tests: (prepared scene, centers (N, K, 3), rotations (N, K, 3, 3), half (K, 3),
-#     sweep (N, 3), config) -> hit (N,) bool, or None when the scene lacks what the test needs ----------
+# --- the three tests: (prepared scene, box poses (K, N, 4, 4) in C, half extents (K, 3), sweep (N, 3),
+#     config, whether the table test ran) -> hit (N,) bool, or None when the scene lacks what it needs -
 
 
-def _table_hits(prepared, centers, rotations, half, sweep, config):
+def _table_hits(prepared, boxes, half, sweep, config, table_tested):
     normal = prepared.scene.table_normal_C
     if normal is None:
         return None
     normal = np.asarray(normal, dtype=float)
+    # n · (each column of the pose): the box axes' components along the normal, then n · centre.
+    along = normal[0] * boxes[..., 0, :] + normal[1] * boxes[..., 1, :] + normal[2] * boxes[..., 2, :]
     # Lowest point of each box along the normal: n·c - Σ_i |n·axis_i| h_i; along the sweep it moves by n·sweep.
-    lowest = centers @ normal - np.einsum("nki,ki->nk", np.abs(np.einsum("nkji,j->nki", rotations, normal)), half)
-    lowest = lowest.min(axis=1) + np.minimum(0.0, sweep @ normal) + prepared.scene.table_offset
+    lowest = along[..., 3] - (np.abs(along[..., 0]) * half[:, None, 0] + np.abs(along[..., 1]) * half[:, None, 1]
+                              + np.abs(along[..., 2]) * half[:, None, 2])
+    lowest = lowest.min(axis=0) + np.minimum(0.0, sweep @ normal) + prepared.scene.table_offset
     return lowest < config.table_clearance
 
 
-def _cloud_hits(prepared, centers, rotations, half, sweep, config):
-    grid = prepared.grid
-    if grid is None:
+class _CloudIndex:
+    """The cloud test's points (P, 3) with a summed-volume table of their occupied voxels and the
+    points sorted by bucket (CLOUD_BUCKET cubes, x-major flat index; `before` per bucket)."""
+
+    def __init__(self, points: np.ndarray):
+        self.points = points
+        self.table = _VoxelTable(points, CLOUD_TABLE_VOXEL)
+        self.origin = points.min(axis=0)
+        index = np.floor((points - self.origin) / CLOUD_BUCKET).astype(np.int64)
+        self.shape = index.max(axis=0) + 1
+        self.strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
+        flat = index @ self.strides
+        order = np.argsort(flat, kind="stable")
+        self.sorted_points = points[order]
+        counts = np.bincount(flat, minlength=int(np.prod(self.shape)))
+        # before[f]: the sorted points in buckets before bucket f (f up to the number of buckets).
+        self.before = np.concatenate([[0], np.cumsum(counts)])
+
+
+def _cloud_hits(prepared, boxes, half, sweep, config, table_tested):
+    cloud = prepared.cloud()
+    if cloud is None:
         return None
-    count, K = centers.shape[:2]
-    # Every (grasp, box) swept from the grasp pose to the approach start, split in eight while its
-    # axis-aligned bounds hold cloud voxels; small ones get the exact swept test on their points.
-    c = centers.reshape(-1, 3)
-    R = rotations.reshape(-1, 3, 3)
-    h = np.tile(np.maximum(half + config.inflation, 0.0), (count, 1))
-    owner = np.repeat(np.arange(count), K)
+    K, count = boxes.shape[:2]
+    total = K * count
+    # Every (box, grasp), box-major (index k * count + n): its axes, half extents, half-axis vectors
+    # (columns), their axis-aligned half extents in C, the half edge of the largest axis-aligned cube
+    # about its centre inside it (min_i h_i / |axis_i|_1), its largest full edge, sweep and grasp.
+    axes0 = np.ascontiguousarray(boxes[..., :3, :3]).reshape(total, 3, 3)
+    half0 = np.broadcast_to(np.maximum(half + config.inflation, 0.0)[:, None, :], (K, count, 3)).reshape(total, 3)
+    scaled0 = axes0 * half0[:, None, :]
+    absolute = np.abs(scaled0)
+    extent0 = absolute[:, :, 0] + absolute[:, :, 1] + absolute[:, :, 2]
+    absolute = np.abs(axes0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = half0 / (absolute[:, 0, :] + absolute[:, 1, :] + absolute[:, 2, :])
+    inscribed0 = np.minimum(np.minimum(ratio[:, 0], ratio[:, 1]), ratio[:, 2])
+    size0 = 2.0 * _largest(half0)
+    sweep0 = np.broadcast_to(sweep[None], (K, count, 3)).reshape(total, 3)
+    owner0 = np.broadcast_to(np.arange(count)[None], (K, count)).reshape(total)
+    length = float(config.approach_distance)
+    table = cloud.table
     hit = np.zeros(count, dtype=bool)
-    signs = np.array(list(itertools.product((-0.5, 0.5), repeat=3)))
-    d = sweep[owner]
-    while len(c):
-        extents = np.einsum("mij,mj->mi", np.abs(R), h) + 0.5 * np.abs(d)
-        mid = c + 0.5 * d
-        occupied = grid.any_in(mid - extents, mid + extents)
-        # A certain hit: an occupied voxel within the box's inscribed sphere (at the sweep's middle).
-        inner = (h.min(axis=1) / np.sqrt(3.0) - grid.voxel)[:, None]
-        certain = occupied & (inner[:, 0] > 0) & grid.any_in(mid - inner, mid + inner)
-        hit[owner[certain]] = True
-        occupied &= ~hit[owner]
-        size = 2.0 * h.max(axis=1)
-        leaf = occupied & (size <= config.cloud_resolution) & (np.linalg.norm(d, axis=1) <= config.cloud_resolution)
-        if np.any(leaf) and config.exact_cloud_test:
-            inside = _points_in_swept_boxes(prepared, c[leaf], R[leaf], h[leaf], d[leaf])
-            hit[owner[leaf][inside]] = True
-        elif np.any(leaf):
-            hit[owner[leaf]] = True  # conservative: an occupied voxel meets the small box's bounds
-        split = occupied & ~leaf & ~hit[owner]
-        if not np.any(split):
+    signs = np.array(list(itertools.product((-0.5, 0.5), repeat=3))).T  # (3, 8) child centre offsets / half
+    # Nodes: a part of box `box` (half extents scale * half0) swept by fraction * sweep0 from `centre`.
+    centre = np.ascontiguousarray(boxes[..., :3, 3]).reshape(total, 3)
+    box = np.arange(total)
+    scale = np.ones(total)
+    fraction = np.ones(total)
+    while len(box):
+        half_sweep = (0.5 * fraction)[:, None] * np.take(sweep0, box, axis=0)
+        middle = centre + half_sweep
+        extent = scale[:, None] * np.take(extent0, box, axis=0) + np.abs(half_sweep)
+        occupied = table.any_in(middle - extent, middle + extent)
+        # A certain hit: an occupied voxel entirely inside the part's cube at the sweep's middle.
+        inner = scale * np.take(inscribed0, box)
+        tried = np.flatnonzero(occupied & (inner >= 0.5 * table.voxel))
+        if len(tried):
+            radius = inner[tried, None]
+            around = np.take(middle, tried, axis=0)
+            certain = tried[table.any_within(around - radius, around + radius)]
+            if len(certain):
+                hit[owner0[box[certain]]] = True
+                occupied &= ~hit[owner0[box]]
+        leaf = occupied & (_largest(extent) <= 0.5 * (CLOUD_BUCKET_SPAN - 1) * CLOUD_BUCKET)
+        leaves = np.flatnonzero(leaf)
+        if len(leaves):
+            leaf_box = box[leaves]
+            inside = _points_in_nodes(cloud, np.take(centre, leaves, axis=0), np.take(axes0, leaf_box, axis=0),
+                                      scale[leaves, None] * np.take(half0, leaf_box, axis=0),
+                                      2.0 * np.take(half_sweep, leaves, axis=0), np.take(middle, leaves, axis=0),
+                                      np.take(extent, leaves, axis=0))
+            hit[owner0[leaf_box[inside]]] = True
+            leaf |= hit[owner0[box]]
+        kept = np.flatnonzero(occupied & ~leaf)
+        if len(kept) == 0:
             break
-        c, R, h, d, owner = c[split], R[split], h[split], d[split], owner[split]
-        # A sweep longer than the box: its two halves; otherwise the box's eight children.
-        along = np.linalg.norm(d, axis=1) > size[split]
+        centre, box, scale = np.take(centre, kept, axis=0), box[kept], scale[kept]
+        fraction, half_sweep = fraction[kept], np.take(half_sweep, kept, axis=0)
+        # A sweep longer than the part: its two halves; otherwise the part's eight children.
+        along = fraction * length > scale * size0[box]
         a, b = np.flatnonzero(along), np.flatnonzero(~along)
-        children_c = (c[b, None, :] + np.einsum("mij,smj->msi", R[b], signs[:, None, :] * h[b][None])).reshape(-1, 3)
-        c = np.concatenate([c[a], c[a] + 0.5 * d[a], children_c])
-        R = np.concatenate([R[a], R[a], np.repeat(R[b], 8, axis=0)])
-        h = np.concatenate([h[a], h[a], np.repeat(0.5 * h[b], 8, axis=0)])
-        d = np.concatenate([0.5 * d[a], 0.5 * d[a], np.repeat(d[b], 8, axis=0)])
-        owner = np.concatenate([owner[a], owner[a], np.repeat(owner[b], 8)])
+        split_box, split_scale = box[b], scale[b]
+        offsets = (np.take(scaled0, split_box, axis=0).reshape(-1, 3) @ signs).reshape(len(b), 3, 8)
+        children = (np.take(centre, b, axis=0)[:, :, None] + split_scale[:, None, None] * offsets)
+        first = np.take(centre, a, axis=0)
+        centre = np.concatenate([first, first + np.take(half_sweep, a, axis=0),
+                                 children.transpose(0, 2, 1).reshape(-1, 3)])
+        box = np.concatenate([box[a], box[a], _eight_each(split_box)])
+        scale = np.concatenate([scale[a], scale[a], _eight_each(0.5 * split_scale)])
+        fraction = np.concatenate([0.5 * fraction[a], 0.5 * fraction[a], _eight_each(fraction[b])])
     return hit
 
 
-def _points_in_swept_boxes(prepared, centers, rotations, half, sweep) -> np.ndarray:
-    """Whether any cloud point lies in each oriented box (centres (M, 3), axes (M, 3, 3), half extents
-    (M, 3)) swept by ``sweep`` (M, 3); candidates from the KD-tree, then the exact test. -> (M,) bool."""
-    mid = centers + 0.5 * sweep
-    radius = np.linalg.norm(half, axis=1) + 0.5 * np.linalg.norm(sweep, axis=1)
-    found = prepared.tree.query_ball_point(mid, radius, return_sorted=False)
-    lengths = np.fromiter((len(f) for f in found), dtype=np.int64, count=len(mid))
-    result = np.zeros(len(mid), dtype=bool)
-    if lengths.sum() == 0:
+def _eight_each(values: np.ndarray) -> np.ndarray:
+    """Each value eight times in a row (np.repeat(values, 8), which is slower)."""
+    return np.broadcast_to(values[:, None], (len(values), 8)).reshape(-1)
+
+
+def _points_in_nodes(cloud, centres, axes, half, sweep, middle, extent) -> np.ndarray:
+    """Whether a cloud point lies in each oriented box (centres (M, 3), axes (M, 3, 3) as columns, half
+    extents (M, 3)) swept by ``sweep`` (M, 3), whose axis-aligned bounds (middle ± extent) span at most
+    CLOUD_BUCKET_SPAN buckets per axis: the points of those buckets (a contiguous run of the sorted
+    points per bucket row along z), then the exact swept test. -> (M,) bool."""
+    count = len(centres)
+    result = np.zeros(count, dtype=bool)
+    low = np.floor((middle - extent - cloud.origin) / CLOUD_BUCKET).astype(np.int64)
+    high = np.floor((middle + extent - cloud.origin) / CLOUD_BUCKET).astype(np.int64)
+    out = (high < 0) | (low > cloud.shape - 1)
+    low = np.maximum(low, 0)
+    high = np.minimum(high, cloud.shape - 1)
+    sx, sy, _ = cloud.strides
+    span = CLOUD_BUCKET_SPAN
+    # Every bucket row (x, y) of the bounds: its points are sorted.before[f(x, y, z_low)] up to
+    # before[f(x, y, z_high) + 1].
+    dx, dy = np.divmod(np.arange(span * span), span)
+    valid = ((low[:, 0, None] + dx <= high[:, 0, None]) & (low[:, 1, None] + dy <= high[:, 1, None])
+             & ~(out[:, 0] | out[:, 1] | out[:, 2])[:, None])
+    row = (low[:, 0] * sx + low[:, 1] * sy)[:, None] + (dx * sx + dy * sy)
+    start = np.take(cloud.before, np.where(valid, row + low[:, 2, None], 0)).reshape(-1)
+    lengths = np.where(valid, np.take(cloud.before, np.where(valid, row + high[:, 2, None] + 1, 0)), 0).reshape(-1)
+    lengths -= np.where(valid.reshape(-1), start, 0)
+    total = int(lengths.sum())
+    if total == 0:
         return result
-    box = np.repeat(np.arange(len(mid)), lengths)
-    point = np.fromiter(itertools.chain.from_iterable(found), dtype=np.int64, count=int(lengths.sum()))
-    R = rotations[box]
-    local = np.einsum("mji,mj->mi", R, prepared.points[point] - centers[box])
-    direction = np.einsum("mji,mj->mi", R, sweep[box])
-    result[box[swept_contains(local, direction, half[box])]] = True
+    run = np.repeat(np.arange(len(lengths)), lengths)
+    first = np.cumsum(lengths) - lengths
+    point = np.take(start, run) + (np.arange(total) - np.take(first, run))
+    node = run // (span * span)
+    relative = np.take(cloud.sorted_points, point, axis=0) - np.take(centres, node, axis=0)
+    # Inside the node's axis-aligned bounds first (cheap), then the exact swept test on those pairs.
+    outside = np.abs(relative - np.take(0.5 * sweep, node, axis=0)) > np.take(extent, node, axis=0)
+    near = np.flatnonzero(~(outside[:, 0] | outside[:, 1] | outside[:, 2]))
+    if len(near) == 0:
+        return result
+    node, relative = np.take(node, near), np.take(relative, near, axis=0)
+    R = np.take(axes, node, axis=0)
+    local = np.einsum("mji,mj->mi", R, relative)
+    direction = np.einsum("mji,mj->mi", R, np.take(sweep, node, axis=0))
+    result[node[swept_contains(local, direction, np.take(half, node, axis=0))]] = True
     return result
 
 
-def _voxel_subset(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Indices of one point (the first) per occupied cube of side ``voxel``."""
+def _first_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices of one point (the first) per occupied cube of side ``voxel``, ascending (the same
+    points as `_voxel_subset`, from one integer key per point)."""
     keys = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    shape = keys.max(axis=0) + 1
+    _, first = np.unique((keys[:, 0] * shape[1] + keys[:, 1]) * shape[2] + keys[:, 2], return_index=True)
     return np.sort(first)
+
+
+def _table_implied(depth: np.ndarray, u: np.ndarray, v: np.ndarray, intrinsics, normal, offset: float,
+                   margin: float, clearance: float) -> np.ndarray:
+    """Which pixels (u, v) with depth ``depth`` (each (M,)) cannot occlude a candidate that passed the
+    table test: every point more than ``margin`` behind the pixel's depth along its ray is below the
+    table plane plus ``clearance``, so any box holding one has a corner there and was already
+    rejected (`_table_hits`, whose lowest point covers the whole approach).
+
+    A point at depth z that projects to pixel (u, v) is at plane distance z · a + offset with
+    a = n · (x / z, y / z, 1), x / z within half a pixel of (u - cx) / fx (y / z likewise): with a's
+    largest value over the pixel below zero the distance falls with depth, so it suffices that
+    (D + margin) · a + offset is below the clearance (by 1 um, for rounding)."""
+    a = (normal[0] * (u - intrinsics.center_x) / intrinsics.focal_x + normal[1] * (v - intrinsics.center_y) / intrinsics.focal_y
+         + normal[2] + 0.5 * (abs(normal[0]) / intrinsics.focal_x + abs(normal[1]) / intrinsics.focal_y))
+    return (a < 0) & ((depth + margin) * a + offset <= clearance - 1e-6)
+
+
+def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
+    scene = prepared.scene
+    if scene.depth is None or scene.intrinsics is None:
+        return None
+    K, count = boxes.shape[:2]
+    intrinsics = prepared.scene.intrinsics
+    hit = np.zeros(count, dtype=bool)
+    # Each box over the whole approach, then each grasp's hand, as axis-aligned bounds in C.
+    absolute = np.abs(boxes[..., :3, :3])
+    extent = (absolute[..., 0] * half[:, None, None, 0] + absolute[..., 1] * half[:, None, None, 1]
+              + absolute[..., 2] * half[:, None, None, 2])  # (K, count, 3)
+    centre = boxes[..., :3, 3]
+    box_low = np.minimum(centre, centre + sweep[None]) - extent
+    box_high = np.maximum(centre, centre + sweep[None]) + extent
+    low, high = box_low.min(axis=0), box_high.max(axis=0)  # (count, 3)
+    # The hands' footprint in the image (every box point projects into it), or the whole image when a
+    # hand reaches behind the camera's z = 1 mm plane.
+    height, width = scene.intrinsics.height, scene.intrinsics.width
+    if np.all(low[:, 2] > 1e-3):
+        u_low, u_high, v_low, v_high = _footprint(intrinsics, low, high)
+        u0, u1 = int(np.clip(u_low.min(), 0, width - 1)), int(np.clip(u_high.max(), 0, width - 1))
+        v0, v1 = int(np.clip(v_low.min(), 0, height - 1)), int(np.clip(v_high.max(), 0, height - 1))
+    else:
+        u0, u1, v0, v1 = 0, width - 1, 0, height - 1
+    # The occluding pixels there (`occluding_depth`, on the crop only), less those `_table_implied` drops.
+    raw = np.asarray(scene.depth)
+    raw = raw[v0:v1 + 1, u0:u1 + 1, 0] if raw.ndim == 3 else raw[v0:v1 + 1, u0:u1 + 1]
+    with np.errstate(invalid="ignore"):
+        valid = raw > 0  # false for NaN
+    valid &= raw < np.inf
+    if not config.occluded_by_target:
+        u, v = prepared.target_pixels()
+        inside = (u >= u0) & (u <= u1) & (v >= v0) & (v <= v1)
+        valid[v[inside] - v0, u[inside] - u0] = False
+    rows, columns = np.nonzero(valid)
+    depth = raw[rows, columns].astype(np.float32)
+    normal = scene.table_normal_C
+    if table_tested and normal is not None and len(rows):
+        keep = ~_table_implied(depth, columns + u0, rows + v0, intrinsics, np.asarray(normal, dtype=float),
+                               float(scene.table_offset), float(config.occlusion_margin), float(config.table_clearance))
+        rows, columns, depth = rows[keep], columns[keep], depth[keep]
+    if len(rows) == 0:
+        return hit  # nothing left that could occlude a box point
+    # The occluding pixels' bounding rectangle: outside it nothing occludes.
+    r0, r1, c0, c1 = rows.min(), rows.max(), columns.min(), columns.max()
+    occluding = np.full((r1 - r0 + 1, c1 - c0 + 1), np.inf, dtype=np.float32)
+    occluding[rows - r0, columns - c0] = depth
+    view = _DepthView(occluding, (u0 + c0, v0 + r0), intrinsics, float(config.occlusion_margin))
+    # Whole hands first, then the boxes of the hands that are not clear, then the search.
+    rest = np.flatnonzero(~view.clear(low, high))
+    if len(rest) == 0:
+        return hit
+    pairs = np.flatnonzero(~view.clear(box_low[:, rest].reshape(-1, 3), box_high[:, rest].reshape(-1, 3)))
+    if len(pairs) == 0:
+        return hit
+    k, j = pairs // len(rest), pairs % len(rest)
+    index = k * count + rest[j]  # into the box-major (K * count) arrays
+    flat = boxes.reshape(-1, 4, 4)
+    hit[rest] = _occlusion_search_fast(view, np.take(flat[:, :3, 3], index, axis=0),
+                                       np.take(flat[:, :3, :3], index, axis=0), half[k], sweep[rest[j]], j,
+                                       len(rest), config)
+    return hit
+
+
+def _footprint(intrinsics, lower: np.ndarray, upper: np.ndarray, offset=(0, 0)):
+    """The pixel rectangles (u0, u1, v0, v1 as floats, unclipped, minus ``offset``) of axis-aligned boxes
+    (lower / upper corners (M, 3) in C, lower z > 0): every point of a box projects inside its own."""
+    near, far = lower[:, 2], upper[:, 2]
+    x_low = np.minimum(lower[:, 0] / near, lower[:, 0] / far)
+    x_high = np.maximum(upper[:, 0] / near, upper[:, 0] / far)
+    y_low = np.minimum(lower[:, 1] / near, lower[:, 1] / far)
+    y_high = np.maximum(upper[:, 1] / near, upper[:, 1] / far)
+    return (np.floor(intrinsics.focal_x * x_low + intrinsics.center_x + 0.5) - offset[0],
+            np.floor(intrinsics.focal_x * x_high + intrinsics.center_x + 0.5) - offset[0],
+            np.floor(intrinsics.focal_y * y_low + intrinsics.center_y + 0.5) - offset[1],
+            np.floor(intrinsics.focal_y * y_high + intrinsics.center_y + 0.5) - offset[1])
+
+
+class _DepthView:
+    """The occluding depth in a rectangle of the image (top-left pixel ``offset``; outside it nothing
+    occludes) with a summed-area table of its occluding pixels and its min-depth pyramid."""
+
+    def __init__(self, depth: np.ndarray, offset, intrinsics, margin: float):
+        finite = depth < np.inf
+        self.height, self.width = depth.shape
+        self.offset = (int(offset[0]), int(offset[1]))
+        self.intrinsics = intrinsics
+        self.margin = margin
+        table = np.zeros((self.height + 1, self.width + 1), dtype=np.int32)
+        table[1:, 1:] = finite.cumsum(axis=0, dtype=np.int32).cumsum(axis=1, dtype=np.int32)
+        self.table = table.ravel()
+        self.pyramid = DepthPyramid(depth)
+
+    def clear(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        """Whether no point of each axis-aligned box (corners (M, 3) in C) can be occluded: its footprint
+        lies outside the rectangle, holds no occluding pixel, or the box lies entirely in front of the
+        smallest depth there plus the margin (a 2 x 2 look-up in the pyramid). A box that reaches
+        behind the z = 1 mm plane is not clear."""
+        ahead = lower[:, 2] > 1e-3
+        result = np.zeros(len(lower), dtype=bool)
+        tested = np.flatnonzero(ahead)
+        if len(tested) == 0:
+            return result
+        lower, upper = np.take(lower, tested, axis=0), np.take(upper, tested, axis=0)
+        u0, u1, v0, v1 = _footprint(self.intrinsics, lower, upper, self.offset)
+        outside = (u1 < 0) | (v1 < 0) | (u0 > self.width - 1) | (v0 > self.height - 1)
+        u0 = np.clip(u0, 0, self.width - 1).astype(np.int64)
+        u1 = np.clip(u1, 0, self.width - 1).astype(np.int64)
+        v0 = np.clip(v0, 0, self.height - 1).astype(np.int64)
+        v1 = np.clip(v1, 0, self.height - 1).astype(np.int64)
+        stride = self.width + 1
+        t = self.table
+        occluding = (np.take(t, (v1 + 1) * stride + u1 + 1) - np.take(t, v0 * stride + u1 + 1)
+                     - np.take(t, (v1 + 1) * stride + u0) + np.take(t, v0 * stride + u0))
+        # The pyramid level where the footprint covers at most 2 x 2 cells: 2^level > span.
+        pyramid = self.pyramid
+        span = np.maximum(u1 - u0, v1 - v0)
+        level = np.minimum(np.where(span > 0, np.frexp(span.astype(np.float64))[1], 0), pyramid.num_levels - 1)
+        width, base = np.take(pyramid.widths, level), np.take(pyramid.offsets, level)
+        i0, i1, j0, j1 = u0 >> level, u1 >> level, v0 >> level, v1 >> level
+        flat = pyramid.flat
+        minimum = np.minimum(np.minimum(np.take(flat, base + j0 * width + i0), np.take(flat, base + j0 * width + i1)),
+                             np.minimum(np.take(flat, base + j1 * width + i0), np.take(flat, base + j1 * width + i1)))
+        result[tested] = outside | (occluding == 0) | (upper[:, 2] <= minimum + self.margin)
+        return result
+
+    def occluded(self, points_C: np.ndarray) -> np.ndarray:
+        """Whether each point (M, 3, C) is occluded: its pixel's depth is below its depth - margin."""
+        z = points_C[:, 2]
+        ahead = z > 1e-3
+        safe = np.where(ahead, z, 1.0)
+        u = np.floor(self.intrinsics.focal_x * points_C[:, 0] / safe + self.intrinsics.center_x + 0.5) - self.offset[0]
+        v = np.floor(self.intrinsics.focal_y * points_C[:, 1] / safe + self.intrinsics.center_y + 0.5) - self.offset[1]
+        inside = ahead & (u >= 0) & (v >= 0) & (u <= self.width - 1) & (v <= self.height - 1)
+        index = np.where(inside, v * self.width + u, 0).astype(np.int64)
+        return inside & (np.take(self.pyramid.flat, index) < z - self.margin)
+
+
+def _occlusion_search_fast(view: _DepthView, centres, axes, half, sweep, owner, count: int, config) -> np.ndarray:
+    """Whether a grid-cell centre of a box (centres (M, 3), axes (M, 3, 3) as columns, half extents
+    (M, 3), swept by (M, 3), of grasp ``owner`` (M,) of ``count``) at one of the approach samples is
+    occluded: a box that `_DepthView.clear` clears has none; otherwise it is split in eight and the
+    halves are tested again, down to boxes of ``occlusion_resolution``, where the centre decides."""
+    samples = int(config.approach_samples)
+    fractions = np.linspace(0.0, 1.0, samples)
+    scaled0 = axes * half[:, None, :]  # half-axis vectors as columns
+    absolute = np.abs(scaled0)
+    extent0 = absolute[:, :, 0] + absolute[:, :, 1] + absolute[:, :, 2]
+    size0 = 2.0 * _largest(half)
+    c = (centres[:, None, :] + fractions[None, :, None] * sweep[:, None, :]).reshape(-1, 3)
+    box = np.broadcast_to(np.arange(len(centres))[:, None], (len(centres), samples)).reshape(-1)
+    scale = np.ones(len(box))
+    hit = np.zeros(count, dtype=bool)
+    signs = np.array(list(itertools.product((-0.5, 0.5), repeat=3))).T  # (3, 8)
+    while len(box):
+        extent = scale[:, None] * np.take(extent0, box, axis=0)
+        blocked = ~view.clear(c - extent, c + extent)
+        leaf = blocked & (scale * np.take(size0, box) <= config.occlusion_resolution)
+        leaves = np.flatnonzero(leaf)
+        if len(leaves):
+            occluded = view.occluded(np.take(c, leaves, axis=0))
+            hit[owner[box[leaves[occluded]]]] = True
+            leaf |= hit[owner[box]]
+        kept = np.flatnonzero(blocked & ~leaf)
+        if len(kept) == 0:
+            break
+        box, scale = box[kept], scale[kept]
+        offsets = (np.take(scaled0, box, axis=0).reshape(-1, 3) @ signs).reshape(len(kept), 3, 8)
+        c = (np.take(c, kept, axis=0)[:, :, None] + scale[:, None, None] * offsets).transpose(0, 2, 1).reshape(-1, 3)
+        box = _eight_each(box)
+        scale = _eight_each(0.5 * scale)
+    return hit
+
+
+def swept_contains(local: np.ndarray, direction: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Whether points (M, 3), in a box's axes relative to its centre, lie in the box swept by
+    ``direction`` (M, 3) (the box at t·direction for t in [0, 1]; half extents (M, 3)). -> (M,) bool."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        first = (local - half) / direction
+        second = (local + half) / direction
+    moving = np.abs(direction) > 1e-12
+    low = np.where(moving, np.minimum(first, second), np.where(np.abs(local) < half, -np.inf, np.inf))
+    high = np.where(moving, np.maximum(first, second), np.where(np.abs(local) < half, np.inf, -np.inf))
+    start = np.maximum(np.maximum(np.maximum(low[:, 0], low[:, 1]), low[:, 2]), 0.0)
+    end = np.minimum(np.minimum(np.minimum(high[:, 0], high[:, 1]), high[:, 2]), 1.0)
+    return start <= end
+
+
+def _largest(values: np.ndarray) -> np.ndarray:
+    """The largest of each row's three values (M, 3) -> (M,) (a reduction over a short axis is slow)."""
+    return np.maximum(np.maximum(values[:, 0], values[:, 1]), values[:, 2])
+
+
+class _VoxelTable:
+    """Occupied voxels of a point cloud as a 3-D summed-volume table, flattened: `any_in` asks whether an
+    occupied voxel meets each of M axis-aligned boxes, `any_within` whether one lies entirely inside,
+    with 8 look-ups per box."""
+
+    def __init__(self, points: np.ndarray, voxel: float):
+        self.voxel = float(voxel)
+        self.origin = points.min(axis=0)
+        index = np.floor((points - self.origin) / self.voxel).astype(np.int64)
+        self.shape = index.max(axis=0) + 1
+        occupied = np.zeros(tuple(self.shape), dtype=np.int32)
+        occupied[index[:, 0], index[:, 1], index[:, 2]] = 1
+        table = np.zeros(tuple(self.shape + 1), dtype=np.int32)
+        table[1:, 1:, 1:] = occupied.cumsum(0).cumsum(1).cumsum(2)
+        self.flat = table.ravel()
+        self.strides = np.array([(self.shape[1] + 1) * (self.shape[2] + 1), self.shape[2] + 1, 1], dtype=np.int64)
+
+    def _total(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """Occupied voxels with index in [low, high) per axis ((M, 3) each, within [0, shape])."""
+        sx, sy, _ = self.strides
+        x0, y0, z0 = low[:, 0] * sx, low[:, 1] * sy, low[:, 2]
+        x1, y1, z1 = high[:, 0] * sx, high[:, 1] * sy, high[:, 2]
+        t = self.flat
+        return (np.take(t, x1 + y1 + z1) - np.take(t, x0 + y1 + z1) - np.take(t, x1 + y0 + z1)
+                - np.take(t, x1 + y1 + z0) + np.take(t, x0 + y0 + z1) + np.take(t, x0 + y1 + z0)
+                + np.take(t, x1 + y0 + z0) - np.take(t, x0 + y0 + z0))
+
+    def any_in(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        low = np.floor((lower - self.origin) / self.voxel).astype(np.int64)
+        high = np.floor((upper - self.origin) / self.voxel).astype(np.int64)
+        out = (high < 0) | (low > self.shape - 1)
+        empty = out[:, 0] | out[:, 1] | out[:, 2]
+        low = np.clip(low, 0, self.shape - 1)
+        high = np.clip(high, 0, self.shape - 1) + 1
+        return ~empty & (self._total(low, high) > 0)
+
+    def any_within(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        low = np.clip(np.ceil((lower - self.origin) / self.voxel).astype(np.int64), 0, self.shape)
+        high = np.clip(np.floor((upper - self.origin) / self.voxel).astype(np.int64), 0, self.shape)  # one past
+        out = high <= low
+        return ~(out[:, 0] | out[:, 1] | out[:, 2]) & (self._total(low, high) > 0)
 
 
 class _VoxelCounts:
@@ -348,21 +843,161 @@ class _VoxelCounts:
         return ~empty & (total > 0)
 
 
-def swept_contains(local: np.ndarray, direction: np.ndarray, half: np.ndarray) -> np.ndarray:
-    """Whether points (M, 3), in a box's axes relative to its centre, lie in the box swept by
-    ``direction`` (M, 3) (the box at t·direction for t in [0, 1]; half extents (M, 3)). -> (M,) bool."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        first = (local - half) / direction
-        second = (local + half) / direction
-    moving = np.abs(direction) > 1e-12
-    low = np.where(moving, np.minimum(first, second), np.where(np.abs(local) < half, -np.inf, np.inf))
-    high = np.where(moving, np.maximum(first, second), np.where(np.abs(local) < half, np.inf, -np.inf))
-    start = np.maximum(low.max(axis=1), 0.0)
-    end = np.minimum(high.min(axis=1), 1.0)
-    return start <= end
+# --- the reference: the earlier implementation of the same decisions (about 50x slower) --------------
+# Kept for tests/test_scene_check.py (the check rejects exactly what it rejects) and the benchmark.
 
 
-def _occluded_hits(prepared, centers, rotations, half, sweep, config):
+def reference_check_grasps(grasps, scene: SceneObservation, X_CF=None, config: SceneCheckConfig | None = None,
+                           cloud_resolution: float = 0.02, exact_cloud_test: bool = True) -> SceneCheckResult:
+    """`check_grasps` as it was first written: boxes by `HandBoxes.boxes_batch`, the cloud test's boxes
+    split while the bounds of their sweep hold voxels of the whole cloud (a box holding an occupied voxel
+    within its inscribed sphere is a hit) down to boxes of ``cloud_resolution``, whose points are then
+    tested exactly through a KD-tree (or, without ``exact_cloud_test``, which count as hits: conservative
+    by about half a box), the occlusion test on the whole depth image. The occluding depth is
+    `occluding_depth`, as in `check_grasps`."""
+    config = config or SceneCheckConfig()
+    count = len(grasps)
+    reason = np.zeros(count, dtype=np.int64)
+    if count == 0 or not config.enabled:
+        return SceneCheckResult(reason == KEPT, reason)
+    config.validate()
+    if scene.depth is not None and scene.intrinsics is not None:
+        scene = dc.replace(scene, depth=occluding_depth(scene, config.occluded_by_target))
+    prepared = _ReferenceScene(scene)
+    X_CF = np.eye(4) if X_CF is None else np.asarray(X_CF, dtype=float)
+    R_CG = np.einsum("ij,njk->nik", X_CF[:3, :3], grasps.rotations)
+    p_CG = np.einsum("ij,nj->ni", X_CF[:3, :3], grasps.translations) + X_CF[:3, 3]
+    from dexdrake.hand_boxes import hand_boxes
+
+    centers_G, rotations_G, half = hand_boxes().boxes_batch(grasps.joints)
+    centers_C = np.einsum("nij,nkj->nki", R_CG, centers_G) + p_CG[:, None, :]  # (N, K, 3)
+    rotations_C = np.einsum("nij,nkjl->nkil", R_CG, rotations_G)  # (N, K, 3, 3), box axes as columns
+    sweep_C = -float(config.approach_distance) * R_CG[:, :, 0]  # (N, 3): grasp pose -> approach start
+    cloud_options = types.SimpleNamespace(resolution=float(cloud_resolution), exact=bool(exact_cloud_test))
+
+    live = np.arange(count)
+    for code, test in ((TABLE, _reference_table_hits), (CLOUD, functools.partial(_reference_cloud_hits, cloud_options)),
+                       (OCCLUDED, _reference_occluded_hits)):
+        if len(live) == 0:
+            break
+        hit = test(prepared, centers_C[live], rotations_C[live], half, sweep_C[live], config)
+        if hit is None:
+            continue
+        reason[live[hit]] = code
+        live = live[~hit]
+    return SceneCheckResult(reason == KEPT, reason)
+
+
+class _ReferenceScene:
+    """A SceneObservation with its KD-tree, voxel table and depth pyramid built (the reference's)."""
+
+    def __init__(self, scene: SceneObservation, voxel: float = CLOUD_POINT_VOXEL):
+        from scipy.spatial import cKDTree
+
+        self.scene = scene
+        points = np.asarray(scene.points_C, dtype=float).reshape(-1, 3)
+        # The exact test's points: one per cube of `voxel` (a dense camera cloud holds ~10 per cube).
+        self.points = points[_voxel_subset(points, voxel)] if len(points) else points
+        self.tree = cKDTree(self.points) if len(points) else None
+        self.grid = _VoxelCounts(points, CLOUD_TABLE_VOXEL) if len(points) else None
+        self.pyramid = None
+        if scene.depth is not None and scene.intrinsics is not None:
+            self.pyramid = DepthPyramid(scene.depth)
+            intrinsics = scene.intrinsics
+            if (self.pyramid.width, self.pyramid.height) != (intrinsics.width, intrinsics.height):
+                raise DexdrakeError(
+                    f"scene check: the depth image is {self.pyramid.width}x{self.pyramid.height} but the "
+                    f"intrinsics are {intrinsics.width}x{intrinsics.height}; pass one camera's image and intrinsics")
+
+
+# The reference's tests: (prepared scene, centers (N, K, 3), rotations (N, K, 3, 3), half (K, 3),
+# sweep (N, 3), config) -> hit (N,) bool, or None when the scene lacks what the test needs.
+
+
+def _reference_table_hits(prepared, centers, rotations, half, sweep, config):
+    normal = prepared.scene.table_normal_C
+    if normal is None:
+        return None
+    normal = np.asarray(normal, dtype=float)
+    # Lowest point of each box along the normal: n·c - Σ_i |n·axis_i| h_i; along the sweep it moves by n·sweep.
+    lowest = centers @ normal - np.einsum("nki,ki->nk", np.abs(np.einsum("nkji,j->nki", rotations, normal)), half)
+    lowest = lowest.min(axis=1) + np.minimum(0.0, sweep @ normal) + prepared.scene.table_offset
+    return lowest < config.table_clearance
+
+
+def _reference_cloud_hits(options, prepared, centers, rotations, half, sweep, config):
+    grid = prepared.grid
+    if grid is None:
+        return None
+    count, K = centers.shape[:2]
+    # Every (grasp, box) swept from the grasp pose to the approach start, split in eight while its
+    # axis-aligned bounds hold cloud voxels; small ones get the exact swept test on their points.
+    c = centers.reshape(-1, 3)
+    R = rotations.reshape(-1, 3, 3)
+    h = np.tile(np.maximum(half + config.inflation, 0.0), (count, 1))
+    owner = np.repeat(np.arange(count), K)
+    hit = np.zeros(count, dtype=bool)
+    signs = np.array(list(itertools.product((-0.5, 0.5), repeat=3)))
+    d = sweep[owner]
+    while len(c):
+        extents = np.einsum("mij,mj->mi", np.abs(R), h) + 0.5 * np.abs(d)
+        mid = c + 0.5 * d
+        occupied = grid.any_in(mid - extents, mid + extents)
+        # A certain hit: an occupied voxel within the box's inscribed sphere (at the sweep's middle).
+        inner = (h.min(axis=1) / np.sqrt(3.0) - grid.voxel)[:, None]
+        certain = occupied & (inner[:, 0] > 0) & grid.any_in(mid - inner, mid + inner)
+        hit[owner[certain]] = True
+        occupied &= ~hit[owner]
+        size = 2.0 * h.max(axis=1)
+        leaf = occupied & (size <= options.resolution) & (np.linalg.norm(d, axis=1) <= options.resolution)
+        if np.any(leaf) and options.exact:
+            inside = _reference_points_in_swept_boxes(prepared, c[leaf], R[leaf], h[leaf], d[leaf])
+            hit[owner[leaf][inside]] = True
+        elif np.any(leaf):
+            hit[owner[leaf]] = True  # conservative: an occupied voxel meets the small box's bounds
+        split = occupied & ~leaf & ~hit[owner]
+        if not np.any(split):
+            break
+        c, R, h, d, owner = c[split], R[split], h[split], d[split], owner[split]
+        # A sweep longer than the box: its two halves; otherwise the box's eight children.
+        along = np.linalg.norm(d, axis=1) > size[split]
+        a, b = np.flatnonzero(along), np.flatnonzero(~along)
+        children_c = (c[b, None, :] + np.einsum("mij,smj->msi", R[b], signs[:, None, :] * h[b][None])).reshape(-1, 3)
+        c = np.concatenate([c[a], c[a] + 0.5 * d[a], children_c])
+        R = np.concatenate([R[a], R[a], np.repeat(R[b], 8, axis=0)])
+        h = np.concatenate([h[a], h[a], np.repeat(0.5 * h[b], 8, axis=0)])
+        d = np.concatenate([0.5 * d[a], 0.5 * d[a], np.repeat(d[b], 8, axis=0)])
+        owner = np.concatenate([owner[a], owner[a], np.repeat(owner[b], 8)])
+    return hit
+
+
+def _reference_points_in_swept_boxes(prepared, centers, rotations, half, sweep) -> np.ndarray:
+    """Whether any cloud point lies in each oriented box (centres (M, 3), axes (M, 3, 3), half extents
+    (M, 3)) swept by ``sweep`` (M, 3); candidates from the KD-tree, then the exact test. -> (M,) bool."""
+    mid = centers + 0.5 * sweep
+    radius = np.linalg.norm(half, axis=1) + 0.5 * np.linalg.norm(sweep, axis=1)
+    found = prepared.tree.query_ball_point(mid, radius, return_sorted=False)
+    lengths = np.fromiter((len(f) for f in found), dtype=np.int64, count=len(mid))
+    result = np.zeros(len(mid), dtype=bool)
+    if lengths.sum() == 0:
+        return result
+    box = np.repeat(np.arange(len(mid)), lengths)
+    point = np.fromiter(itertools.chain.from_iterable(found), dtype=np.int64, count=int(lengths.sum()))
+    R = rotations[box]
+    local = np.einsum("mji,mj->mi", R, prepared.points[point] - centers[box])
+    direction = np.einsum("mji,mj->mi", R, sweep[box])
+    result[box[swept_contains(local, direction, half[box])]] = True
+    return result
+
+
+def _voxel_subset(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Indices of one point (the first) per occupied cube of side ``voxel``."""
+    keys = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
+    _, first = np.unique(keys, axis=0, return_index=True)
+    return np.sort(first)
+
+
+def _reference_occluded_hits(prepared, centers, rotations, half, sweep, config):
     pyramid = prepared.pyramid
     if pyramid is None:
         return None
@@ -380,10 +1015,10 @@ def _occluded_hits(prepared, centers, rotations, half, sweep, config):
     signs = np.array(list(itertools.product((-0.5, 0.5), repeat=3)))  # child centre offsets / half
     while len(c):
         extents = np.einsum("mij,mj->mi", np.abs(R), h)  # the box's axis-aligned half extents in C
-        clear = _clear_in_depth(pyramid, intrinsics, c, extents, margin)
+        clear = _reference_clear_in_depth(pyramid, intrinsics, c, extents, margin)
         leaf = ~clear & (2.0 * h.max(axis=1) <= config.occlusion_resolution)
         if np.any(leaf):
-            hit[owner[leaf][_occluded_points(pyramid, intrinsics, c[leaf], margin)]] = True
+            hit[owner[leaf][_reference_occluded_points(pyramid, intrinsics, c[leaf], margin)]] = True
         split = ~clear & ~leaf & ~hit[owner]
         if not np.any(split):
             break
@@ -396,7 +1031,7 @@ def _occluded_hits(prepared, centers, rotations, half, sweep, config):
     return hit
 
 
-def _clear_in_depth(pyramid: DepthPyramid, intrinsics, centers, extents, margin: float) -> np.ndarray:
+def _reference_clear_in_depth(pyramid: DepthPyramid, intrinsics, centers, extents, margin: float) -> np.ndarray:
     """Whether each axis-aligned box (centres, half extents (M, 3), camera frame) lies entirely in front
     of the smallest measured depth (plus ``margin``) over its image footprint, or outside the image."""
     near = centers[:, 2] - extents[:, 2]
@@ -434,7 +1069,7 @@ def _clear_in_depth(pyramid: DepthPyramid, intrinsics, centers, extents, margin:
     return outside | (ahead & (far <= minimum + margin))
 
 
-def _occluded_points(pyramid: DepthPyramid, intrinsics, points_C, margin: float) -> np.ndarray:
+def _reference_occluded_points(pyramid: DepthPyramid, intrinsics, points_C, margin: float) -> np.ndarray:
     """Whether each point (M, 3, camera frame) is occluded: its pixel's depth is below its depth - margin."""
     z = points_C[:, 2]
     ahead = z > 1e-3
@@ -446,15 +1081,12 @@ def _occluded_points(pyramid: DepthPyramid, intrinsics, points_C, margin: float)
     return inside & (pyramid.flat[index] < z - margin)
 
 
-def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
-    """Median milliseconds of `check_grasps` on `num_grasps` candidates around the inference benchmark's
-    synthetic 2,000-point box cloud (dexdrake.benchmarks.inference.synthetic_cloud), with a 640 x 480
-    depth image of that cloud and a table under it: palms 8-14 cm from a cloud point, approaching it
-    within 40 deg of the camera ray, random preshapes. ``prepare_ms``: the KD-tree, voxel table and
-    depth pyramid (once per cloud); ``check_ms``: the three tests; ``counts``: the reasons."""
-    import statistics
-    import time
-
+def benchmark_scene(num_grasps: int = 1000, seed: int = 0):
+    """(SceneObservation, GraspCandidates in C) of the benchmark: the inference benchmark's synthetic
+    2,000-point box cloud (dexdrake.benchmarks.inference.synthetic_cloud) seen by a 640 x 480 camera,
+    its depth image (the cloud splatted on 3 x 3 pixels, and the table plane 1 mm under the box,
+    seen up to 1.5 m), and `num_grasps` candidates: palms 8-14 cm from a cloud point, approaching it
+    within 40 deg of the camera ray, random preshapes."""
     from dexdrake import hand
     from dexdrake.benchmarks.inference import synthetic_cloud
     from dexdrake.learning.grasps import GraspCandidates
@@ -469,7 +1101,13 @@ def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
     for du in (-1, 0, 1):  # splat each point on 3 x 3 pixels
         for dv in (-1, 0, 1):
             np.minimum.at(depth, (np.clip(v + dv, 0, 479), np.clip(u + du, 0, 639)), points[:, 2].astype(np.float32))
-    scene = SceneObservation(points, np.array([0.0, -1.0, 0.0]), float(points[:, 1].max() + 0.001), depth, intrinsics)
+    table_y = float(points[:, 1].max() + 0.001)  # C's +y is down: the table's up is -y
+    rows = (np.arange(480) - 239.5) / 500.0
+    with np.errstate(divide="ignore"):
+        table_depth = np.where(rows > 0, table_y / rows, np.inf)
+    table_depth = np.where(table_depth <= 1.5, table_depth, np.inf).astype(np.float32)
+    depth = np.minimum(depth, table_depth[:, None])
+    scene = SceneObservation(points, np.array([0.0, -1.0, 0.0]), table_y, depth, intrinsics)
     targets = points[rng.integers(0, len(points), num_grasps)]
     ray = targets / np.linalg.norm(targets, axis=1, keepdims=True)
     approach = ray + rng.normal(scale=0.35, size=ray.shape)
@@ -480,15 +1118,42 @@ def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
     R = np.stack([approach, np.cross(closing, approach), closing], axis=2)
     translations = targets - approach * rng.uniform(0.08, 0.14, size=(num_grasps, 1)) - 0.02 * closing
     joints = np.array([hand.random_preshape(rng) for _ in range(num_grasps)])
-    grasps = GraspCandidates.unscored(R, translations, joints, frame="camera")
-    prepare, check = [], []
+    return scene, GraspCandidates.unscored(R, translations, joints, frame="camera")
+
+
+def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
+    """Median milliseconds of `check_grasps` on the `benchmark_scene` of `num_grasps` candidates.
+
+    ``scene_check_prepare_ms``: what is built once per observation (the cloud test's points, voxel
+    table and buckets; the target's pixels); ``scene_check_ms``: the three tests (forward kinematics
+    included); ``scene_check_counts``: the reasons; ``scene_check_target_occludes_ms``: prepare and
+    tests with ``occluded_by_target`` (the occlusion pyramid's search at work); ``scene_check_reference_ms``:
+    `reference_check_grasps` end to end, the same decisions (``scene_check_reference_agrees``)."""
+    import statistics
+    import time
+
+    scene, grasps = benchmark_scene(num_grasps, seed)
+    config = SceneCheckConfig()
+    prepare, check, occluding, reference = [], [], [], []
     for _ in range(max(int(repeats), 1)):
         start = time.perf_counter()
         prepared = _PreparedScene(scene)
+        prepared.cloud()
+        prepared.target_pixels()
         middle = time.perf_counter()
-        result = check_grasps(grasps, prepared)
+        result = check_grasps(grasps, prepared, config=config)
         prepare.append(1e3 * (middle - start))
         check.append(1e3 * (time.perf_counter() - middle))
+        start = time.perf_counter()
+        check_grasps(grasps, scene, config=dc.replace(config, occluded_by_target=True))
+        occluding.append(1e3 * (time.perf_counter() - start))
+    for _ in range(max(1, min(int(repeats), 3))):
+        start = time.perf_counter()
+        expected = reference_check_grasps(grasps, scene, config=config)
+        reference.append(1e3 * (time.perf_counter() - start))
     return {"scene_check_prepare_ms": round(statistics.median(prepare), 3),
             "scene_check_ms": round(statistics.median(check), 3), "scene_check_grasps": int(num_grasps),
-            "scene_check_counts": result.counts()}
+            "scene_check_counts": result.counts(),
+            "scene_check_target_occludes_ms": round(statistics.median(occluding), 3),
+            "scene_check_reference_ms": round(statistics.median(reference), 3),
+            "scene_check_reference_agrees": bool(np.array_equal(result.reason, expected.reason))}

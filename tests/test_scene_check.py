@@ -21,6 +21,7 @@ from dexdrake.scene_check import (
     SceneObservation,
     check_grasps,
     filter_grasps,
+    reference_check_grasps,
     swept_contains,
 )
 
@@ -96,6 +97,18 @@ def test_occluded_space_behind_the_observed_surface_is_rejected():
                         ).reason[0] == KEPT
 
 
+def test_the_targets_own_shadow_occludes_only_when_asked():
+    # Far behind the observed face (clear of its cloud along the whole approach) the hand is in the
+    # face's own shadow: an enclosing grasp's fingers go there, so by default it does not occlude.
+    behind = _grasps([[0.0, 0.0, FACE_Z + 0.15]])
+    scene = _scene(table=False)
+    assert check_grasps(behind, scene).reason[0] == KEPT
+    assert check_grasps(behind, scene, config=SceneCheckConfig(occluded_by_target=True)).reason[0] == OCCLUDED
+    # Another surface's shadow still occludes: the same depth image with no target cloud.
+    other = SceneObservation(np.zeros((0, 3)), depth=scene.depth, intrinsics=INTRINSICS)
+    assert check_grasps(behind, other).reason[0] == OCCLUDED
+
+
 def test_the_table_plane_is_a_wall():
     low = _grasps([[0.0, 0.09, FACE_Z - PALM_FRONT - 0.03]])  # the palm box reaches below y = 0.10
     assert check_grasps(low, _scene()).reason[0] == TABLE
@@ -150,3 +163,81 @@ def test_candidates_in_another_frame_are_mapped_to_the_camera(frame_offset):
     grasps_C = _grasps([[0.0, 0.0, FACE_Z - PALM_FRONT + 0.02]])
     grasps_F = grasps_C.transformed(np.linalg.inv(X_CF), "other")
     assert check_grasps(grasps_F, _scene(), X_CF=X_CF).reason[0] == CLOUD
+
+
+def test_the_box_kinematics_match_hand_boxes():
+    from dexdrake.hand_boxes import hand_boxes
+    from dexdrake.scene_check import _kinematics
+
+    rng = np.random.default_rng(0)
+    joints = np.array([hand.random_preshape(rng) for _ in range(50)])
+    centers, rotations, half = hand_boxes().boxes_batch(joints)
+    X_CG = np.tile(np.eye(4), (50, 1, 1))
+    X_CG[:, :3, 3] = rng.normal(size=(50, 3))
+    poses = _kinematics().poses(X_CG, joints)  # (K, N, 4, 4)
+    assert np.allclose(np.swapaxes(poses[..., :3, 3], 0, 1), centers + X_CG[:, None, :3, 3], atol=1e-12)
+    assert np.allclose(np.swapaxes(poses[..., :3, :3], 0, 1), rotations, atol=1e-12)
+    assert np.array_equal(_kinematics().half, half)
+
+
+def test_the_cloud_points_are_the_references():
+    from dexdrake.scene_check import _first_per_voxel, _voxel_subset
+
+    points = np.random.default_rng(1).normal(scale=0.03, size=(5000, 3))
+    assert np.array_equal(_first_per_voxel(points, 0.003), _voxel_subset(points, 0.003))
+
+
+def _perturbed(grasps, rng, count, scale):
+    """`count` of the candidates moved by N(0, scale) (m) and turned by up to ~0.2 rad, half of them with
+    random preshapes: candidates that meet the cloud and the table as well as clear ones."""
+    from scipy.spatial.transform import Rotation
+
+    index = rng.integers(0, len(grasps), count)
+    turn = Rotation.from_rotvec(rng.normal(scale=0.1, size=(count, 3))).as_matrix()
+    joints = grasps.joints[index].copy()
+    joints[::2] = [hand.random_preshape(rng) for _ in range(len(joints[::2]))]
+    return GraspCandidates.unscored(grasps.rotations[index] @ turn,
+                                    grasps.translations[index] + rng.normal(scale=scale, size=(count, 3)), joints,
+                                    frame=grasps.frame)
+
+
+def _rendered_scene(name):
+    """A rendered view of `name` on the table (`dexdrake evaluate`'s first trial, small images) and heuristic
+    candidates on its cloud, in the camera frame."""
+    from dexdrake import evaluation
+    from dexdrake.datagen.heuristic_sampler import estimate_normals, sample_grasps_on_cloud
+    from dexdrake.datagen.views import ViewConfig
+    from dexdrake.objects import get_object
+
+    config = evaluation.EvaluationConfig(trials=1, batch=8, view=ViewConfig(width=240, height=180, min_points=150))
+    scene = evaluation.sample_scene(get_object(name), seed=0, trial=0, config=config)
+    X_WC = scene.X_WCamera
+    points_W = scene.points_Camera @ X_WC[:3, :3].T + X_WC[:3, 3]
+    normals_W = estimate_normals(points_W)
+    normals_W[np.einsum("ij,ij->i", normals_W, X_WC[:3, 3] - points_W) < 0] *= -1
+    grasps_W = sample_grasps_on_cloud(points_W, normals_W, 150, np.random.default_rng(0), table_height=0.0)
+    return scene.observation(), grasps_W.transformed(np.linalg.inv(X_WC), "camera")
+
+
+@pytest.mark.parametrize("occluded_by_target", [False, True])
+def test_the_check_rejects_exactly_what_the_reference_rejects(occluded_by_target):
+    """The vectorised check against the first implementation (`reference_check_grasps`), on the
+    benchmark's scene and on rendered views with heuristic candidates, as drawn and moved about."""
+    from dexdrake.scene_check import benchmark_scene
+
+    rng = np.random.default_rng(2)
+    config = SceneCheckConfig(occluded_by_target=occluded_by_target)
+    synthetic, drawn = benchmark_scene(300, seed=1)
+    cases = [(synthetic, drawn)]
+    for name in ("tomato_soup_can", "mug"):
+        observation, grasps = _rendered_scene(name)
+        cases += [(observation, grasps), (observation, _perturbed(grasps, rng, 200, 0.01)),
+                  (observation, _perturbed(grasps, rng, 200, 0.03))]
+    seen = set()
+    for observation, grasps in cases:
+        fast = check_grasps(grasps, observation, config=config)
+        expected = reference_check_grasps(grasps, observation, config=config)
+        assert np.array_equal(fast.reason, expected.reason), (fast.counts(), expected.counts())
+        seen |= {code for code, number in enumerate(np.bincount(fast.reason, minlength=4)) if number}
+    # Every reason occurs (the occluded one only where the target occludes: one object on a table).
+    assert seen >= ({KEPT, TABLE, CLOUD, OCCLUDED} if occluded_by_target else {KEPT, TABLE, CLOUD})
