@@ -34,9 +34,11 @@ Default:
   grasping:
     generator: !Heuristic {}
     num_samples: 400
-    # The scene check is off here until its pick lifts the can again (with it on, the chosen heuristic
-    # grasp slipped in tests/test_pipeline.py; issue 10, part 1).
-    scene_check: {enabled: false}
+    # The scene check (dexdrake.scene_check) drops candidates whose hand meets the table, the can's cloud
+    # or space hidden behind other surfaces. The can's own shadow does not count (occluded_by_target:
+    # false): counting it rejected the top-ranked grasp, which lifts the can, and 152 of the 400
+    # candidates, all by a finger link 3-11 cm behind the can's visible side (issue 10, part 1).
+    scene_check: {enabled: true}
   # Meshcat (with `dexdrake run --meshcat` / `--html`): the scene and the grasp markers; contact force
   # arrows off (the grip forces draw long arrows across the view).
   visualization:
