@@ -258,34 +258,50 @@ class _HandKinematics:
             post[slot] = own_post
         self.steps = steps
         self.boxes = [(int(slot), post[int(slot)] @ X_BS) for slot, X_BS in zip(boxes._entry_slots, boxes._X_BS)]
+        # The same steps grouped by depth in the tree (the fingers side by side), for `poses`: per depth
+        # the bodies' parents (rows of the previous depth), constants (B, 4, 4) and joint columns (a weld
+        # turns by 0: the identity), and the boxes on those bodies (rows, constants, box indices).
+        depth_of, row_of, levels = {}, {}, []
+        for slot, parent, constant, column in steps:
+            depth = 0 if parent < 0 else depth_of[parent] + 1
+            depth_of[slot] = depth
+            if depth == len(levels):
+                levels.append([])
+            row_of[slot] = len(levels[depth])
+            levels[depth].append((slot, parent, constant, column))
+        self.levels = []
+        for depth, bodies in enumerate(levels):
+            parents = np.array([0 if parent < 0 else row_of[parent] for _, parent, _, _ in bodies])
+            constants = np.array([constant for _, _, constant, _ in bodies])
+            columns = np.array([column for _, _, _, column in bodies])
+            on = [(row_of[slot], constant, k) for k, (slot, constant) in enumerate(self.boxes) if depth_of[slot] == depth]
+            self.levels.append((parents, constants, columns, np.array([r for r, _, _ in on]),
+                                np.array([c for _, c, _ in on]), np.array([k for _, _, k in on])))
 
     def root_poses(self, X_CG: np.ndarray) -> tuple[np.ndarray, list]:
         """(the poses (R, N, 4, 4) in C of the boxes on the root body (the palm), their indices): they do
         not depend on the joints."""
-        slot, _, constant, _ = self.steps[0]
-        chosen = [k for k, (box_slot, _) in enumerate(self.boxes) if box_slot == slot]
-        out = np.empty((len(chosen), len(X_CG), 4, 4))
-        for row, k in enumerate(chosen):
-            np.matmul(X_CG.reshape(-1, 4), constant @ self.boxes[k][1], out=out[row].reshape(-1, 4))
-        return out, chosen
+        _, constants, _, rows, box_constants, chosen = self.levels[0]
+        out = (X_CG.reshape(1, -1, 4) @ (constants[rows] @ box_constants)).reshape(len(chosen), len(X_CG), 4, 4)
+        return out, list(chosen)
 
     def poses(self, X_CG: np.ndarray, joints: np.ndarray) -> np.ndarray:
         """(K, N, 4, 4) the boxes' poses in C (box axes as columns) for grasp poses X_CG (N, 4, 4) and
         joints (N, 12) (rad)."""
         count = len(X_CG)
-        frames = {}
-        for slot, parent, constant, column in self.steps:
-            base = X_CG if parent < 0 else frames[parent]
-            frame = (base.reshape(-1, 4) @ constant).reshape(count, 4, 4)
-            if column >= 0:
-                c, s = np.cos(joints[:, column])[:, None], np.sin(joints[:, column])[:, None]
-                x, y = frame[:, :, 0].copy(), frame[:, :, 1]
-                frame[:, :, 0] = c * x + s * y
-                frame[:, :, 1] = c * y - s * x
-            frames[slot] = frame
+        angles = np.concatenate([joints, np.zeros((count, 1))], axis=1)  # column -1: a weld, angle 0
+        cosines, sines = np.cos(angles).T, np.sin(angles).T  # (13, N)
         out = np.empty((len(self.boxes), count, 4, 4))
-        for k, (slot, constant) in enumerate(self.boxes):
-            np.matmul(frames[slot].reshape(-1, 4), constant, out=out[k].reshape(-1, 4))
+        previous = X_CG.reshape(1, count * 4, 4)
+        for parents, constants, columns, rows, box_constants, indices in self.levels:
+            # Every body of this depth at once: its parent's rotated frame times its constant, turned.
+            frame = (previous[parents] @ constants).reshape(len(parents), count, 4, 4)
+            c, s = cosines[columns][:, :, None], sines[columns][:, :, None]
+            x = frame[..., 0].copy()
+            frame[..., 0] = c * x + s * frame[..., 1]
+            frame[..., 1] = c * frame[..., 1] - s * x
+            previous = frame.reshape(len(parents), count * 4, 4)
+            out[indices] = (previous[rows] @ box_constants).reshape(len(indices), count, 4, 4)
         return out
 
 
@@ -355,7 +371,8 @@ def check_grasps(grasps, scene: SceneObservation, X_CF=None, config: SceneCheckC
     X_FG[:, :3, :3] = grasps.rotations
     X_FG[:, :3, 3] = grasps.translations
     X_FG[:, 3, 3] = 1.0
-    X_CG = np.einsum("ij,njk->nik", X_CF, X_FG)
+    # X_CG = X_CF X_FG, as (X_FG^T X_CF^T)^T: one product with a constant.
+    X_CG = (X_FG.transpose(0, 2, 1).reshape(-1, 4) @ X_CF.T).reshape(count, 4, 4).transpose(0, 2, 1).copy()
     kinematics = _kinematics()
     half = kinematics.half
     sweep = -float(config.approach_distance) * X_CG[:, :3, 0]  # (N, 3): grasp pose -> approach start
@@ -460,16 +477,16 @@ def _cloud_hits(prepared, boxes, half, sweep, config, table_tested):
     scale = np.ones(total)
     fraction = np.ones(total)
     while len(box):
-        half_sweep = (0.5 * fraction)[:, None] * np.take(sweep0, box, axis=0)
+        half_sweep = (0.5 * fraction)[:, None] * sweep0.take(box, axis=0)
         middle = centre + half_sweep
-        extent = scale[:, None] * np.take(extent0, box, axis=0) + np.abs(half_sweep)
+        extent = scale[:, None] * extent0.take(box, axis=0) + np.abs(half_sweep)
         occupied = table.any_in(middle - extent, middle + extent)
         # A certain hit: an occupied voxel entirely inside the part's cube at the sweep's middle.
-        inner = scale * np.take(inscribed0, box)
+        inner = scale * inscribed0.take(box)
         tried = np.flatnonzero(occupied & (inner >= 0.5 * table.voxel))
         if len(tried):
             radius = inner[tried, None]
-            around = np.take(middle, tried, axis=0)
+            around = middle.take(tried, axis=0)
             certain = tried[table.any_within(around - radius, around + radius)]
             if len(certain):
                 hit[owner0[box[certain]]] = True
@@ -478,25 +495,25 @@ def _cloud_hits(prepared, boxes, half, sweep, config, table_tested):
         leaves = np.flatnonzero(leaf)
         if len(leaves):
             leaf_box = box[leaves]
-            inside = _points_in_nodes(cloud, np.take(centre, leaves, axis=0), np.take(axes0, leaf_box, axis=0),
-                                      scale[leaves, None] * np.take(half0, leaf_box, axis=0),
-                                      2.0 * np.take(half_sweep, leaves, axis=0), np.take(middle, leaves, axis=0),
-                                      np.take(extent, leaves, axis=0))
+            inside = _points_in_nodes(cloud, centre.take(leaves, axis=0), axes0.take(leaf_box, axis=0),
+                                      scale[leaves, None] * half0.take(leaf_box, axis=0),
+                                      2.0 * half_sweep.take(leaves, axis=0), middle.take(leaves, axis=0),
+                                      extent.take(leaves, axis=0))
             hit[owner0[leaf_box[inside]]] = True
             leaf |= hit[owner0[box]]
         kept = np.flatnonzero(occupied & ~leaf)
         if len(kept) == 0:
             break
-        centre, box, scale = np.take(centre, kept, axis=0), box[kept], scale[kept]
-        fraction, half_sweep = fraction[kept], np.take(half_sweep, kept, axis=0)
+        centre, box, scale = centre.take(kept, axis=0), box[kept], scale[kept]
+        fraction, half_sweep = fraction[kept], half_sweep.take(kept, axis=0)
         # A sweep longer than the part: its two halves; otherwise the part's eight children.
         along = fraction * length > scale * size0[box]
         a, b = np.flatnonzero(along), np.flatnonzero(~along)
         split_box, split_scale = box[b], scale[b]
-        offsets = (np.take(scaled0, split_box, axis=0).reshape(-1, 3) @ signs).reshape(len(b), 3, 8)
-        children = (np.take(centre, b, axis=0)[:, :, None] + split_scale[:, None, None] * offsets)
-        first = np.take(centre, a, axis=0)
-        centre = np.concatenate([first, first + np.take(half_sweep, a, axis=0),
+        offsets = (scaled0.take(split_box, axis=0).reshape(-1, 3) @ signs).reshape(len(b), 3, 8)
+        children = (centre.take(b, axis=0)[:, :, None] + split_scale[:, None, None] * offsets)
+        first = centre.take(a, axis=0)
+        centre = np.concatenate([first, first + half_sweep.take(a, axis=0),
                                  children.transpose(0, 2, 1).reshape(-1, 3)])
         box = np.concatenate([box[a], box[a], _eight_each(split_box)])
         scale = np.concatenate([scale[a], scale[a], _eight_each(0.5 * split_scale)])
@@ -529,27 +546,29 @@ def _points_in_nodes(cloud, centres, axes, half, sweep, middle, extent) -> np.nd
     valid = ((low[:, 0, None] + dx <= high[:, 0, None]) & (low[:, 1, None] + dy <= high[:, 1, None])
              & ~(out[:, 0] | out[:, 1] | out[:, 2])[:, None])
     row = (low[:, 0] * sx + low[:, 1] * sy)[:, None] + (dx * sx + dy * sy)
-    start = np.take(cloud.before, np.where(valid, row + low[:, 2, None], 0)).reshape(-1)
-    lengths = np.where(valid, np.take(cloud.before, np.where(valid, row + high[:, 2, None] + 1, 0)), 0).reshape(-1)
+    start = cloud.before.take(np.where(valid, row + low[:, 2, None], 0)).reshape(-1)
+    lengths = np.where(valid, cloud.before.take(np.where(valid, row + high[:, 2, None] + 1, 0)), 0).reshape(-1)
     lengths -= np.where(valid.reshape(-1), start, 0)
     total = int(lengths.sum())
     if total == 0:
         return result
     run = np.repeat(np.arange(len(lengths)), lengths)
     first = np.cumsum(lengths) - lengths
-    point = np.take(start, run) + (np.arange(total) - np.take(first, run))
+    point = start.take(run) + (np.arange(total) - first.take(run))
     node = run // (span * span)
-    relative = np.take(cloud.sorted_points, point, axis=0) - np.take(centres, node, axis=0)
+    relative = cloud.sorted_points.take(point, axis=0) - centres.take(node, axis=0)
     # Inside the node's axis-aligned bounds first (cheap), then the exact swept test on those pairs.
-    outside = np.abs(relative - np.take(0.5 * sweep, node, axis=0)) > np.take(extent, node, axis=0)
+    outside = np.abs(relative - (0.5 * sweep).take(node, axis=0)) > extent.take(node, axis=0)
     near = np.flatnonzero(~(outside[:, 0] | outside[:, 1] | outside[:, 2]))
     if len(near) == 0:
         return result
-    node, relative = np.take(node, near), np.take(relative, near, axis=0)
-    R = np.take(axes, node, axis=0)
-    local = np.einsum("mji,mj->mi", R, relative)
-    direction = np.einsum("mji,mj->mi", R, np.take(sweep, node, axis=0))
-    result[node[swept_contains(local, direction, np.take(half, node, axis=0))]] = True
+    node, relative = node.take(near), relative.take(near, axis=0)
+    R = axes.take(node, axis=0)
+    step = sweep.take(node, axis=0)
+    # In the box's axes: local_i = sum_j R[j, i] relative_j (likewise the sweep).
+    local = R[:, 0] * relative[:, 0, None] + R[:, 1] * relative[:, 1, None] + R[:, 2] * relative[:, 2, None]
+    direction = R[:, 0] * step[:, 0, None] + R[:, 1] * step[:, 1, None] + R[:, 2] * step[:, 2, None]
+    result[node[swept_contains(local, direction, half.take(node, axis=0))]] = True
     return result
 
 
@@ -636,8 +655,8 @@ def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
     k, j = pairs // len(rest), pairs % len(rest)
     index = k * count + rest[j]  # into the box-major (K * count) arrays
     flat = boxes.reshape(-1, 4, 4)
-    hit[rest] = _occlusion_search_fast(view, np.take(flat[:, :3, 3], index, axis=0),
-                                       np.take(flat[:, :3, :3], index, axis=0), half[k], sweep[rest[j]], j,
+    hit[rest] = _occlusion_search_fast(view, flat[:, :3, 3].take(index, axis=0),
+                                       flat[:, :3, :3].take(index, axis=0), half[k], sweep[rest[j]], j,
                                        len(rest), config)
     return hit
 
@@ -681,26 +700,26 @@ class _DepthView:
         tested = np.flatnonzero(ahead)
         if len(tested) == 0:
             return result
-        lower, upper = np.take(lower, tested, axis=0), np.take(upper, tested, axis=0)
+        lower, upper = lower.take(tested, axis=0), upper.take(tested, axis=0)
         u0, u1, v0, v1 = _footprint(self.intrinsics, lower, upper, self.offset)
         outside = (u1 < 0) | (v1 < 0) | (u0 > self.width - 1) | (v0 > self.height - 1)
-        u0 = np.clip(u0, 0, self.width - 1).astype(np.int64)
-        u1 = np.clip(u1, 0, self.width - 1).astype(np.int64)
-        v0 = np.clip(v0, 0, self.height - 1).astype(np.int64)
-        v1 = np.clip(v1, 0, self.height - 1).astype(np.int64)
+        u0 = np.minimum(np.maximum(u0, 0), self.width - 1).astype(np.int64)
+        u1 = np.minimum(np.maximum(u1, 0), self.width - 1).astype(np.int64)
+        v0 = np.minimum(np.maximum(v0, 0), self.height - 1).astype(np.int64)
+        v1 = np.minimum(np.maximum(v1, 0), self.height - 1).astype(np.int64)
         stride = self.width + 1
         t = self.table
-        occluding = (np.take(t, (v1 + 1) * stride + u1 + 1) - np.take(t, v0 * stride + u1 + 1)
-                     - np.take(t, (v1 + 1) * stride + u0) + np.take(t, v0 * stride + u0))
+        occluding = (t.take((v1 + 1) * stride + u1 + 1) - t.take(v0 * stride + u1 + 1)
+                     - t.take((v1 + 1) * stride + u0) + t.take(v0 * stride + u0))
         # The pyramid level where the footprint covers at most 2 x 2 cells: 2^level > span.
         pyramid = self.pyramid
         span = np.maximum(u1 - u0, v1 - v0)
         level = np.minimum(np.where(span > 0, np.frexp(span.astype(np.float64))[1], 0), pyramid.num_levels - 1)
-        width, base = np.take(pyramid.widths, level), np.take(pyramid.offsets, level)
+        width, base = pyramid.widths.take(level), pyramid.offsets.take(level)
         i0, i1, j0, j1 = u0 >> level, u1 >> level, v0 >> level, v1 >> level
         flat = pyramid.flat
-        minimum = np.minimum(np.minimum(np.take(flat, base + j0 * width + i0), np.take(flat, base + j0 * width + i1)),
-                             np.minimum(np.take(flat, base + j1 * width + i0), np.take(flat, base + j1 * width + i1)))
+        minimum = np.minimum(np.minimum(flat.take(base + j0 * width + i0), flat.take(base + j0 * width + i1)),
+                             np.minimum(flat.take(base + j1 * width + i0), flat.take(base + j1 * width + i1)))
         result[tested] = outside | (occluding == 0) | (upper[:, 2] <= minimum + self.margin)
         return result
 
@@ -713,7 +732,7 @@ class _DepthView:
         v = np.floor(self.intrinsics.focal_y * points_C[:, 1] / safe + self.intrinsics.center_y + 0.5) - self.offset[1]
         inside = ahead & (u >= 0) & (v >= 0) & (u <= self.width - 1) & (v <= self.height - 1)
         index = np.where(inside, v * self.width + u, 0).astype(np.int64)
-        return inside & (np.take(self.pyramid.flat, index) < z - self.margin)
+        return inside & (self.pyramid.flat.take(index) < z - self.margin)
 
 
 def _occlusion_search_fast(view: _DepthView, centres, axes, half, sweep, owner, count: int, config) -> np.ndarray:
@@ -733,20 +752,20 @@ def _occlusion_search_fast(view: _DepthView, centres, axes, half, sweep, owner, 
     hit = np.zeros(count, dtype=bool)
     signs = np.array(list(itertools.product((-0.5, 0.5), repeat=3))).T  # (3, 8)
     while len(box):
-        extent = scale[:, None] * np.take(extent0, box, axis=0)
+        extent = scale[:, None] * extent0.take(box, axis=0)
         blocked = ~view.clear(c - extent, c + extent)
-        leaf = blocked & (scale * np.take(size0, box) <= config.occlusion_resolution)
+        leaf = blocked & (scale * size0.take(box) <= config.occlusion_resolution)
         leaves = np.flatnonzero(leaf)
         if len(leaves):
-            occluded = view.occluded(np.take(c, leaves, axis=0))
+            occluded = view.occluded(c.take(leaves, axis=0))
             hit[owner[box[leaves[occluded]]]] = True
             leaf |= hit[owner[box]]
         kept = np.flatnonzero(blocked & ~leaf)
         if len(kept) == 0:
             break
         box, scale = box[kept], scale[kept]
-        offsets = (np.take(scaled0, box, axis=0).reshape(-1, 3) @ signs).reshape(len(kept), 3, 8)
-        c = (np.take(c, kept, axis=0)[:, :, None] + scale[:, None, None] * offsets).transpose(0, 2, 1).reshape(-1, 3)
+        offsets = (scaled0.take(box, axis=0).reshape(-1, 3) @ signs).reshape(len(kept), 3, 8)
+        c = (c.take(kept, axis=0)[:, :, None] + scale[:, None, None] * offsets).transpose(0, 2, 1).reshape(-1, 3)
         box = _eight_each(box)
         scale = _eight_each(0.5 * scale)
     return hit
@@ -794,22 +813,22 @@ class _VoxelTable:
         x0, y0, z0 = low[:, 0] * sx, low[:, 1] * sy, low[:, 2]
         x1, y1, z1 = high[:, 0] * sx, high[:, 1] * sy, high[:, 2]
         t = self.flat
-        return (np.take(t, x1 + y1 + z1) - np.take(t, x0 + y1 + z1) - np.take(t, x1 + y0 + z1)
-                - np.take(t, x1 + y1 + z0) + np.take(t, x0 + y0 + z1) + np.take(t, x0 + y1 + z0)
-                + np.take(t, x1 + y0 + z0) - np.take(t, x0 + y0 + z0))
+        return (t.take(x1 + y1 + z1) - t.take(x0 + y1 + z1) - t.take(x1 + y0 + z1)
+                - t.take(x1 + y1 + z0) + t.take(x0 + y0 + z1) + t.take(x0 + y1 + z0)
+                + t.take(x1 + y0 + z0) - t.take(x0 + y0 + z0))
 
     def any_in(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
         low = np.floor((lower - self.origin) / self.voxel).astype(np.int64)
         high = np.floor((upper - self.origin) / self.voxel).astype(np.int64)
         out = (high < 0) | (low > self.shape - 1)
         empty = out[:, 0] | out[:, 1] | out[:, 2]
-        low = np.clip(low, 0, self.shape - 1)
-        high = np.clip(high, 0, self.shape - 1) + 1
+        low = np.minimum(np.maximum(low, 0), self.shape - 1)
+        high = np.minimum(np.maximum(high, 0), self.shape - 1) + 1
         return ~empty & (self._total(low, high) > 0)
 
     def any_within(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-        low = np.clip(np.ceil((lower - self.origin) / self.voxel).astype(np.int64), 0, self.shape)
-        high = np.clip(np.floor((upper - self.origin) / self.voxel).astype(np.int64), 0, self.shape)  # one past
+        low = np.minimum(np.maximum(np.ceil((lower - self.origin) / self.voxel).astype(np.int64), 0), self.shape)
+        high = np.minimum(np.maximum(np.floor((upper - self.origin) / self.voxel).astype(np.int64), 0), self.shape)
         out = high <= low
         return ~(out[:, 0] | out[:, 1] | out[:, 2]) & (self._total(low, high) > 0)
 
