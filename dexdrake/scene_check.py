@@ -62,6 +62,13 @@ CLOUD_TABLE_VOXEL = 0.004
 # per axis (full extent at most CLOUD_BUCKET_SPAN - 1 buckets) is tested against those buckets' points.
 CLOUD_BUCKET = 0.01
 CLOUD_BUCKET_SPAN = 5
+# With at most CLOUD_TAIL boxes left to split, those whose bounds span up to CLOUD_TAIL_SPAN buckets
+# are tested exactly at once (fewer passes for a few boxes).
+CLOUD_TAIL = 400
+CLOUD_TAIL_SPAN = 9
+# The occlusion test evaluates the grid-cell centres of the boxes it could not clear directly when
+# there are at most this many (all approach samples), else it searches them by the min-depth pyramid.
+OCCLUSION_DIRECT = 30000
 # Pixels around each target pixel that count as the target (for occluded_by_target false).
 TARGET_GROWTH_PIXELS = 1
 
@@ -454,7 +461,7 @@ def _cloud_hits(prepared, boxes, half, sweep, config, table_tested):
     total = K * count
     # Every (box, grasp), box-major (index k * count + n): its axes, half extents, half-axis vectors
     # (columns), their axis-aligned half extents in C, the half edge of the largest axis-aligned cube
-    # about its centre inside it (min_i h_i / |axis_i|_1), its largest full edge, sweep and grasp.
+    # about its centre inside it (min_i h_i / |axis_i|_1), its largest full edge, its grasp.
     axes0 = np.ascontiguousarray(boxes[..., :3, :3]).reshape(total, 3, 3)
     half0 = np.broadcast_to(np.maximum(half + config.inflation, 0.0)[:, None, :], (K, count, 3)).reshape(total, 3)
     scaled0 = axes0 * half0[:, None, :]
@@ -465,24 +472,32 @@ def _cloud_hits(prepared, boxes, half, sweep, config, table_tested):
         ratio = half0 / (absolute[:, 0, :] + absolute[:, 1, :] + absolute[:, 2, :])
     inscribed0 = np.minimum(np.minimum(ratio[:, 0], ratio[:, 1]), ratio[:, 2])
     size0 = 2.0 * _largest(half0)
-    sweep0 = np.broadcast_to(sweep[None], (K, count, 3)).reshape(total, 3)
     owner0 = np.broadcast_to(np.arange(count)[None], (K, count)).reshape(total)
+    # Per box: sweep (3), axis-aligned half extents (3), inscribed cube's half edge, largest full edge.
+    table0 = np.empty((total, 8))
+    table0[:, 0:3] = np.broadcast_to(sweep[None], (K, count, 3)).reshape(total, 3)
+    table0[:, 3:6] = extent0
+    table0[:, 6] = inscribed0
+    table0[:, 7] = size0
     length = float(config.approach_distance)
     table = cloud.table
     hit = np.zeros(count, dtype=bool)
     signs = np.array(list(itertools.product((-0.5, 0.5), repeat=3))).T  # (3, 8) child centre offsets / half
-    # Nodes: a part of box `box` (half extents scale * half0) swept by fraction * sweep0 from `centre`.
-    centre = np.ascontiguousarray(boxes[..., :3, 3]).reshape(total, 3)
-    box = np.arange(total)
-    scale = np.ones(total)
-    fraction = np.ones(total)
-    while len(box):
-        half_sweep = (0.5 * fraction)[:, None] * sweep0.take(box, axis=0)
-        middle = centre + half_sweep
-        extent = scale[:, None] * extent0.take(box, axis=0) + np.abs(half_sweep)
+    # Nodes, one row each: centre (3), box, scale, fraction: a part of the box (half extents scale * half0)
+    # swept by fraction * its sweep from the centre.
+    node = np.empty((total, 6))
+    node[:, 0:3] = boxes[..., :3, 3].reshape(total, 3)
+    node[:, 3] = np.arange(total)
+    node[:, 4:6] = 1.0
+    while len(node):
+        box = node[:, 3].astype(np.intp)
+        row = table0.take(box, axis=0)
+        half_sweep = (0.5 * node[:, 5:6]) * row[:, 0:3]
+        middle = node[:, 0:3] + half_sweep
+        extent = node[:, 4:5] * row[:, 3:6] + np.abs(half_sweep)
         occupied = table.any_in(middle - extent, middle + extent)
         # A certain hit: an occupied voxel entirely inside the part's cube at the sweep's middle.
-        inner = scale * inscribed0.take(box)
+        inner = node[:, 4] * row[:, 6]
         tried = np.flatnonzero(occupied & (inner >= 0.5 * table.voxel))
         if len(tried):
             radius = inner[tried, None]
@@ -491,33 +506,34 @@ def _cloud_hits(prepared, boxes, half, sweep, config, table_tested):
             if len(certain):
                 hit[owner0[box[certain]]] = True
                 occupied &= ~hit[owner0[box]]
-        leaf = occupied & (_largest(extent) <= 0.5 * (CLOUD_BUCKET_SPAN - 1) * CLOUD_BUCKET)
+        # Few boxes left: test them exactly when their bounds span up to CLOUD_TAIL_SPAN buckets.
+        span = CLOUD_TAIL_SPAN if np.count_nonzero(occupied) <= CLOUD_TAIL else CLOUD_BUCKET_SPAN
+        leaf = occupied & (_largest(extent) <= 0.5 * (span - 1) * CLOUD_BUCKET)
         leaves = np.flatnonzero(leaf)
         if len(leaves):
             leaf_box = box[leaves]
-            inside = _points_in_nodes(cloud, centre.take(leaves, axis=0), axes0.take(leaf_box, axis=0),
-                                      scale[leaves, None] * half0.take(leaf_box, axis=0),
+            inside = _points_in_nodes(cloud, node[leaves, 0:3], axes0.take(leaf_box, axis=0),
+                                      node[leaves, 4:5] * half0.take(leaf_box, axis=0),
                                       2.0 * half_sweep.take(leaves, axis=0), middle.take(leaves, axis=0),
-                                      extent.take(leaves, axis=0))
+                                      extent.take(leaves, axis=0), span)
             hit[owner0[leaf_box[inside]]] = True
             leaf |= hit[owner0[box]]
         kept = np.flatnonzero(occupied & ~leaf)
         if len(kept) == 0:
             break
-        centre, box, scale = centre.take(kept, axis=0), box[kept], scale[kept]
-        fraction, half_sweep = fraction[kept], half_sweep.take(kept, axis=0)
         # A sweep longer than the part: its two halves; otherwise the part's eight children.
-        along = fraction * length > scale * size0[box]
-        a, b = np.flatnonzero(along), np.flatnonzero(~along)
-        split_box, split_scale = box[b], scale[b]
-        offsets = (scaled0.take(split_box, axis=0).reshape(-1, 3) @ signs).reshape(len(b), 3, 8)
-        children = (centre.take(b, axis=0)[:, :, None] + split_scale[:, None, None] * offsets)
-        first = centre.take(a, axis=0)
-        centre = np.concatenate([first, first + half_sweep.take(a, axis=0),
-                                 children.transpose(0, 2, 1).reshape(-1, 3)])
-        box = np.concatenate([box[a], box[a], _eight_each(split_box)])
-        scale = np.concatenate([scale[a], scale[a], _eight_each(0.5 * split_scale)])
-        fraction = np.concatenate([0.5 * fraction[a], 0.5 * fraction[a], _eight_each(fraction[b])])
+        along = node[kept, 5] * length > node[kept, 4] * row[kept, 7]
+        a, b = kept[along], kept[~along]
+        first = node.take(a, axis=0)
+        first[:, 5] *= 0.5
+        second = first.copy()
+        second[:, 0:3] += half_sweep.take(a, axis=0)
+        parents = node.take(b, axis=0)
+        offsets = (scaled0.take(box[b], axis=0).reshape(-1, 3) @ signs).reshape(len(b), 3, 8)
+        children = np.repeat(parents[:, None, :], 8, axis=1)
+        children[:, :, 0:3] += parents[:, 4, None, None] * offsets.transpose(0, 2, 1)
+        children[:, :, 4] *= 0.5
+        node = np.concatenate([first, second, children.reshape(-1, 6)])
     return hit
 
 
@@ -526,7 +542,7 @@ def _eight_each(values: np.ndarray) -> np.ndarray:
     return np.broadcast_to(values[:, None], (len(values), 8)).reshape(-1)
 
 
-def _points_in_nodes(cloud, centres, axes, half, sweep, middle, extent) -> np.ndarray:
+def _points_in_nodes(cloud, centres, axes, half, sweep, middle, extent, span: int = 0) -> np.ndarray:
     """Whether a cloud point lies in each oriented box (centres (M, 3), axes (M, 3, 3) as columns, half
     extents (M, 3)) swept by ``sweep`` (M, 3), whose axis-aligned bounds (middle ± extent) span at most
     CLOUD_BUCKET_SPAN buckets per axis: the points of those buckets (a contiguous run of the sorted
@@ -539,7 +555,7 @@ def _points_in_nodes(cloud, centres, axes, half, sweep, middle, extent) -> np.nd
     low = np.maximum(low, 0)
     high = np.minimum(high, cloud.shape - 1)
     sx, sy, _ = cloud.strides
-    span = CLOUD_BUCKET_SPAN
+    span = span or CLOUD_BUCKET_SPAN
     # Every bucket row (x, y) of the bounds: its points are sorted.before[f(x, y, z_low)] up to
     # before[f(x, y, z_high) + 1].
     dx, dy = np.divmod(np.arange(span * span), span)
@@ -581,20 +597,23 @@ def _first_per_voxel(points: np.ndarray, voxel: float) -> np.ndarray:
     return np.sort(first)
 
 
-def _table_implied(depth: np.ndarray, u: np.ndarray, v: np.ndarray, intrinsics, normal, offset: float,
-                   margin: float, clearance: float) -> np.ndarray:
-    """Which pixels (u, v) with depth ``depth`` (each (M,)) cannot occlude a candidate that passed the
-    table test: every point more than ``margin`` behind the pixel's depth along its ray is below the
-    table plane plus ``clearance``, so any box holding one has a corner there and was already
-    rejected (`_table_hits`, whose lowest point covers the whole approach).
+def _ceiling(depth: np.ndarray, u: np.ndarray, v: np.ndarray, intrinsics, normal, offset: float,
+             margin: float) -> np.ndarray:
+    """The highest point above the table plane (n · p + offset, m) that each pixel (u, v) of depth
+    ``depth`` (each (M,)) can occlude: every point more than ``margin`` behind it along its ray is
+    lower (+inf where that space rises).
 
     A point at depth z that projects to pixel (u, v) is at plane distance z · a + offset with
     a = n · (x / z, y / z, 1), x / z within half a pixel of (u - cx) / fx (y / z likewise): with a's
-    largest value over the pixel below zero the distance falls with depth, so it suffices that
-    (D + margin) · a + offset is below the clearance (by 1 um, for rounding)."""
+    largest value over the pixel below zero the distance falls with depth, and every occluded point
+    (z > depth + margin) lies below (depth + margin) · a + offset.
+
+    A box whose lowest point lies above the ceilings of every pixel of its footprint holds no occluded
+    point; a pixel whose ceiling is below the table test's clearance occludes nothing in a candidate
+    that passed the table test (`_table_hits`, whose lowest point covers the whole approach)."""
     a = (normal[0] * (u - intrinsics.center_x) / intrinsics.focal_x + normal[1] * (v - intrinsics.center_y) / intrinsics.focal_y
          + normal[2] + 0.5 * (abs(normal[0]) / intrinsics.focal_x + abs(normal[1]) / intrinsics.focal_y))
-    return (a < 0) & ((depth + margin) * a + offset <= clearance - 1e-6)
+    return np.where(a < 0, (depth + margin) * a + offset, np.inf)
 
 
 def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
@@ -612,6 +631,16 @@ def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
     box_low = np.minimum(centre, centre + sweep[None]) - extent
     box_high = np.maximum(centre, centre + sweep[None]) + extent
     low, high = box_low.min(axis=0), box_high.max(axis=0)  # (count, 3)
+    normal = scene.table_normal_C
+    plane = table_tested and normal is not None
+    if plane:
+        # Each box's lowest point above the table plane over the approach (as in `_table_hits`).
+        normal, offset = np.asarray(normal, dtype=float), float(scene.table_offset)
+        along = normal[0] * boxes[..., 0, :] + normal[1] * boxes[..., 1, :] + normal[2] * boxes[..., 2, :]
+        reach = (np.abs(along[..., 0]) * half[:, None, 0] + np.abs(along[..., 1]) * half[:, None, 1]
+                 + np.abs(along[..., 2]) * half[:, None, 2])  # (K, count): centre height - lowest corner height
+        box_lowest = along[..., 3] - reach + np.minimum(0.0, sweep @ normal)[None] + offset
+        lowest = box_lowest.min(axis=0)
     # The hands' footprint in the image (every box point projects into it), or the whole image when a
     # hand reaches behind the camera's z = 1 mm plane.
     height, width = scene.intrinsics.height, scene.intrinsics.width
@@ -633,32 +662,98 @@ def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
         valid[v[inside] - v0, u[inside] - u0] = False
     rows, columns = np.nonzero(valid)
     depth = raw[rows, columns].astype(np.float32)
-    normal = scene.table_normal_C
-    if table_tested and normal is not None and len(rows):
-        keep = ~_table_implied(depth, columns + u0, rows + v0, intrinsics, np.asarray(normal, dtype=float),
-                               float(scene.table_offset), float(config.occlusion_margin), float(config.table_clearance))
-        rows, columns, depth = rows[keep], columns[keep], depth[keep]
+    ceiling = None
+    if plane and len(rows):
+        # Drop the pixels whose ceiling is below the clearance: they occlude nothing here.
+        ceiling = _ceiling(depth, columns + u0, rows + v0, intrinsics, normal, offset, float(config.occlusion_margin))
+        keep = np.flatnonzero(ceiling > float(config.table_clearance) - 1e-6)
+        rows, columns, depth, ceiling = rows[keep], columns[keep], depth[keep], ceiling[keep]
     if len(rows) == 0:
         return hit  # nothing left that could occlude a box point
-    # The occluding pixels' bounding rectangle: outside it nothing occludes.
+    # Hands clear of every occluding pixel at once: footprint beside their bounding rectangle, entirely
+    # in front of the nearest of them (plus the margin), or above the highest ceiling.
     r0, r1, c0, c1 = rows.min(), rows.max(), columns.min(), columns.max()
-    occluding = np.full((r1 - r0 + 1, c1 - c0 + 1), np.inf, dtype=np.float32)
-    occluding[rows - r0, columns - c0] = depth
-    view = _DepthView(occluding, (u0 + c0, v0 + r0), intrinsics, float(config.occlusion_margin))
-    # Whole hands first, then the boxes of the hands that are not clear, then the search.
-    rest = np.flatnonzero(~view.clear(low, high))
+    u_low, u_high, v_low, v_high = _footprint(intrinsics, low, high)
+    ahead = low[:, 2] > 1e-3
+    beside = (u_high < u0 + c0) | (u_low > u0 + c1) | (v_high < v0 + r0) | (v_low > v0 + r1)
+    clear = ahead & (beside | (high[:, 2] <= depth.min() + float(config.occlusion_margin)))
+    if ceiling is not None:
+        clear |= lowest >= ceiling.max() + 1e-9
+    rest = np.flatnonzero(~clear)
     if len(rest) == 0:
         return hit
-    pairs = np.flatnonzero(~view.clear(box_low[:, rest].reshape(-1, 3), box_high[:, rest].reshape(-1, 3)))
+    if np.all(ahead[rest]):
+        # Only the occluding pixels in those hands' footprint matter.
+        inside = ((columns + u0 >= u_low[rest].min()) & (columns + u0 <= u_high[rest].max())
+                  & (rows + v0 >= v_low[rest].min()) & (rows + v0 <= v_high[rest].max()))
+        rows, columns, depth = rows[inside], columns[inside], depth[inside]
+        ceiling = None if ceiling is None else ceiling[inside]
+        if len(rows) == 0:
+            return hit
+        r0, r1, c0, c1 = rows.min(), rows.max(), columns.min(), columns.max()
+    occluding = np.full((r1 - r0 + 1, c1 - c0 + 1), np.inf, dtype=np.float32)
+    occluding[rows - r0, columns - c0] = depth
+    ceilings = None
+    if ceiling is not None:
+        ceilings = np.full(occluding.shape, -np.inf)
+        ceilings[rows - r0, columns - c0] = ceiling
+    view = _DepthView(occluding, ceilings, (u0 + c0, v0 + r0), intrinsics, float(config.occlusion_margin))
+    # The boxes of those hands, by the occluding pixels in their footprint (summed-area table) and the
+    # nearest depth and highest ceiling of all.
+    pairs = np.flatnonzero(~view.clear_roughly(box_low[:, rest].reshape(-1, 3), box_high[:, rest].reshape(-1, 3),
+                                               box_lowest[:, rest].reshape(-1) if plane else None))
     if len(pairs) == 0:
         return hit
     k, j = pairs // len(rest), pairs % len(rest)
     index = k * count + rest[j]  # into the box-major (K * count) arrays
     flat = boxes.reshape(-1, 4, 4)
-    hit[rest] = _occlusion_search_fast(view, flat[:, :3, 3].take(index, axis=0),
-                                       flat[:, :3, :3].take(index, axis=0), half[k], sweep[rest[j]], j,
-                                       len(rest), config)
+    grids = _occlusion_grids(half, float(config.occlusion_resolution))
+    samples = int(config.approach_samples)
+    if sum(len(grids[box]) for box in k) * samples <= OCCLUSION_DIRECT:
+        # Few cell centres: test them all.
+        hit[rest[j[_occluded_cells(view, flat[:, :3, 3].take(index, axis=0), flat[:, :3, :3].take(index, axis=0),
+                                   k, grids, half, sweep[rest[j]], samples)]]] = True
+        return hit
+    hit[rest] = _occlusion_search_fast(
+        view, flat[:, :3, 3].take(index, axis=0), flat[:, :3, :3].take(index, axis=0), half[k], sweep[rest[j]], j,
+        len(rest), config, (normal, offset, reach.reshape(-1).take(index)) if plane else None)
     return hit
+
+
+@functools.lru_cache(maxsize=8)
+def _grids(half_bytes: bytes, resolution: float) -> tuple:
+    half = np.frombuffer(half_bytes).reshape(-1, 3)
+    grids = []
+    for box_half in half:
+        levels = 0
+        while 2.0 * box_half.max() * 0.5 ** levels > resolution:  # halved as the search halves
+            levels += 1
+        parts = (2.0 * np.arange(2 ** levels) + 1.0) / 2 ** levels - 1.0
+        grids.append(np.array(list(itertools.product(parts, repeat=3))) * box_half)
+    return tuple(grids)
+
+
+def _occlusion_grids(half: np.ndarray, resolution: float) -> tuple:
+    """Per box, its grid cells' centres in its own axes (n^3, 3): the box halved along every axis until
+    its largest full edge is at most ``resolution`` (`_occlusion_search_fast`'s leaves)."""
+    return _grids(np.ascontiguousarray(half, dtype=float).tobytes(), float(resolution))
+
+
+def _occluded_cells(view, centres, axes, boxes, grids, half, sweep, samples: int) -> np.ndarray:
+    """Whether a grid-cell centre of each box (centres (M, 3), axes (M, 3, 3), box indices (M,) into
+    ``grids``, swept by (M, 3)) is occluded at one of the ``samples`` approach poses. -> (M,) bool."""
+    result = np.zeros(len(centres), dtype=bool)
+    fractions = np.linspace(0.0, 1.0, samples)
+    for box in np.unique(boxes):
+        chosen = np.flatnonzero(boxes == box)
+        grid = grids[box]  # (n, 3)
+        # centre + fraction * sweep + R @ offset, for every box, sample and cell.
+        offsets = np.einsum("mij,nj->mni", axes.take(chosen, axis=0), grid)  # (m, n, 3)
+        along = fractions[None, :, None] * sweep.take(chosen, axis=0)[:, None, :]  # (m, samples, 3)
+        points = (centres.take(chosen, axis=0)[:, None, None, :] + along[:, :, None, :] + offsets[:, None, :, :])
+        occluded = view.occluded(points.reshape(-1, 3)).reshape(len(chosen), -1)
+        result[chosen] = occluded.any(axis=1)
+    return result
 
 
 def _footprint(intrinsics, lower: np.ndarray, upper: np.ndarray, offset=(0, 0)):
@@ -679,48 +774,91 @@ class _DepthView:
     """The occluding depth in a rectangle of the image (top-left pixel ``offset``; outside it nothing
     occludes) with a summed-area table of its occluding pixels and its min-depth pyramid."""
 
-    def __init__(self, depth: np.ndarray, offset, intrinsics, margin: float):
+    def __init__(self, depth: np.ndarray, ceilings, offset, intrinsics, margin: float):
         finite = depth < np.inf
         self.height, self.width = depth.shape
+        self.depth = depth
+        self.nearest = float(depth.min())
+        self._ceiling_image = ceilings
+        self.highest = None if ceilings is None else float(ceilings.max())
+        self._pyramid = self._ceilings = None
         self.offset = (int(offset[0]), int(offset[1]))
         self.intrinsics = intrinsics
         self.margin = margin
         table = np.zeros((self.height + 1, self.width + 1), dtype=np.int32)
         table[1:, 1:] = finite.cumsum(axis=0, dtype=np.int32).cumsum(axis=1, dtype=np.int32)
         self.table = table.ravel()
-        self.pyramid = DepthPyramid(depth)
 
-    def clear(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-        """Whether no point of each axis-aligned box (corners (M, 3) in C) can be occluded: its footprint
-        lies outside the rectangle, holds no occluding pixel, or the box lies entirely in front of the
-        smallest depth there plus the margin (a 2 x 2 look-up in the pyramid). A box that reaches
-        behind the z = 1 mm plane is not clear."""
-        ahead = lower[:, 2] > 1e-3
-        result = np.zeros(len(lower), dtype=bool)
-        tested = np.flatnonzero(ahead)
-        if len(tested) == 0:
-            return result
-        lower, upper = lower.take(tested, axis=0), upper.take(tested, axis=0)
+    @property
+    def pyramid(self) -> DepthPyramid:
+        """The depth's min-pyramid (built on first use)."""
+        if self._pyramid is None:
+            self._pyramid = DepthPyramid(self.depth)
+        return self._pyramid
+
+    @property
+    def ceilings(self):
+        """The max-pyramid of the pixels' ceilings (`_ceiling`; -inf where nothing occludes), or None."""
+        if self._ceilings is None and self._ceiling_image is not None:
+            self._ceilings = _max_pyramid(self._ceiling_image)
+        return self._ceilings
+
+    def _rectangles(self, lower, upper):
+        """(clipped u0, u1, v0, v1 (int), outside) of the boxes' footprints in the rectangle."""
         u0, u1, v0, v1 = _footprint(self.intrinsics, lower, upper, self.offset)
         outside = (u1 < 0) | (v1 < 0) | (u0 > self.width - 1) | (v0 > self.height - 1)
         u0 = np.minimum(np.maximum(u0, 0), self.width - 1).astype(np.int64)
         u1 = np.minimum(np.maximum(u1, 0), self.width - 1).astype(np.int64)
         v0 = np.minimum(np.maximum(v0, 0), self.height - 1).astype(np.int64)
         v1 = np.minimum(np.maximum(v1, 0), self.height - 1).astype(np.int64)
+        return u0, u1, v0, v1, outside
+
+    def _occluding(self, u0, u1, v0, v1) -> np.ndarray:
+        """The occluding pixels in each rectangle (summed-area table)."""
         stride = self.width + 1
         t = self.table
-        occluding = (t.take((v1 + 1) * stride + u1 + 1) - t.take(v0 * stride + u1 + 1)
-                     - t.take((v1 + 1) * stride + u0) + t.take(v0 * stride + u0))
+        return (t.take((v1 + 1) * stride + u1 + 1) - t.take(v0 * stride + u1 + 1)
+                - t.take((v1 + 1) * stride + u0) + t.take(v0 * stride + u0))
+
+    def clear_roughly(self, lower: np.ndarray, upper: np.ndarray, lowest=None) -> np.ndarray:
+        """As `clear`, but with the nearest depth and highest ceiling of the whole rectangle (no pyramid)."""
+        result = np.zeros(len(lower), dtype=bool)
+        tested = np.flatnonzero(lower[:, 2] > 1e-3)
+        if len(tested) == 0:
+            return result
+        lower, upper = lower.take(tested, axis=0), upper.take(tested, axis=0)
+        u0, u1, v0, v1, outside = self._rectangles(lower, upper)
+        clear = outside | (self._occluding(u0, u1, v0, v1) == 0) | (upper[:, 2] <= self.nearest + self.margin)
+        if lowest is not None and self.highest is not None:
+            clear |= lowest.take(tested) >= self.highest + 1e-9
+        result[tested] = clear
+        return result
+
+    def clear(self, lower: np.ndarray, upper: np.ndarray, lowest=None) -> np.ndarray:
+        """Whether no point of each axis-aligned box (corners (M, 3) in C) can be occluded: its footprint
+        lies outside the rectangle, holds no occluding pixel, the box lies entirely in front of the
+        smallest depth there plus the margin, or (given ``lowest`` (M,), a lower bound on the heights
+        of the box's points above the table plane) above the highest ceiling there (2 x 2 look-ups in
+        the pyramids). A box that reaches behind the z = 1 mm plane is not clear."""
+        ahead = lower[:, 2] > 1e-3
+        result = np.zeros(len(lower), dtype=bool)
+        tested = np.flatnonzero(ahead)
+        if len(tested) == 0:
+            return result
+        lower, upper = lower.take(tested, axis=0), upper.take(tested, axis=0)
+        u0, u1, v0, v1, outside = self._rectangles(lower, upper)
+        occluding = self._occluding(u0, u1, v0, v1)
         # The pyramid level where the footprint covers at most 2 x 2 cells: 2^level > span.
         pyramid = self.pyramid
         span = np.maximum(u1 - u0, v1 - v0)
         level = np.minimum(np.where(span > 0, np.frexp(span.astype(np.float64))[1], 0), pyramid.num_levels - 1)
         width, base = pyramid.widths.take(level), pyramid.offsets.take(level)
         i0, i1, j0, j1 = u0 >> level, u1 >> level, v0 >> level, v1 >> level
-        flat = pyramid.flat
-        minimum = np.minimum(np.minimum(flat.take(base + j0 * width + i0), flat.take(base + j0 * width + i1)),
-                             np.minimum(flat.take(base + j1 * width + i0), flat.take(base + j1 * width + i1)))
-        result[tested] = outside | (occluding == 0) | (upper[:, 2] <= minimum + self.margin)
+        cells = np.stack([base + j0 * width + i0, base + j0 * width + i1, base + j1 * width + i0, base + j1 * width + i1])
+        clear = outside | (occluding == 0) | (upper[:, 2] <= pyramid.flat.take(cells).min(axis=0) + self.margin)
+        if lowest is not None and self.ceilings is not None:
+            clear |= lowest.take(tested) >= self.ceilings.take(cells).max(axis=0) + 1e-9
+        result[tested] = clear
         return result
 
     def occluded(self, points_C: np.ndarray) -> np.ndarray:
@@ -732,14 +870,32 @@ class _DepthView:
         v = np.floor(self.intrinsics.focal_y * points_C[:, 1] / safe + self.intrinsics.center_y + 0.5) - self.offset[1]
         inside = ahead & (u >= 0) & (v >= 0) & (u <= self.width - 1) & (v <= self.height - 1)
         index = np.where(inside, v * self.width + u, 0).astype(np.int64)
-        return inside & (self.pyramid.flat.take(index) < z - self.margin)
+        return inside & (self.depth.reshape(-1).take(index) < z - self.margin)
 
 
-def _occlusion_search_fast(view: _DepthView, centres, axes, half, sweep, owner, count: int, config) -> np.ndarray:
+def _max_pyramid(image: np.ndarray) -> np.ndarray:
+    """Max-pooled copies of ``image`` (levels of 2 x 2 maxima, -inf padding), flattened like a
+    DepthPyramid's (same level shapes)."""
+    levels, level = [], np.asarray(image, dtype=float)
+    while True:
+        levels.append(level.reshape(-1))
+        if level.shape[0] == 1 and level.shape[1] == 1:
+            break
+        rows, cols = -(-level.shape[0] // 2) * 2, -(-level.shape[1] // 2) * 2
+        padded = np.full((rows, cols), -np.inf)
+        padded[:level.shape[0], :level.shape[1]] = level
+        level = padded.reshape(rows // 2, 2, cols // 2, 2).max(axis=(1, 3))
+    return np.concatenate(levels)
+
+
+def _occlusion_search_fast(view: _DepthView, centres, axes, half, sweep, owner, count: int, config,
+                           plane=None) -> np.ndarray:
     """Whether a grid-cell centre of a box (centres (M, 3), axes (M, 3, 3) as columns, half extents
     (M, 3), swept by (M, 3), of grasp ``owner`` (M,) of ``count``) at one of the approach samples is
     occluded: a box that `_DepthView.clear` clears has none; otherwise it is split in eight and the
-    halves are tested again, down to boxes of ``occlusion_resolution``, where the centre decides."""
+    halves are tested again, down to boxes of ``occlusion_resolution``, where the centre decides.
+    ``plane``: (table normal, offset, each box's height from its lowest corner to its centre (M,)), for
+    the ceilings' test, or None."""
     samples = int(config.approach_samples)
     fractions = np.linspace(0.0, 1.0, samples)
     scaled0 = axes * half[:, None, :]  # half-axis vectors as columns
@@ -753,7 +909,8 @@ def _occlusion_search_fast(view: _DepthView, centres, axes, half, sweep, owner, 
     signs = np.array(list(itertools.product((-0.5, 0.5), repeat=3))).T  # (3, 8)
     while len(box):
         extent = scale[:, None] * extent0.take(box, axis=0)
-        blocked = ~view.clear(c - extent, c + extent)
+        lowest = None if plane is None else c @ plane[0] + plane[1] - scale * plane[2].take(box)
+        blocked = ~view.clear(c - extent, c + extent, lowest)
         leaf = blocked & (scale * size0.take(box) <= config.occlusion_resolution)
         leaves = np.flatnonzero(leaf)
         if len(leaves):
@@ -795,6 +952,9 @@ class _VoxelTable:
     occupied voxel meets each of M axis-aligned boxes, `any_within` whether one lies entirely inside,
     with 8 look-ups per box."""
 
+    # Inclusion-exclusion signs of the 8 corners (x, y, z each low 0 / high 1, z fastest).
+    SIGNS = np.array([(-1.0) ** (3 - sum(corner)) for corner in itertools.product((0, 1), repeat=3)])
+
     def __init__(self, points: np.ndarray, voxel: float):
         self.voxel = float(voxel)
         self.origin = points.min(axis=0)
@@ -802,35 +962,32 @@ class _VoxelTable:
         self.shape = index.max(axis=0) + 1
         occupied = np.zeros(tuple(self.shape), dtype=np.int32)
         occupied[index[:, 0], index[:, 1], index[:, 2]] = 1
-        table = np.zeros(tuple(self.shape + 1), dtype=np.int32)
+        table = np.zeros(tuple(self.shape + 1), dtype=np.float64)
         table[1:, 1:, 1:] = occupied.cumsum(0).cumsum(1).cumsum(2)
         self.flat = table.ravel()
         self.strides = np.array([(self.shape[1] + 1) * (self.shape[2] + 1), self.shape[2] + 1, 1], dtype=np.int64)
 
-    def _total(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+    def _count(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
         """Occupied voxels with index in [low, high) per axis ((M, 3) each, within [0, shape])."""
-        sx, sy, _ = self.strides
-        x0, y0, z0 = low[:, 0] * sx, low[:, 1] * sy, low[:, 2]
-        x1, y1, z1 = high[:, 0] * sx, high[:, 1] * sy, high[:, 2]
-        t = self.flat
-        return (t.take(x1 + y1 + z1) - t.take(x0 + y1 + z1) - t.take(x1 + y0 + z1)
-                - t.take(x1 + y1 + z0) + t.take(x0 + y0 + z1) + t.take(x0 + y1 + z0)
-                + t.take(x1 + y0 + z0) - t.take(x0 + y0 + z0))
+        corners = np.stack([low, high], axis=1) * self.strides  # (M, 2, 3)
+        index = corners[:, :, 0, None, None] + corners[:, None, :, 1, None] + corners[:, None, None, :, 2]
+        return self.flat.take(index).reshape(len(low), 8) @ self.SIGNS
 
     def any_in(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-        low = np.floor((lower - self.origin) / self.voxel).astype(np.int64)
-        high = np.floor((upper - self.origin) / self.voxel).astype(np.int64)
-        out = (high < 0) | (low > self.shape - 1)
-        empty = out[:, 0] | out[:, 1] | out[:, 2]
+        # Divided as the points were (so a point on a bound gets the same voxel).
+        bounds = np.floor((np.stack([lower, upper]) - self.origin) / self.voxel).astype(np.int64)
+        low, high = bounds
+        out = (high < 0) | (low >= self.shape)
         low = np.minimum(np.maximum(low, 0), self.shape - 1)
         high = np.minimum(np.maximum(high, 0), self.shape - 1) + 1
-        return ~empty & (self._total(low, high) > 0)
+        return ~(out[:, 0] | out[:, 1] | out[:, 2]) & (self._count(low, high) > 0.5)
 
     def any_within(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-        low = np.minimum(np.maximum(np.ceil((lower - self.origin) / self.voxel).astype(np.int64), 0), self.shape)
-        high = np.minimum(np.maximum(np.floor((upper - self.origin) / self.voxel).astype(np.int64), 0), self.shape)
+        scaled = (np.stack([lower, upper]) - self.origin) / self.voxel
+        low = np.minimum(np.maximum(np.ceil(scaled[0]).astype(np.int64), 0), self.shape)
+        high = np.minimum(np.maximum(np.floor(scaled[1]).astype(np.int64), 0), self.shape)  # one past the last
         out = high <= low
-        return ~(out[:, 0] | out[:, 1] | out[:, 2]) & (self._total(low, high) > 0)
+        return ~(out[:, 0] | out[:, 1] | out[:, 2]) & (self._count(low, high) > 0.5)
 
 
 class _VoxelCounts:
