@@ -219,24 +219,42 @@ def occluding_depth(scene: SceneObservation, occluded_by_target: bool = False) -
             f"scene check: the depth image is {depth.shape[1]}x{depth.shape[0]} but the intrinsics are "
             f"{intrinsics.width}x{intrinsics.height}; pass one camera's image and intrinsics")
     if not occluded_by_target:
-        u, v = _target_pixels(scene)
-        depth[v, u] = np.inf
+        depth[_target_mask(scene)] = np.inf
     return depth
 
 
-def _target_pixels(scene: SceneObservation) -> tuple[np.ndarray, np.ndarray]:
-    """(u, v) int arrays: the pixels the target's cloud projects to, grown by TARGET_GROWTH_PIXELS
-    (some repeated), within the image."""
+def _target_mask(scene: SceneObservation) -> np.ndarray:
+    """(H, W) bool: the pixels the target's cloud projects to, grown by TARGET_GROWTH_PIXELS."""
     intrinsics = scene.intrinsics
+    grow = TARGET_GROWTH_PIXELS
+    height, width = intrinsics.height, intrinsics.width
+    mask = np.zeros((height + 2 * grow, width + 2 * grow), dtype=bool)  # padded by `grow`
     points = np.asarray(scene.points_C, dtype=float).reshape(-1, 3)
     points = points[points[:, 2] > 1e-3]
-    u = np.floor(intrinsics.focal_x * points[:, 0] / points[:, 2] + intrinsics.center_x + 0.5).astype(np.int64)
-    v = np.floor(intrinsics.focal_y * points[:, 1] / points[:, 2] + intrinsics.center_y + 0.5).astype(np.int64)
-    steps = np.arange(-TARGET_GROWTH_PIXELS, TARGET_GROWTH_PIXELS + 1)
-    u = (u[:, None, None] + steps[None, :, None]).repeat(len(steps), axis=2).reshape(-1)
-    v = (v[:, None, None] + steps[None, None, :]).repeat(len(steps), axis=1).reshape(-1)
-    inside = (u >= 0) & (v >= 0) & (u < intrinsics.width) & (v < intrinsics.height)
-    return u[inside], v[inside]
+    u = np.floor(intrinsics.focal_x * points[:, 0] / points[:, 2] + intrinsics.center_x + 0.5) + grow
+    v = np.floor(intrinsics.focal_y * points[:, 1] / points[:, 2] + intrinsics.center_y + 0.5) + grow
+    inside = (u >= 0) & (v >= 0) & (u < width + 2 * grow) & (v < height + 2 * grow)
+    if np.any(inside):
+        u, v = u[inside].astype(np.int64), v[inside].astype(np.int64)
+        u0, u1, v0, v1 = u.min(), u.max(), v.min(), v.max()
+        seen = np.zeros((v1 - v0 + 1 + 2 * grow, u1 - u0 + 1 + 2 * grow), dtype=bool)
+        seen[v - v0 + grow, u - u0 + grow] = True
+        # Grown by `grow` pixels along rows, then along columns (a square neighbourhood).
+        for axis in (0, 1):
+            grown = seen.copy()
+            for step in range(1, grow + 1):
+                if axis == 0:
+                    grown[step:] |= seen[:-step]
+                    grown[:-step] |= seen[step:]
+                else:
+                    grown[:, step:] |= seen[:, :-step]
+                    grown[:, :-step] |= seen[:, step:]
+            seen = grown
+        top, left = v0 - grow, u0 - grow  # in padded pixels
+        rows = slice(max(top, 0), min(top + seen.shape[0], mask.shape[0]))
+        columns = slice(max(left, 0), min(left + seen.shape[1], mask.shape[1]))
+        mask[rows, columns] = seen[rows.start - top:rows.stop - top, columns.start - left:columns.stop - left]
+    return mask[grow:grow + height, grow:grow + width]
 
 
 class _HandKinematics:
@@ -347,11 +365,10 @@ class _PreparedScene:
             self._cloud = _CloudIndex(points[_first_per_voxel(points, CLOUD_POINT_VOXEL)]) if len(points) else False
         return self._cloud or None
 
-    def target_pixels(self) -> tuple[np.ndarray, np.ndarray]:
-        """(u, v) of the target's pixels (where its cloud projects, grown by TARGET_GROWTH_PIXELS; some
-        repeated), within the image."""
+    def target_pixels(self) -> np.ndarray:
+        """(H, W) bool: the target's pixels (where its cloud projects, grown by TARGET_GROWTH_PIXELS)."""
         if self._target is None:
-            self._target = _target_pixels(self.scene)
+            self._target = _target_mask(self.scene)
         return self._target
 
 
@@ -657,10 +674,9 @@ def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
         valid = raw > 0  # false for NaN
     valid &= raw < np.inf
     if not config.occluded_by_target:
-        u, v = prepared.target_pixels()
-        inside = (u >= u0) & (u <= u1) & (v >= v0) & (v <= v1)
-        valid[v[inside] - v0, u[inside] - u0] = False
-    rows, columns = np.nonzero(valid)
+        valid &= ~prepared.target_pixels()[v0:v1 + 1, u0:u1 + 1]
+    pixels = np.flatnonzero(valid)  # ascending: row-major
+    rows, columns = np.divmod(pixels, u1 - u0 + 1)
     depth = raw[rows, columns].astype(np.float32)
     ceiling = None
     if plane and len(rows):
@@ -672,7 +688,7 @@ def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
         return hit  # nothing left that could occlude a box point
     # Hands clear of every occluding pixel at once: footprint beside their bounding rectangle, entirely
     # in front of the nearest of them (plus the margin), or above the highest ceiling.
-    r0, r1, c0, c1 = rows.min(), rows.max(), columns.min(), columns.max()
+    r0, r1, c0, c1 = rows[0], rows[-1], columns.min(), columns.max()
     u_low, u_high, v_low, v_high = _footprint(intrinsics, low, high)
     ahead = low[:, 2] > 1e-3
     beside = (u_high < u0 + c0) | (u_low > u0 + c1) | (v_high < v0 + r0) | (v_low > v0 + r1)
@@ -961,7 +977,7 @@ class _VoxelTable:
         index = np.floor((points - self.origin) / self.voxel).astype(np.int64)
         self.shape = index.max(axis=0) + 1
         occupied = np.zeros(tuple(self.shape), dtype=np.int32)
-        occupied[index[:, 0], index[:, 1], index[:, 2]] = 1
+        occupied.reshape(-1)[(index[:, 0] * self.shape[1] + index[:, 1]) * self.shape[2] + index[:, 2]] = 1
         table = np.zeros(tuple(self.shape + 1), dtype=np.float64)
         table[1:, 1:, 1:] = occupied.cumsum(0).cumsum(1).cumsum(2)
         self.flat = table.ravel()
