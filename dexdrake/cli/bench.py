@@ -1,7 +1,7 @@
-"""`dexdrake bench {inference,trials,hand,pipeline}`: latency and throughput figures (benchmarks, not tests).
+"""`dexdrake bench {inference,trials,hand,pipeline,gate}`: latency and throughput figures (benchmarks, not tests).
 
 Each benchmark is a function in the library (dexdrake.benchmarks.inference, dexdrake.benchmarks.trials,
-dexdrake.benchmarks.hand, dexdrake.benchmarks.pipeline); this module only parses arguments and
+dexdrake.benchmarks.hand, dexdrake.benchmarks.pipeline, dexdrake.learning.gate); this module only parses arguments and
 prints the dict it returns.
 """
 
@@ -62,6 +62,16 @@ def _bench_pipeline(args) -> int:
     return 0
 
 
+def _bench_gate(args) -> int:
+    from dexdrake.learning import gate, recipes
+
+    recipe = recipes.load_recipe("gan", filename=args.config, name=args.config_name, text=args.config_text)
+    record = gate.load_group(args.data, args.group)
+    result = gate.run_gate(record, recipe, steps=args.steps, progress=not args.json)
+    _print_figures(result.to_dict(), args.json)
+    return 0
+
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser("bench", help="latency and throughput benchmarks")
     benchmarks = parser.add_subparsers(dest="benchmark", metavar="BENCHMARK", required=True)
@@ -95,3 +105,14 @@ def register(subparsers) -> None:
     pipeline.add_argument("--seed", type=seed, default=0, help="scenario / sampling seed")
     pipeline.add_argument("--json", action="store_true", help="print the figures as JSON")
     pipeline.set_defaults(handler=_bench_pipeline)
+
+    gate_parser = benchmarks.add_parser(
+        "gate", help="the fitting gate: a generator recipe trained on one object-pose group, its precision and coverage")
+    gate_parser.add_argument("--data", default="datasets/sim_train_v2", help="dataset directory (default datasets/sim_train_v2)")
+    gate_parser.add_argument("--group", default="spray_bottle_00@pose0", help="object-pose group, OBJECT@poseK")
+    gate_parser.add_argument("--steps", type=int_range(1, 1_000_000), default=800, help="optimiser steps (default 800)")
+    gate_parser.add_argument("--config", default="configs/pretrained.yaml", help="recipe file (default configs/pretrained.yaml)")
+    gate_parser.add_argument("--config_name", default="generator", help="named recipe in --config (default generator)")
+    gate_parser.add_argument("--config_text", default=None, help="recipe overrides, e.g. '{normalization: layer}'")
+    gate_parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    gate_parser.set_defaults(handler=_bench_gate)

@@ -123,36 +123,11 @@ def run(args) -> int:
 
 def _train(recipe, objects, bps_dim: int, data_dir, out, args, *, resume: bool):
     """One training run of ``recipe`` on ``objects`` (a dataset split) into ``out`` -> training.TrainingResult."""
-    from dexdrake.learning import dataset, networks, training
+    from dexdrake.learning import training
 
-    config = training.TrainingConfig(
-        epochs=recipe.epochs, batch_size=recipe.batch_size, seed=recipe.seed, device=args.device,
-        learning_rate=recipe.learning_rate, checkpoint_every=recipe.checkpoint_every,
-        distance_losses=recipe.distance_losses, progress=not args.no_progress,
-        distance_target=recipe.distance_target, latent_samples=recipe.latent_samples,
-        positives_per_item=recipe.positives_per_item, num_threads=recipe.threads,
-    )
-    widths = {"hidden_width": recipe.hidden_width, "block_width": recipe.block_width}
-    metadata = {"dataset": str(data_dir), "split": recipe.split, "views_paired_by_pose": not recipe.mix_poses,
-                "recipe": recipe.to_dict()}
-    if recipe.model == "gan":
-        return training.train_gan(
-            dataset.GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=recipe.samples_per_view,
-                                         positives_per_item=config.positives_per_item), out, config,
-            networks.GeneratorConfig(bps_dim=bps_dim, **widths), networks.DiscriminatorConfig(bps_dim=bps_dim, **widths),
-            resume=resume, metadata=metadata,
-        )
-    if recipe.model == "vae":
-        network_config = networks.FFHNetConfig(generator=networks.GeneratorConfig(bps_dim=bps_dim, **widths),
-                                               bps_dim=bps_dim, **widths)
-        return training.train_vae(
-            dataset.GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=recipe.samples_per_view),
-            out, config, network_config, resume=resume, metadata=metadata)
-    mix = dataset.EvaluatorMix(approach_negative_fraction=recipe.approach_negatives)
-    metadata["approach_negative_fraction"] = recipe.approach_negatives
-    return training.train_evaluator(dataset.EvaluatorTrainingSet(objects, seed=recipe.seed, mix=mix), out, config,
-                                    networks.EvaluatorConfig(bps_dim=bps_dim, **widths), resume=resume,
-                                    metadata=metadata)
+    metadata = {"dataset": str(data_dir), "split": recipe.split, "views_paired_by_pose": not recipe.mix_poses}
+    return training.train_recipe(recipe, objects, bps_dim, out, device=args.device, progress=not args.no_progress,
+                                 resume=resume, metadata=metadata)
 
 
 def _run_all(args) -> int:

@@ -280,6 +280,9 @@ class FastGenerator(_FastStack):
         if not isinstance(module, networks.DexGenerator):
             raise TypeError(f"FastGenerator needs a DexGenerator, got {type(module).__name__}")
         config = module.config
+        if config.normalization != "batch":
+            raise ValueError(f"FastGenerator folds BatchNorm; a generator with {config.normalization!r} "
+                             "normalisation runs as the plain module (GraspModel does so)")
         bps_scale, bps_shift = _bn_affine(module.bn_bps)
         latent = config.latent_dim
         x0_scale = torch.cat((torch.ones(latent, dtype=torch.float64, device=bps_scale.device), bps_scale))
@@ -460,7 +463,10 @@ class GraspModel:
         self.bps_dim = generator_module.config.bps_dim
         self.fast = fast
         self.pull_back_distance = float(pull_back_distance)
-        self.fast_generator = FastGenerator(generator_module, precision) if fast else None
+        # The folded path needs BatchNorm (a fixed affine map at inference); a LayerNorm generator runs
+        # as the module (GeneratorConfig.normalization).
+        self.fast_generator = (FastGenerator(generator_module, precision)
+                               if fast and generator_module.config.normalization == "batch" else None)
         self.fast_evaluator = FastEvaluator(self.evaluator_module, precision) if fast else None
         self.basis = bps_module.basis_of_size(self.bps_dim)
 
@@ -509,7 +515,7 @@ class GraspModel:
             return self.evaluator_module(rows, rotations.reshape(-1, 9), translations)
 
     def _sample(self, bps_tensor, num_samples, generator):
-        if self.fast:
+        if self.fast_generator is not None:
             return self.fast_generator.sample(bps_tensor, num_samples, generator)
         with torch.inference_mode():
             return self.generator_module.sample(bps_tensor, num_samples, generator)

@@ -33,6 +33,11 @@ LEAKY_SLOPE = 0.2
 INIT_GAIN = 0.02
 ROTATION_MATRIX_DIM = 9
 TRANSLATION_DIM = 3
+NORMALIZATIONS = ("batch", "layer")
+
+
+def _norm_layer(width: int, normalization: str) -> nn.Module:
+    return nn.BatchNorm1d(width) if normalization == "batch" else nn.LayerNorm(width)
 
 
 @dc.dataclass
@@ -49,6 +54,17 @@ class GeneratorConfig:
     block_width: int = 512
     # Number of hand joints predicted (the paper's 12, dexdrake.hand.JOINT_NAMES order).
     num_joints: int = 12
+    # The normalisation layers: "batch" (the paper's BatchNorm; in training a row's output depends on the
+    # other views in its batch) or "layer" (LayerNorm, per sample: the same in training and inference).
+    # On one object-pose group a LayerNorm generator fitted one fixed grasp per view to a 10x lower loss
+    # in 800 steps than the BatchNorm one (docs/training.md, "The fitting gate"); the fast inference path
+    # (inference.FastGenerator) folds BatchNorm only, so a "layer" generator runs as the plain module.
+    normalization: str = "batch"
+
+    def __post_init__(self):
+        if self.normalization not in NORMALIZATIONS:
+            raise ValueError(f"GeneratorConfig.normalization must be one of {', '.join(NORMALIZATIONS)}, "
+                             f"got {self.normalization!r}")
 
 
 @dc.dataclass
@@ -119,23 +135,24 @@ def init_weights(module: nn.Module) -> None:
             nn.init.xavier_normal_(child.weight, gain=INIT_GAIN)
             if child.bias is not None:
                 nn.init.zeros_(child.bias)
-        elif isinstance(child, nn.BatchNorm1d):
+        elif isinstance(child, (nn.BatchNorm1d, nn.LayerNorm)):
             nn.init.normal_(child.weight, mean=1.0, std=INIT_GAIN)
             nn.init.zeros_(child.bias)
 
 
 class ResBlock(nn.Module):
     """FC(in -> hidden), BN, LeakyReLU(0.2), FC(hidden -> out), BN; shortcut = identity when in == out,
-    else LeakyReLU(FC(in -> out)); output LeakyReLU(shortcut + branch). Shapes: (B, in) -> (B, out)."""
+    else LeakyReLU(FC(in -> out)); output LeakyReLU(shortcut + branch). Shapes: (B, in) -> (B, out).
+    `normalization` "layer" puts LayerNorm where BN is (GeneratorConfig.normalization)."""
 
-    def __init__(self, in_features: int, out_features: int, hidden_width: int = 256):
+    def __init__(self, in_features: int, out_features: int, hidden_width: int = 256, normalization: str = "batch"):
         super().__init__()
         self.in_features = in_features
         self.out_features = out_features
         self.fc1 = nn.Linear(in_features, hidden_width)
-        self.bn1 = nn.BatchNorm1d(hidden_width)
+        self.bn1 = _norm_layer(hidden_width, normalization)
         self.fc2 = nn.Linear(hidden_width, out_features)
-        self.bn2 = nn.BatchNorm1d(out_features)
+        self.bn2 = _norm_layer(out_features, normalization)
         self.shortcut = None if in_features == out_features else nn.Linear(in_features, out_features)
         self.activation = nn.LeakyReLU(LEAKY_SLOPE)
 
@@ -156,15 +173,17 @@ class GeneratorSample(NamedTuple):
 
 
 class DexGenerator(nn.Module):
-    """X0 = cat[z, BN(bps)]; x = rb1(X0); x = rb2(cat[X0, x]); heads for joints, 6-D rotation, translation."""
+    """X0 = cat[z, BN(bps)]; x = rb1(X0); x = rb2(cat[X0, x]); heads for joints, 6-D rotation, translation.
+    (LayerNorm in place of every BN with `config.normalization` "layer".)"""
 
     def __init__(self, config: GeneratorConfig | None = None):
         super().__init__()
         self.config = config = config or GeneratorConfig()
         input_dim = config.latent_dim + config.bps_dim
-        self.bn_bps = nn.BatchNorm1d(config.bps_dim)
-        self.rb1 = ResBlock(input_dim, config.block_width, config.hidden_width)
-        self.rb2 = ResBlock(input_dim + config.block_width, config.block_width, config.hidden_width)
+        norm = config.normalization
+        self.bn_bps = _norm_layer(config.bps_dim, norm)
+        self.rb1 = ResBlock(input_dim, config.block_width, config.hidden_width, norm)
+        self.rb2 = ResBlock(input_dim + config.block_width, config.block_width, config.hidden_width, norm)
         self.joints_head = nn.Linear(config.block_width, config.num_joints)
         self.rotation_head = nn.Linear(config.block_width, 6)
         self.translation_head = nn.Linear(config.block_width, TRANSLATION_DIM)

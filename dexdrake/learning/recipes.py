@@ -26,6 +26,7 @@ MODELS = ("gan", "vae", "evaluator")
 # Per model: (epochs, batch size) when a recipe does not set them (the paper's / FFHNet's released settings).
 MODEL_DEFAULTS = {"gan": (60, 32), "vae": (40, 5000), "evaluator": (30, 1024)}
 DISTANCE_TARGETS = ("paired", "nearest", "chamfer")
+NORMALIZATIONS = ("batch", "layer")  # networks.NORMALIZATIONS (this module imports no torch)
 MAX_SEED = 2**32 - 1
 # `dexdrake train all`: the named recipes a model folder is made of, the model each trains and the
 # checkpoint folders it contributes (the FFHNet run contributes its decoder, all that generating needs).
@@ -68,6 +69,9 @@ class TrainingRecipe:
     approach_negatives: float = 0.0
     # Pair each view with the grasps of every resting pose of its object (false: only its own pose's).
     mix_poses: bool = False
+    # gan and vae: the generator's normalisation layers, "batch" (the paper's) or "layer" (per sample;
+    # networks.GeneratorConfig.normalization).
+    normalization: str = "batch"
     # Residual block hidden width.
     hidden_width: int = 256
     # Residual block output width.
@@ -96,6 +100,7 @@ _ONLY_FOR = {
     "distance_target": (("gan",), "--distance-target"),
     "latent_samples": (("gan",), "--latent-samples"),
     "samples_per_view": (("gan", "vae"), "--samples-per-view"),
+    "normalization": (("gan", "vae"), "the recipe key normalization"),
     "approach_negatives": (("evaluator",), "--approach-negatives"),
 }
 
@@ -120,6 +125,9 @@ def check_recipe(recipe: TrainingRecipe, where: str = "recipe") -> None:
         raise DexdrakeError(f"{where}: approach_negatives must be a fraction in [0, 1], got {recipe.approach_negatives}")
     if not (recipe.keep == "last" or (recipe.keep.startswith("lowest:") and len(recipe.keep) > len("lowest:"))):
         raise DexdrakeError(f"{where}: keep must be 'last' or 'lowest:METRIC' (a metrics.csv column), got {recipe.keep!r}")
+    if recipe.normalization not in NORMALIZATIONS:
+        raise DexdrakeError(f"{where}: normalization must be one of {', '.join(NORMALIZATIONS)}, "
+                            f"got {recipe.normalization!r}")
     if recipe.distance_target not in DISTANCE_TARGETS:
         raise DexdrakeError(f"{where}: distance_target must be one of {', '.join(DISTANCE_TARGETS)}, "
                             f"got {recipe.distance_target!r}")

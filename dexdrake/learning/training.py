@@ -52,7 +52,13 @@ from torch import nn
 
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning import checkpoints
-from dexdrake.learning.dataset import GRASP_PULL_BACK_DISTANCE, EvaluatorTrainingSet, GeneratorTrainingSet, ObjectRecord
+from dexdrake.learning.dataset import (
+    GRASP_PULL_BACK_DISTANCE,
+    EvaluatorMix,
+    EvaluatorTrainingSet,
+    GeneratorTrainingSet,
+    ObjectRecord,
+)
 from dexdrake.learning.networks import (
     DexDiscriminator,
     DexEvaluator,
@@ -624,3 +630,42 @@ def train_evaluator(data, out_dir=None, config: TrainingConfig | None = None,
     torch.manual_seed(config.seed)
     strategy = EvaluatorStrategy(DexEvaluator(network_config).to(config.device), config)
     return fit(strategy, training_set, config, out_dir, resume, epoch_callback, metadata)
+
+
+def config_from_recipe(recipe, device: str = "cpu", progress: bool = True) -> TrainingConfig:
+    """The TrainingConfig of a resolved `recipes.TrainingRecipe`."""
+    return TrainingConfig(
+        epochs=recipe.epochs, batch_size=recipe.batch_size, seed=recipe.seed, device=device,
+        learning_rate=recipe.learning_rate, checkpoint_every=recipe.checkpoint_every,
+        distance_losses=recipe.distance_losses, progress=progress,
+        distance_target=recipe.distance_target, latent_samples=recipe.latent_samples,
+        positives_per_item=recipe.positives_per_item, num_threads=recipe.threads,
+    )
+
+
+def train_recipe(recipe, objects: list[ObjectRecord], bps_dim: int, out_dir=None, *, device: str = "cpu",
+                 progress: bool = True, resume: bool = False, metadata: dict | None = None) -> TrainingResult:
+    """One training run of a resolved `recipes.TrainingRecipe` on `objects` (ObjectRecords, usually one
+    dataset split by pose) -> TrainingResult; what `dexdrake train` runs. The recipe is stored in the
+    checkpoints' metadata (``recipe``)."""
+    config = config_from_recipe(recipe, device, progress)
+    per_view = recipe.samples_per_view
+    widths = {"hidden_width": recipe.hidden_width, "block_width": recipe.block_width}
+    metadata = {**(metadata or {}), "recipe": recipe.to_dict()}
+    if recipe.model == "gan":
+        return train_gan(
+            GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=per_view,
+                                 positives_per_item=config.positives_per_item), out_dir, config,
+            GeneratorConfig(bps_dim=bps_dim, normalization=recipe.normalization, **widths),
+            DiscriminatorConfig(bps_dim=bps_dim, **widths), resume=resume, metadata=metadata,
+        )
+    if recipe.model == "vae":
+        network_config = FFHNetConfig(
+            generator=GeneratorConfig(bps_dim=bps_dim, normalization=recipe.normalization, **widths),
+            bps_dim=bps_dim, **widths)
+        return train_vae(GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=per_view),
+                         out_dir, config, network_config, resume=resume, metadata=metadata)
+    mix = EvaluatorMix(approach_negative_fraction=recipe.approach_negatives)
+    metadata["approach_negative_fraction"] = recipe.approach_negatives
+    return train_evaluator(EvaluatorTrainingSet(objects, seed=recipe.seed, mix=mix), out_dir, config,
+                           EvaluatorConfig(bps_dim=bps_dim, **widths), resume=resume, metadata=metadata)

@@ -1,0 +1,131 @@
+"""The fitting gate (dexdrake.learning.gate) and the per-sample (LayerNorm) generator it compares."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.learning import gate, recipes
+from dexdrake.learning.dataset import ObjectRecord
+from dexdrake.learning.inference import FastGenerator, GraspModel
+from dexdrake.learning.networks import DexEvaluator, DexGenerator, EvaluatorConfig, GeneratorConfig
+from dexdrake.learning.rotations import euler_to_matrix
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+TINY = dict(bps_dim=32, hidden_width=16, block_width=24)
+
+
+def _group(views: int = 6, positives: int = 8, seed: int = 0) -> ObjectRecord:
+    """A synthetic object-pose group: `positives` lifted grasps and 2 failed ones, `views` random views."""
+    rng = np.random.default_rng(seed)
+    count = positives + 2
+    X_CO = np.tile(np.eye(4), (views, 1, 1))
+    X_CO[:, :3, :3] = euler_to_matrix(rng.uniform(-np.pi, np.pi, (views, 3)))
+    X_CO[:, :3, 3] = rng.normal(0.0, 0.02, (views, 3))
+    return ObjectRecord(
+        name="box@pose0", split="train", grasp_rotations=euler_to_matrix(rng.uniform(-np.pi, np.pi, (count, 3))),
+        grasp_translations=rng.normal(0.0, 0.05, (count, 3)), grasp_joints=np.zeros((count, 12)),
+        grasp_outcomes=["lifted"] * positives + ["dropped", "collision"],
+        view_bps=rng.random((views, TINY["bps_dim"])).astype(np.float32), view_X_CO=X_CO,
+        grasp_pose=np.zeros(count, int), view_pose=np.zeros(views, int),
+    )
+
+
+class _Replay(torch.nn.Module):
+    """A 'generator' whose samples are given grasps in each view's centroid frame, cycled over z."""
+
+    def __init__(self, rotations, translations):
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(1))
+        self.rotations, self.translations = torch.as_tensor(rotations), torch.as_tensor(translations)  # (V, P, ...)
+
+    def sample(self, bps, num_samples, generator=None):
+        index = torch.arange(num_samples) % self.rotations.shape[1]
+        R = self.rotations[:, index].reshape(-1, 3, 3)
+        t = self.translations[:, index].reshape(-1, 3)
+        return type("Sample", (), {"rotation": R, "translation": t})()
+
+
+def test_the_lifted_grasps_themselves_pass_the_gate():
+    record = _group()
+    views = np.arange(record.num_views)
+    R, p = gate._positives_in_views(record, views)
+    scores = gate.gate_scores(_Replay(R, p), record, views=record.num_views, samples=40)
+    assert scores.precision == 1.0 and scores.coverage == 1.0 and scores.passed
+    assert scores.median_translation_m < 1e-9 and scores.median_angle_deg < 0.05  # float32 rotations
+
+
+def test_a_collapsed_generator_fails_on_coverage_and_offsets_fail_on_precision():
+    record = _group(positives=8)
+    views = np.arange(record.num_views)
+    R, p = gate._positives_in_views(record, views)
+    collapsed = gate.gate_scores(_Replay(R[:, :1], p[:, :1]), record, views=record.num_views, samples=40)
+    assert collapsed.precision == 1.0 and collapsed.coverage == pytest.approx(1 / 8) and not collapsed.passed
+    # 7 mm off every grasp: outside the 5 mm precision tolerance, inside the 1 cm coverage one.
+    shifted = gate.gate_scores(_Replay(R, p + np.array([0.007, 0.0, 0.0])), record, views=record.num_views, samples=40)
+    assert shifted.precision == 0.0 and shifted.coverage == 1.0
+    assert shifted.median_translation_m == pytest.approx(0.007, abs=1e-6)
+    # 7 degrees about the grasp's own x axis: fails the 5-degree precision, keeps the 10-degree coverage.
+    turn = euler_to_matrix(np.array([[np.radians(7.0), 0.0, 0.0]]))[0]
+    turned = gate.gate_scores(_Replay(R @ turn, p), record, views=record.num_views, samples=40)
+    assert turned.precision == 0.0 and turned.coverage == 1.0 and turned.median_angle_deg == pytest.approx(7.0, abs=1e-4)
+
+
+def test_load_group_names_the_groups_it_has(tmp_path):
+    from dexdrake.learning.dataset import DatasetWriter
+
+    DatasetWriter(tmp_path, generator_version="test").write_shard("box", [_group()])
+    assert gate.load_group(tmp_path, "box@pose0").num_views == 6
+    with pytest.raises(DexdrakeError, match=r"no object-pose group 'mug@pose3'.*box@pose0 \(8 lifted\)"):
+        gate.load_group(tmp_path, "mug@pose3")
+
+
+def test_run_gate_trains_the_recipe_on_the_group_and_counts_its_steps():
+    record = _group()
+    recipe = recipes.load_recipe("gan", text="{batch_size: 4, latent_samples: 2, positives_per_item: 4, "
+                                             "hidden_width: 16, block_width: 24, threads: 1}")
+    result = gate.run_gate(record, recipe, steps=12, epochs=3)
+    # 3 epochs of 4 steps: 6 views x ceil(4 * 4 / 6) = 18 items -> 4 full batches and one of 2.
+    assert result.steps == 15 and result.recipe["samples_per_view"] == 3 and result.recipe["epochs"] == 3
+    assert 0.0 <= result.scores.precision <= 1.0 and result.scores.samples == 200
+    assert result.to_dict()["passed"] is False
+    with pytest.raises(DexdrakeError, match="gan recipe"):
+        gate.run_gate(record, recipes.load_recipe("evaluator"), steps=2)
+
+
+def test_layer_norm_generator_is_per_sample_and_runs_unfolded():
+    torch.manual_seed(0)
+    generator = DexGenerator(GeneratorConfig(normalization="layer", **TINY)).train()
+    bps, z = torch.rand(6, TINY["bps_dim"]), torch.randn(6, 5)
+    alone = generator(bps[:1], z[:1])
+    together = generator(bps, z)
+    # In training mode a row's output does not depend on the other rows of its batch (BatchNorm's does).
+    for a, b in zip(alone, together):
+        torch.testing.assert_close(a[0], b[0])
+    batch_norm = DexGenerator(GeneratorConfig(**TINY)).train()
+    assert not torch.allclose(batch_norm(bps[:2], z[:2])[1][0], batch_norm(bps, z)[1][0])
+    with pytest.raises(ValueError, match="plain module"):
+        FastGenerator(generator)
+    model = GraspModel(generator, DexEvaluator(EvaluatorConfig(**TINY)), precision="float32")
+    assert model.fast_generator is None
+    result = model.generate(np.zeros(TINY["bps_dim"], np.float32), 7, seed=3)
+    assert len(result) == 7 and np.all(np.isfinite(result.grasps.translations))
+    with pytest.raises(ValueError, match="normalization"):
+        GeneratorConfig(normalization="group")
+    with pytest.raises(DexdrakeError, match="normalization"):
+        recipes.load_recipe("gan", text="{normalization: group}")
+    with pytest.raises(DexdrakeError, match="normalization"):
+        recipes.load_recipe("evaluator", text="{normalization: layer}")
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the gate is not met yet (docs/training.md, 'The fitting gate')")
+def test_the_shipped_generator_recipe_passes_the_gate():
+    data = REPOSITORY / "datasets" / "sim_train_v2"
+    recipe = recipes.load_recipe("gan", filename=REPOSITORY / "configs" / "pretrained.yaml", name="generator")
+    result = gate.run_gate(gate.load_group(data), recipe, steps=800)
+    assert result.scores.precision >= gate.PRECISION_TARGET and result.scores.coverage >= gate.COVERAGE_TARGET
