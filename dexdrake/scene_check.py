@@ -362,7 +362,7 @@ class _PreparedScene:
     def cloud(self) -> typing.Optional["_CloudIndex"]:
         if self._cloud is None:
             points = np.asarray(self.scene.points_C, dtype=float).reshape(-1, 3)
-            self._cloud = _CloudIndex(points[_first_per_voxel(points, CLOUD_POINT_VOXEL)]) if len(points) else False
+            self._cloud = _CloudIndex(points) if len(points) else False
         return self._cloud or None
 
     def target_pixels(self) -> np.ndarray:
@@ -455,9 +455,15 @@ class _CloudIndex:
     """The cloud test's points (P, 3) with a summed-volume table of their occupied voxels and the
     points sorted by bucket (CLOUD_BUCKET cubes, x-major flat index; `before` per bucket)."""
 
-    def __init__(self, points: np.ndarray):
+    def __init__(self, cloud: np.ndarray):
+        # The first point per CLOUD_POINT_VOXEL cube (`_first_per_voxel`); those cubes are the table's voxels.
+        origin = cloud.min(axis=0)
+        keys = np.floor((cloud - origin) / CLOUD_POINT_VOXEL).astype(np.int64)
+        shape = keys.max(axis=0) + 1
+        occupied, first = np.unique((keys[:, 0] * shape[1] + keys[:, 1]) * shape[2] + keys[:, 2], return_index=True)
+        points = cloud[np.sort(first)]
         self.points = points
-        self.table = _VoxelTable(points, CLOUD_TABLE_VOXEL)
+        self.table = _VoxelTable(None, CLOUD_POINT_VOXEL, (origin, shape, occupied))
         self.origin = points.min(axis=0)
         index = np.floor((points - self.origin) / CLOUD_BUCKET).astype(np.int64)
         self.shape = index.max(axis=0) + 1
@@ -597,10 +603,10 @@ def _points_in_nodes(cloud, centres, axes, half, sweep, middle, extent, span: in
         return result
     node, relative = node.take(near), relative.take(near, axis=0)
     R = axes.take(node, axis=0)
-    step = sweep.take(node, axis=0)
-    # In the box's axes: local_i = sum_j R[j, i] relative_j (likewise the sweep).
+    # In the box's axes: local_i = sum_j R[j, i] relative_j (likewise the sweep, once per box).
     local = R[:, 0] * relative[:, 0, None] + R[:, 1] * relative[:, 1, None] + R[:, 2] * relative[:, 2, None]
-    direction = R[:, 0] * step[:, 0, None] + R[:, 1] * step[:, 1, None] + R[:, 2] * step[:, 2, None]
+    direction = (axes[:, 0] * sweep[:, 0, None] + axes[:, 1] * sweep[:, 1, None]
+                 + axes[:, 2] * sweep[:, 2, None]).take(node, axis=0)
     result[node[swept_contains(local, direction, half.take(node, axis=0))]] = True
     return result
 
@@ -670,14 +676,13 @@ def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
     # The occluding pixels there (`occluding_depth`, on the crop only), less those `_table_implied` drops.
     raw = np.asarray(scene.depth)
     raw = raw[v0:v1 + 1, u0:u1 + 1, 0] if raw.ndim == 3 else raw[v0:v1 + 1, u0:u1 + 1]
-    with np.errstate(invalid="ignore"):
-        valid = raw > 0  # false for NaN
-    valid &= raw < np.inf
-    if not config.occluded_by_target:
-        valid &= ~prepared.target_pixels()[v0:v1 + 1, u0:u1 + 1]
-    pixels = np.flatnonzero(valid)  # ascending: row-major
-    rows, columns = np.divmod(pixels, u1 - u0 + 1)
+    rows, columns = np.divmod(np.flatnonzero(raw < np.inf), u1 - u0 + 1)  # row-major; NaN is not < inf
     depth = raw[rows, columns].astype(np.float32)
+    valid = depth > 0
+    if not config.occluded_by_target:
+        valid &= ~prepared.target_pixels()[rows + v0, columns + u0]
+    valid = np.flatnonzero(valid)
+    rows, columns, depth = rows.take(valid), columns.take(valid), depth.take(valid)
     ceiling = None
     if plane and len(rows):
         # Drop the pixels whose ceiling is below the clearance: they occlude nothing here.
@@ -725,10 +730,10 @@ def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
     flat = boxes.reshape(-1, 4, 4)
     grids = _occlusion_grids(half, float(config.occlusion_resolution))
     samples = int(config.approach_samples)
-    if sum(len(grids[box]) for box in k) * samples <= OCCLUSION_DIRECT:
+    if grids[2].take(k).sum() * samples <= OCCLUSION_DIRECT:
         # Few cell centres: test them all.
         hit[rest[j[_occluded_cells(view, flat[:, :3, 3].take(index, axis=0), flat[:, :3, :3].take(index, axis=0),
-                                   k, grids, half, sweep[rest[j]], samples)]]] = True
+                                   k, grids, sweep[rest[j]], samples, (normal, offset) if plane else None)]]] = True
         return hit
     hit[rest] = _occlusion_search_fast(
         view, flat[:, :3, 3].take(index, axis=0), flat[:, :3, :3].take(index, axis=0), half[k], sweep[rest[j]], j,
@@ -746,29 +751,42 @@ def _grids(half_bytes: bytes, resolution: float) -> tuple:
             levels += 1
         parts = (2.0 * np.arange(2 ** levels) + 1.0) / 2 ** levels - 1.0
         grids.append(np.array(list(itertools.product(parts, repeat=3))) * box_half)
-    return tuple(grids)
+    counts = np.array([len(grid) for grid in grids])
+    return np.concatenate(grids), np.cumsum(counts) - counts, counts
 
 
 def _occlusion_grids(half: np.ndarray, resolution: float) -> tuple:
-    """Per box, its grid cells' centres in its own axes (n^3, 3): the box halved along every axis until
-    its largest full edge is at most ``resolution`` (`_occlusion_search_fast`'s leaves)."""
+    """The boxes' grid cells' centres in their own axes, all boxes' one after the other (G, 3), with
+    each box's first row and count: each box halved along every axis until its largest full edge is at
+    most ``resolution`` (`_occlusion_search_fast`'s leaves)."""
     return _grids(np.ascontiguousarray(half, dtype=float).tobytes(), float(resolution))
 
 
-def _occluded_cells(view, centres, axes, boxes, grids, half, sweep, samples: int) -> np.ndarray:
+def _occluded_cells(view, centres, axes, boxes, grids, sweep, samples: int, plane=None) -> np.ndarray:
     """Whether a grid-cell centre of each box (centres (M, 3), axes (M, 3, 3), box indices (M,) into
-    ``grids``, swept by (M, 3)) is occluded at one of the ``samples`` approach poses. -> (M,) bool."""
-    result = np.zeros(len(centres), dtype=bool)
+    ``grids``, swept by (M, 3)) is occluded at one of the ``samples`` approach poses; only the centres
+    behind the nearest occluding depth (plus the margin) and, given ``plane`` (table normal, offset),
+    below the highest ceiling can be. -> (M,) bool."""
+    cells, first, counts = grids
+    number = counts.take(boxes)
+    pair = np.repeat(np.arange(len(boxes)), number)
+    before = np.cumsum(number) - number
+    offset = cells.take(first.take(boxes).take(pair) + (np.arange(len(pair)) - before.take(pair)), axis=0)
+    R = axes.take(pair, axis=0)
+    offset = R[:, :, 0] * offset[:, 0, None] + R[:, :, 1] * offset[:, 1, None] + R[:, :, 2] * offset[:, 2, None]
+    # (centre + fraction * sweep) + R @ cell, for every cell and sample.
     fractions = np.linspace(0.0, 1.0, samples)
-    for box in np.unique(boxes):
-        chosen = np.flatnonzero(boxes == box)
-        grid = grids[box]  # (n, 3)
-        # centre + fraction * sweep + R @ offset, for every box, sample and cell.
-        offsets = np.einsum("mij,nj->mni", axes.take(chosen, axis=0), grid)  # (m, n, 3)
-        along = fractions[None, :, None] * sweep.take(chosen, axis=0)[:, None, :]  # (m, samples, 3)
-        points = (centres.take(chosen, axis=0)[:, None, None, :] + along[:, :, None, :] + offsets[:, None, :, :])
-        occluded = view.occluded(points.reshape(-1, 3)).reshape(len(chosen), -1)
-        result[chosen] = occluded.any(axis=1)
+    centre, step = centres.take(pair, axis=0), sweep.take(pair, axis=0)
+    points = np.empty((len(pair), samples, 3))
+    for sample, fraction in enumerate(fractions):
+        np.add(centre + fraction * step, offset, out=points[:, sample])
+    points = points.reshape(-1, 3)
+    candidates = points[:, 2] > view.nearest + view.margin - 1e-9
+    if plane is not None and view.highest is not None:
+        candidates &= points @ plane[0] + plane[1] < view.highest + 1e-9
+    candidates = np.flatnonzero(candidates)
+    result = np.zeros(len(boxes), dtype=bool)
+    result[pair.take(candidates[view.occluded(points.take(candidates, axis=0))] // samples)] = True
     return result
 
 
@@ -950,9 +968,13 @@ def swept_contains(local: np.ndarray, direction: np.ndarray, half: np.ndarray) -
     with np.errstate(divide="ignore", invalid="ignore"):
         first = (local - half) / direction
         second = (local + half) / direction
-    moving = np.abs(direction) > 1e-12
-    low = np.where(moving, np.minimum(first, second), np.where(np.abs(local) < half, -np.inf, np.inf))
-    high = np.where(moving, np.maximum(first, second), np.where(np.abs(local) < half, np.inf, -np.inf))
+    low, high = np.minimum(first, second), np.maximum(first, second)
+    still = np.abs(direction) <= 1e-12
+    if still.any():
+        # Along an axis it does not move: inside the slab for all t, or never.
+        inside = np.abs(local) < half
+        low = np.where(still, np.where(inside, -np.inf, np.inf), low)
+        high = np.where(still, np.where(inside, np.inf, -np.inf), high)
     start = np.maximum(np.maximum(np.maximum(low[:, 0], low[:, 1]), low[:, 2]), 0.0)
     end = np.minimum(np.minimum(np.minimum(high[:, 0], high[:, 1]), high[:, 2]), 1.0)
     return start <= end
@@ -971,13 +993,17 @@ class _VoxelTable:
     # Inclusion-exclusion signs of the 8 corners (x, y, z each low 0 / high 1, z fastest).
     SIGNS = np.array([(-1.0) ** (3 - sum(corner)) for corner in itertools.product((0, 1), repeat=3)])
 
-    def __init__(self, points: np.ndarray, voxel: float):
+    def __init__(self, points, voxel: float, grid=None):
+        """Of ``points`` (P, 3), or of ``grid`` = (origin, shape, flat indices of the occupied voxels)."""
         self.voxel = float(voxel)
-        self.origin = points.min(axis=0)
-        index = np.floor((points - self.origin) / self.voxel).astype(np.int64)
-        self.shape = index.max(axis=0) + 1
+        if grid is None:
+            origin = points.min(axis=0)
+            index = np.floor((points - origin) / self.voxel).astype(np.int64)
+            shape = index.max(axis=0) + 1
+            grid = (origin, shape, (index[:, 0] * shape[1] + index[:, 1]) * shape[2] + index[:, 2])
+        self.origin, self.shape, flat = grid
         occupied = np.zeros(tuple(self.shape), dtype=np.int32)
-        occupied.reshape(-1)[(index[:, 0] * self.shape[1] + index[:, 1]) * self.shape[2] + index[:, 2]] = 1
+        occupied.reshape(-1)[flat] = 1
         table = np.zeros(tuple(self.shape + 1), dtype=np.float64)
         table[1:, 1:, 1:] = occupied.cumsum(0).cumsum(1).cumsum(2)
         self.flat = table.ravel()
