@@ -21,16 +21,25 @@ kinematics at the candidate's joints), anywhere along the approach from its star
   rejected, every one by a finger link 3-11 cm behind the can's visible side).
 
 The tests run in that order and each runs only on the candidates still kept. `check_grasps` decides
-exactly that, vectorised over candidates and boxes, with bounds that settle most boxes without
-looking at a point: the boxes' poses by forward kinematics straight into the camera frame; the
-cloud test splits each swept box in eight while its axis-aligned bounds hold cloud points (a
-summed-volume table of occupied 4 mm voxels answers with 8 look-ups) and tests the points of 12 mm
-buckets exactly once a box's bounds fit in two buckets; the occlusion test first drops the pixels that
-cannot occlude a candidate that passed the table test (all the space behind them lies under the table
-plane: see `_table_implied`), and is settled at once when no occluding pixel is left in the
-candidates' image footprint (the usual case for one object on a table), else by a min-depth image
-pyramid over that footprint and the grid cells of the boxes it cannot clear. `reference_check_grasps`
-is the earlier, slower implementation of the same decisions (kept for the tests and the benchmark).
+exactly that, vectorised over candidates and boxes (numpy only), with bounds that settle most boxes
+without looking at a point:
+
+* kinematics: the palm's box (no joints) meets the table first, then forward kinematics straight into
+  the camera frame for the rest, all fingers of a depth in the tree at once (`_HandKinematics`);
+* cloud: each swept box is split in eight while its axis-aligned bounds hold an occupied 3 mm voxel
+  (a summed-volume table answers with 8 look-ups); one with an occupied voxel inside its inscribed
+  cube is a hit; once its bounds span at most CLOUD_BUCKET_SPAN 1 cm buckets (CLOUD_TAIL_SPAN for
+  the last few boxes) the points of those buckets are tested exactly;
+* occlusion: only the candidates' image footprint is read. Every pixel gets a ceiling, the highest
+  point above the table plane it can occlude (`_ceiling`); pixels whose ceiling is under the table
+  clearance cannot occlude a candidate that passed the table test and are dropped (with one object on
+  a table, usually every pixel left). A hand is clear when its footprint misses the pixels left, lies
+  in front of the nearest of them or above the highest ceiling; the boxes of the others by a
+  summed-area table of those pixels; the grid-cell centres of the boxes left are then projected
+  (OCCLUSION_DIRECT at most) or searched with min-depth and max-ceiling image pyramids.
+
+`reference_check_grasps` is the first, slower implementation of the same decisions, kept for the
+tests (tests/test_scene_check.py checks that both reject the same candidates) and the benchmark.
 
 Frames: C the depth camera's optical frame (+z out of the lens, +x right, +y down), G the grasp frame
 ``palm_link_robotiq``, F the frame the candidates are expressed in (X_CF maps it to C). Metres. One
@@ -54,10 +63,11 @@ from dexdrake.errors import DexdrakeError
 KEPT, TABLE, CLOUD, OCCLUDED = 0, 1, 2, 3
 REASONS = ("kept", "table", "cloud", "occluded")
 
-# The cloud test's points: one per cube of this side (m), the first in the cloud's order.
+# The cloud test's points: one per cube of this side (m), the first in the cloud's order; those cubes are
+# also the voxels of its summed-volume table.
 CLOUD_POINT_VOXEL = 0.003
-# The cloud test's summed-volume table: occupied voxels of this side (m).
-CLOUD_TABLE_VOXEL = 0.004
+# The reference's summed-volume table: occupied voxels of this side (m).
+REFERENCE_TABLE_VOXEL = 0.004
 # The cloud test's point buckets (m): a box whose swept bounds span at most CLOUD_BUCKET_SPAN buckets
 # per axis (full extent at most CLOUD_BUCKET_SPAN - 1 buckets) is tested against those buckets' points.
 CLOUD_BUCKET = 0.01
@@ -673,7 +683,8 @@ def _occluded_hits(prepared, boxes, half, sweep, config, table_tested):
         v0, v1 = int(np.clip(v_low.min(), 0, height - 1)), int(np.clip(v_high.max(), 0, height - 1))
     else:
         u0, u1, v0, v1 = 0, width - 1, 0, height - 1
-    # The occluding pixels there (`occluding_depth`, on the crop only), less those `_table_implied` drops.
+    # The occluding pixels there (`occluding_depth`, on the crop only), less those whose ceiling is under
+    # the clearance.
     raw = np.asarray(scene.depth)
     raw = raw[v0:v1 + 1, u0:u1 + 1, 0] if raw.ndim == 3 else raw[v0:v1 + 1, u0:u1 + 1]
     rows, columns = np.divmod(np.flatnonzero(raw < np.inf), u1 - u0 + 1)  # row-major; NaN is not < inf
@@ -1117,7 +1128,7 @@ class _ReferenceScene:
         # The exact test's points: one per cube of `voxel` (a dense camera cloud holds ~10 per cube).
         self.points = points[_voxel_subset(points, voxel)] if len(points) else points
         self.tree = cKDTree(self.points) if len(points) else None
-        self.grid = _VoxelCounts(points, CLOUD_TABLE_VOXEL) if len(points) else None
+        self.grid = _VoxelCounts(points, REFERENCE_TABLE_VOXEL) if len(points) else None
         self.pyramid = None
         if scene.depth is not None and scene.intrinsics is not None:
             self.pyramid = DepthPyramid(scene.depth)
@@ -1340,7 +1351,8 @@ def benchmark_scene(num_grasps: int = 1000, seed: int = 0):
 
 
 def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
-    """Median milliseconds of `check_grasps` on the `benchmark_scene` of `num_grasps` candidates.
+    """Median milliseconds of `check_grasps` on the `benchmark_scene` of `num_grasps` candidates (over
+    ``repeats`` runs, at least 10).
 
     ``scene_check_prepare_ms``: what is built once per observation (the cloud test's points, voxel
     table and buckets; the target's pixels); ``scene_check_ms``: the three tests (forward kinematics
@@ -1353,7 +1365,7 @@ def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
     scene, grasps = benchmark_scene(num_grasps, seed)
     config = SceneCheckConfig()
     prepare, check, occluding, reference = [], [], [], []
-    for _ in range(max(int(repeats), 1)):
+    for _ in range(max(int(repeats), 10)):  # a few milliseconds each: at least 10 for a steady median
         start = time.perf_counter()
         prepared = _PreparedScene(scene)
         prepared.cloud()

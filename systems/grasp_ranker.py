@@ -97,7 +97,8 @@ class GraspRanker(LeafSystem):
     Before scoring, the scene-consistency check (`dexdrake.scene_check`, ``scene_check``; on by
     default) drops candidates whose hand boxes, at the grasp pose or along the approach from
     ``approach_distance`` behind it, meet the cloud's RANSAC table plane, the observed cloud or the
-    space its depth image shows to be occluded. ``grasps`` is a `GraspCandidates` in the world frame (X_WG, m; 12 joints, rad); ``object_cloud`` the
+    space its depth image shows to be occluded by other surfaces than the target's (the target's own
+    shadow too with ``occluded_by_target``). ``grasps`` is a `GraspCandidates` in the world frame (X_WG, m; 12 joints, rad); ``object_cloud`` the
     `dexdrake.perception.SegmentedCloud` they were generated for. ``ranked_grasps`` holds the same
     grasps in the world frame with ``scores`` set, sorted descending, only those with score >= the
     threshold. With an evaluator checkpoint (the scenario's ``grasping.evaluator.checkpoint``) the score
