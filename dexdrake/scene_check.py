@@ -470,11 +470,12 @@ class _CloudIndex:
         origin = cloud.min(axis=0)
         keys = np.floor((cloud - origin) / CLOUD_POINT_VOXEL).astype(np.int64)
         shape = keys.max(axis=0) + 1
-        occupied, first = np.unique((keys[:, 0] * shape[1] + keys[:, 1]) * shape[2] + keys[:, 2], return_index=True)
-        points = cloud[np.sort(first)]
+        _, first = np.unique((keys[:, 0] * shape[1] + keys[:, 1]) * shape[2] + keys[:, 2], return_index=True)
+        first.sort()
+        points = cloud.take(first, axis=0)
         self.points = points
-        self.table = _VoxelTable(None, CLOUD_POINT_VOXEL, (origin, shape, occupied))
-        self.origin = points.min(axis=0)
+        self.table = _VoxelTable(origin, CLOUD_POINT_VOXEL, shape, keys.take(first, axis=0))
+        self.origin = origin  # the buckets' too (at or below every point)
         index = np.floor((points - self.origin) / CLOUD_BUCKET).astype(np.int64)
         self.shape = index.max(axis=0) + 1
         self.strides = np.array([self.shape[1] * self.shape[2], self.shape[2], 1], dtype=np.int64)
@@ -1004,21 +1005,17 @@ class _VoxelTable:
     # Inclusion-exclusion signs of the 8 corners (x, y, z each low 0 / high 1, z fastest).
     SIGNS = np.array([(-1.0) ** (3 - sum(corner)) for corner in itertools.product((0, 1), repeat=3)])
 
-    def __init__(self, points, voxel: float, grid=None):
-        """Of ``points`` (P, 3), or of ``grid`` = (origin, shape, flat indices of the occupied voxels)."""
-        self.voxel = float(voxel)
-        if grid is None:
-            origin = points.min(axis=0)
-            index = np.floor((points - origin) / self.voxel).astype(np.int64)
-            shape = index.max(axis=0) + 1
-            grid = (origin, shape, (index[:, 0] * shape[1] + index[:, 1]) * shape[2] + index[:, 2])
-        self.origin, self.shape, flat = grid
-        occupied = np.zeros(tuple(self.shape), dtype=np.int32)
-        occupied.reshape(-1)[flat] = 1
-        table = np.zeros(tuple(self.shape + 1), dtype=np.float64)
-        table[1:, 1:, 1:] = occupied.cumsum(0).cumsum(1).cumsum(2)
-        self.flat = table.ravel()
-        self.strides = np.array([(self.shape[1] + 1) * (self.shape[2] + 1), self.shape[2] + 1, 1], dtype=np.int64)
+    def __init__(self, origin: np.ndarray, voxel: float, shape: np.ndarray, occupied: np.ndarray):
+        """The voxels of side ``voxel`` from ``origin`` (3,), ``shape`` (3,) of them, those at integer
+        indices ``occupied`` (M, 3) occupied (a point in voxel i lies in origin + voxel * [i, i + 1))."""
+        self.voxel, self.origin, self.shape = float(voxel), origin, shape
+        self.strides = np.array([(shape[1] + 1) * (shape[2] + 1), shape[2] + 1, 1], dtype=np.int64)
+        # The table over one more plane on the low side of each axis, zero: cumulative sums in place.
+        table = np.zeros(tuple(shape + 1), dtype=np.float64)
+        table.reshape(-1)[(occupied + 1) @ self.strides] = 1.0
+        for axis in range(3):
+            np.cumsum(table, axis=axis, out=table)
+        self.flat = table.reshape(-1)
 
     def _count(self, low: np.ndarray, high: np.ndarray) -> np.ndarray:
         """Occupied voxels with index in [low, high) per axis ((M, 3) each, within [0, shape])."""
