@@ -241,3 +241,29 @@ def test_the_check_rejects_exactly_what_the_reference_rejects(occluded_by_target
         seen |= {code for code, number in enumerate(np.bincount(fast.reason, minlength=4)) if number}
     # Every reason occurs (the occluded one only where the target occludes: one object on a table).
     assert seen >= ({KEPT, TABLE, CLOUD, OCCLUDED} if occluded_by_target else {KEPT, TABLE, CLOUD})
+
+
+@pytest.mark.parametrize("change", ["depth_with_channel", "nan_pixels", "no_cloud", "no_table", "near_camera"])
+def test_odd_inputs_get_the_references_decisions(change):
+    import dataclasses
+
+    from dexdrake.scene_check import benchmark_scene
+
+    scene, grasps = benchmark_scene(60, seed=2)
+    X_CF = None
+    if change == "depth_with_channel":
+        scene = dataclasses.replace(scene, depth=scene.depth[..., None])
+    elif change == "nan_pixels":
+        noisy = np.where(np.random.default_rng(0).random(scene.depth.shape) < 0.1, np.nan, scene.depth)
+        scene = dataclasses.replace(scene, depth=noisy.astype(np.float32))
+    elif change == "no_cloud":
+        scene = dataclasses.replace(scene, points_C=np.zeros((0, 3)))
+    elif change == "no_table":
+        scene = dataclasses.replace(scene, table_normal_C=None)
+    else:  # hands reaching behind the camera's z = 1 mm plane
+        X_CF = np.eye(4)
+        X_CF[2, 3] = -0.55
+    for occluded_by_target in (False, True):
+        config = SceneCheckConfig(occluded_by_target=occluded_by_target)
+        assert np.array_equal(check_grasps(grasps, scene, X_CF, config).reason,
+                              reference_check_grasps(grasps, scene, X_CF, config).reason)
