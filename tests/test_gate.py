@@ -129,3 +129,17 @@ def test_the_shipped_generator_recipe_passes_the_gate():
     recipe = recipes.load_recipe("gan", filename=REPOSITORY / "configs" / "pretrained.yaml", name="generator")
     result = gate.run_gate(gate.load_group(data), recipe, steps=800)
     assert result.scores.precision >= gate.PRECISION_TARGET and result.scores.coverage >= gate.COVERAGE_TARGET
+
+
+@pytest.mark.parametrize("normalization", ["batch", "layer"])
+def test_forward_many_is_forward_on_repeated_clouds(normalization):
+    torch.manual_seed(0)
+    generator = DexGenerator(GeneratorConfig(normalization=normalization, **TINY)).train()
+    bps, z = torch.rand(5, TINY["bps_dim"]), torch.randn(5, 7, 5)
+    for mode in ("train", "eval"):
+        getattr(generator, mode)()
+        expected = generator(bps.repeat_interleave(7, dim=0), z.reshape(35, 5))
+        for a, b in zip(expected, generator.forward_many(bps, z)):
+            torch.testing.assert_close(b, a, atol=1e-6, rtol=1e-5)
+    with pytest.raises(ValueError, match="4 clouds"):
+        generator.forward_many(bps, z[:4])

@@ -25,6 +25,7 @@ import dataclasses as dc
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from dexdrake.learning.rotations import rotation_6d_to_matrix
@@ -194,6 +195,39 @@ class DexGenerator(nn.Module):
         x0 = torch.cat((z, self.bn_bps(bps)), dim=1)
         x = self.rb1(x0)
         x = self.rb2(torch.cat((x0, x), dim=1))
+        return self.rotation_head(x), self.translation_head(x), self.joints_head(x)
+
+    def forward_many(self, bps: torch.Tensor, z: torch.Tensor):
+        """bps (B, bps_dim), z (B, M, latent_dim) -> rotation_6d (B·M, 6), translation (B·M, 3), joints
+        (B·M, J), cloud-major (row b·M + m): `forward(bps.repeat_interleave(M, 0), z.reshape(B·M, -1))`
+        with the BPS columns of each block's first Linear and shortcut multiplied once per cloud
+        instead of once per sample (the training-time form of inference.FastGenerator's saving).
+
+        Outputs agree with `forward` to float rounding in either mode; in training mode the input
+        BatchNorm's running variance is updated from B rows instead of B·M copies of them (an unbiased
+        factor B/(B-1) instead of B·M/(B·M-1)).
+        """
+        count, samples, latent = z.shape
+        if bps.shape[0] != count:
+            raise ValueError(f"bps has {bps.shape[0]} rows but z has {count} clouds")
+        if self.rb1.shortcut is None or self.rb2.shortcut is None:  # identity shortcut: nothing to split
+            return self(bps.repeat_interleave(samples, dim=0), z.reshape(count * samples, latent))
+        x_bps = self.bn_bps(bps)  # (B, D)
+
+        def block(rb: ResBlock, previous):
+            def linear(layer: nn.Linear):
+                weight = layer.weight
+                out = F.linear(x_bps, weight[:, latent : latent + x_bps.shape[1]], layer.bias)[:, None, :]
+                out = out + F.linear(z, weight[:, :latent])
+                if previous is not None:
+                    out = out + F.linear(previous, weight[:, latent + x_bps.shape[1] :])
+                return out.reshape(count * samples, -1)
+
+            hidden = rb.activation(rb.bn1(linear(rb.fc1)))
+            branch = rb.bn2(rb.fc2(hidden))
+            return rb.activation(rb.activation(linear(rb.shortcut)) + branch).reshape(count, samples, -1)
+
+        x = block(self.rb2, block(self.rb1, None)).reshape(count * samples, -1)
         return self.rotation_head(x), self.translation_head(x), self.joints_head(x)
 
     def sample_latent(self, count: int, generator: torch.Generator | None = None) -> torch.Tensor:

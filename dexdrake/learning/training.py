@@ -267,7 +267,10 @@ class GanStrategy:
         # M = latent_samples grasps per BPS row, row-major: generated row b * M + m belongs to item b.
         bps_fake = bps if samples == 1 else bps.repeat_interleave(samples, dim=0)
         z = torch.randn(count * samples, generator.config.latent_dim, generator=noise).to(bps.device)
-        rotation_6d, translation, joints = generator(bps_fake, z)
+        if samples == 1:
+            rotation_6d, translation, joints = generator(bps_fake, z)
+        else:  # the BPS columns once per row, not once per latent (same outputs)
+            rotation_6d, translation, joints = generator.forward_many(bps, z.reshape(count, samples, -1))
         rotation = rotation_6d_to_matrix(rotation_6d).reshape(count * samples, 9)
         ones_real = torch.ones(count, device=bps.device)
         zeros_fake = torch.zeros(count * samples, device=bps.device)
