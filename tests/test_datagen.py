@@ -166,3 +166,46 @@ def test_scheduler_address_uses_an_existing_cluster(tmp_path):
     assert summary["complete"] and summary["timing"]["workers"] == 1
     record = open_dataset(tmp_path).objects[0]
     assert record.name == "mug_00" and record.num_grasps == 1 and record.num_views == 1
+    # The summary rebuilt from the shards and the stored plan alone is the run's own.
+    from dexdrake.datagen.runner import refresh_summary
+
+    (tmp_path / "summary.md").unlink()
+    rebuilt = refresh_summary(tmp_path)
+    assert rebuilt["per_object"] == summary["per_object"] and rebuilt["totals"] == summary["totals"]
+    assert rebuilt["per_family"]["mug"]["trials"] == 1 and (tmp_path / "summary.md").is_file()
+
+
+def test_family_rates_group_variants_and_keep_both_criteria():
+    from dexdrake.datagen.runner import family_of, family_rates, summary_markdown
+
+    assert family_of("mug_03") == "mug" and family_of("power_drill") == "power_drill" and family_of("l_shape_00") == "l_shape"
+
+    def entry(trials, lifted, risen, collision, poses):
+        outcomes = {"lifted": lifted, "slipped": 0, "dropped": trials - lifted - collision, "collision": collision}
+        return {"split": "train", "trials": trials, "outcomes": outcomes, "risen": risen, "views": 3,
+                "positive_rate": 0.0, "risen_rate": 0.0, "collision_rate": 0.0,
+                "poses": {str(k): {"trials": 5, "lifted": v} for k, v in enumerate(poses)}}
+
+    per_object = {"mug_00": entry(10, 4, 5, 0, [4, 0]), "mug_01": entry(12, 2, 3, 2, [2]),
+                  "knife_00": entry(6, 0, 1, 0, [0])}
+    families = family_rates(per_object)
+    assert list(families) == ["knife", "mug"]
+    mug = families["mug"]
+    assert (mug["objects"], mug["trials"], mug["simulated"], mug["lifted"], mug["risen"]) == (2, 22, 20, 6, 8)
+    assert mug["lifted_rate"] == 0.3 and mug["risen_rate"] == 0.4
+    assert (mug["poses"], mug["poses_without_lifted"]) == (3, 1) and families["knife"]["poses_without_lifted"] == 1
+    summary = {"settings": {"seed": 0}, "complete": True, "shards": {"done": 1, "planned": 1},
+               "totals": {"objects": 3, "trials": 28, "outcomes": {}, "positive_rate": 0.0, "risen_rate": 0.0,
+                          "collision_rate": 0.0, "views": 9, "views_skipped": {}},
+               "timing": {"wall_time_s": 1.0, "trials_this_run": 0, "workers": 1, "trials_per_s": 0.0,
+                          "trials_per_s_per_worker": 0.0},
+               "per_object": per_object}
+    text = summary_markdown(summary)
+    assert "| mug | 2 | 22 | 20 | 30.0% | 40.0% | 1 of 3 |" in text and text.index("Per family") < text.index("| mug_00 |")
+
+
+def test_refresh_summary_needs_a_datagen_output(tmp_path):
+    from dexdrake.datagen import runner
+
+    with pytest.raises(DexdrakeError, match="plan.json"):
+        runner.refresh_summary(tmp_path)

@@ -273,9 +273,29 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
                    "trials_per_s": round(trials_per_second, 4),
                    "trials_per_s_per_worker": round(trials_per_second / workers, 4) if workers else 0.0,
                    "shard_compute_time_s_all": round(compute_time, 3)},
+        "per_family": family_rates(per_object),
         "per_object": per_object,
         "complete": done == len(plan.shards),
     }
+
+
+def refresh_summary(out) -> dict:
+    """Rewrite summary.json / summary.md of the dataset `out` from its shards and stored plan (for a
+    summary format that changed after the data was made); the last run's timing is kept."""
+    out = Path(out)
+    stored = shard_lib.read_plan(out)
+    if stored is None:
+        raise DexdrakeError(f"{out} has no {shard_lib.PLAN_FILE}; it is not a dexdrake datagen output")
+    settings = stored["settings"]
+    plan = shard_lib.RunPlan(settings=shard_lib.PlanSettings(**{**settings, "objects": tuple(settings["objects"])}),
+                             shards=tuple(shard_lib.ShardSpec(**spec) for spec in stored["shards"]))
+    previous = {}
+    if (out / SUMMARY_JSON).is_file():
+        previous = json.loads((out / SUMMARY_JSON).read_text()).get("timing", {})
+    run = {"trials": previous.get("trials_this_run", 0), "shards": 0, "failed": {}, "workers": previous.get("workers", 0)}
+    summary = build_summary(out, plan, run, previous.get("wall_time_s", 0.0), resumed=True)
+    write_summary(out, summary)
+    return summary
 
 
 def write_summary(out: Path, summary: dict) -> None:
@@ -285,6 +305,36 @@ def write_summary(out: Path, summary: dict) -> None:
         temporary = out / f".{name}.{os.getpid()}.tmp"
         temporary.write_text(text)
         os.replace(temporary, out / name)
+
+
+def family_of(object_name: str) -> str:
+    """The family of a library object name: ``mug_03`` -> ``mug``; a name without a ``_NN`` variant
+    suffix (the YCB stand-ins of the test split, user meshes) is its own family."""
+    stem, _, suffix = object_name.rpartition("_")
+    return stem if stem and suffix.isdigit() else object_name
+
+
+def family_rates(per_object: dict) -> dict[str, dict]:
+    """Per family (`family_of`): objects, trials, simulated trials, lifted and risen counts, their rates
+    over the simulated trials (both criteria: lifted and held / the paper's rise > 15 cm), and how many
+    of the family's tried resting poses have no lifted grasp."""
+    families: dict[str, dict] = {}
+    for name, entry in per_object.items():
+        family = families.setdefault(family_of(name), {"objects": 0, "trials": 0, "simulated": 0, "lifted": 0,
+                                                       "risen": 0, "poses": 0, "poses_without_lifted": 0})
+        family["objects"] += 1
+        family["trials"] += entry["trials"]
+        family["simulated"] += entry["trials"] - entry["outcomes"]["collision"]
+        family["lifted"] += entry["outcomes"]["lifted"]
+        family["risen"] += entry.get("risen", 0)
+        poses = entry.get("poses", {}).values()
+        family["poses"] += len(poses)
+        family["poses_without_lifted"] += sum(1 for pose in poses if pose["lifted"] == 0)
+    for family in families.values():
+        simulated = family["simulated"]
+        family["lifted_rate"] = round(family["lifted"] / simulated, 4) if simulated else 0.0
+        family["risen_rate"] = round(family["risen"] / simulated, 4) if simulated else 0.0
+    return dict(sorted(families.items()))
 
 
 def summary_markdown(summary: dict) -> str:
@@ -303,6 +353,17 @@ def summary_markdown(summary: dict) -> str:
         "poses without a lifted grasp | views |",
         "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|",
     ]
+    families = family_rates(summary["per_object"])
+    family_lines = [
+        "", "## Per family", "",
+        "| family | objects | trials | simulated | lifted / simulated | rose > 15 cm / simulated | poses without a lifted grasp |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for family, row in families.items():
+        family_lines.append(f"| {family} | {row['objects']} | {row['trials']} | {row['simulated']} | {row['lifted_rate']:.1%} | "
+                            f"{row['risen_rate']:.1%} | {row['poses_without_lifted']} of {row['poses']} |")
+    family_lines += ["", "## Per object", ""]
+    lines[-2:-2] = family_lines
     for name, entry in summary["per_object"].items():
         o = entry["outcomes"]
         empty = [k for k, pose in sorted(entry.get("poses", {}).items()) if pose["lifted"] == 0]
