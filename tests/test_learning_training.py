@@ -560,3 +560,16 @@ def test_num_threads_applies_during_training_and_is_restored(toy_train):
         torch.set_num_threads(previous)
     with pytest.raises(DexdrakeError, match="num_threads"):
         training.TrainingConfig(num_threads=0)
+
+
+def test_kl_warmup_ramps_the_kl_weight_per_epoch():
+    from dexdrake.learning.networks import FFHGenerator, FFHNetConfig
+
+    config = training.TrainingConfig(kl_weight=0.01, kl_warmup_epochs=4, epochs=5, batch_size=8, progress=False)
+    objects = tiny_objects(count=4, views=6)
+    network_config = FFHNetConfig(generator=GeneratorConfig(bps_dim=32, **TINY), bps_dim=32, **TINY)
+    result = training.train_vae(dataset.GeneratorTrainingSet(objects, seed=0), config=config, network_config=network_config)
+    weights = [row["kl_weight"] for row in result.history]
+    np.testing.assert_allclose(weights, [0.0025, 0.005, 0.0075, 0.01, 0.01])
+    with pytest.raises(DexdrakeError, match="kl_warmup_epochs"):
+        training.TrainingConfig(kl_warmup_epochs=-1)

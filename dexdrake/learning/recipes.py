@@ -72,6 +72,8 @@ class TrainingRecipe:
     # gan and vae: the generator's normalisation layers, "batch" (the paper's) or "layer" (per sample;
     # networks.GeneratorConfig.normalization).
     normalization: str = "batch"
+    # vae only: epochs over which the KL weight rises from 0 to its value (0: constant; KL annealing).
+    kl_warmup_epochs: int = 0
     # Residual block hidden width.
     hidden_width: int = 256
     # Residual block output width.
@@ -101,6 +103,7 @@ _ONLY_FOR = {
     "latent_samples": (("gan",), "--latent-samples"),
     "samples_per_view": (("gan", "vae"), "--samples-per-view"),
     "normalization": (("gan", "vae"), "the recipe key normalization"),
+    "kl_warmup_epochs": (("vae",), "the recipe key kl_warmup_epochs"),
     "approach_negatives": (("evaluator",), "--approach-negatives"),
 }
 
@@ -115,6 +118,8 @@ def check_recipe(recipe: TrainingRecipe, where: str = "recipe") -> None:
         value = getattr(recipe, key)
         if value is not None and value < 1:
             raise DexdrakeError(f"{where}: {key} must be >= 1, got {value}")
+    if recipe.kl_warmup_epochs < 0:
+        raise DexdrakeError(f"{where}: kl_warmup_epochs must be >= 0, got {recipe.kl_warmup_epochs}")
     if recipe.batch_size is not None and recipe.batch_size < 2:
         raise DexdrakeError(f"{where}: batch_size must be >= 2 (batch norm), got {recipe.batch_size}")
     if not 0 <= recipe.seed <= MAX_SEED:

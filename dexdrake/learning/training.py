@@ -99,6 +99,10 @@ class TrainingConfig:
     rotation_weight: float = 1.0
     joints_weight: float = 10.0
     kl_weight: float = 5e-3
+    # cVAE only: the KL weight rises linearly from 0 to kl_weight over this many epochs (0: constant).
+    # KL annealing lets the encoder put information into z before the prior pulls it back, the usual
+    # remedy for a decoder that ignores z (posterior collapse: the shipped FFHNet's samples spread 1.5 mm).
+    kl_warmup_epochs: int = 0
     # GAN only: False trains the vanilla cGAN (adversarial loss only), the paper's ablation.
     distance_losses: bool = True
     # GAN only: what the generator's distance terms compare a generated grasp with (docs/training.md).
@@ -140,6 +144,8 @@ class TrainingConfig:
             raise DexdrakeError(
                 f"unknown distance_target {self.distance_target!r}; use one of {', '.join(DISTANCE_TARGETS)}"
             )
+        if self.kl_warmup_epochs < 0:
+            raise DexdrakeError(f"kl_warmup_epochs must be >= 0, got {self.kl_warmup_epochs}")
         if self.num_threads is not None:
             self.num_threads = int(self.num_threads)
             if self.num_threads < 1:
@@ -342,6 +348,12 @@ class VaeStrategy:
         self.config = config
         self.networks = {"ffhnet": network}
         self.optimisers = {"ffhnet": _adam(network, config)}
+        self.kl_weight = config.kl_weight
+
+    def set_epoch(self, epoch: int) -> None:
+        """The epoch's KL weight: TrainingConfig.kl_weight, ramped over kl_warmup_epochs (epoch 0 is the first)."""
+        warmup = self.config.kl_warmup_epochs
+        self.kl_weight = self.config.kl_weight * (min(1.0, (epoch + 1) / warmup) if warmup else 1.0)
 
     def step(self, batch: dict, noise: torch.Generator) -> dict[str, float]:
         network, optimiser = self.networks["ffhnet"], self.optimisers["ffhnet"]
@@ -354,10 +366,11 @@ class VaeStrategy:
         rotation = rotation_6d_to_matrix(rotation_6d).reshape(-1, 9)
         kl = (-0.5 * (1.0 + logvar - mu.pow(2) - logvar.exp()).sum(dim=1)).mean()
         terms = _distance_terms(self.config, rotation, translation, joints, batch)
-        loss = self.config.kl_weight * kl + _weighted_distance(self.config, terms)
+        loss = self.kl_weight * kl + _weighted_distance(self.config, terms)
         loss.backward()
         optimiser.step()
-        return {"loss": loss.item(), "kl": kl.item(), **{name: value.item() for name, value in terms.items()}}
+        return {"loss": loss.item(), "kl": kl.item(), "kl_weight": self.kl_weight,
+                **{name: value.item() for name, value in terms.items()}}
 
 
 class EvaluatorStrategy:
@@ -525,6 +538,8 @@ def _fit(strategy, training_set, config: TrainingConfig, out_dir, resume: bool, 
     try:
         for epoch in range(start_epoch, config.epochs):
             training_set.set_epoch(epoch)
+            if hasattr(strategy, "set_epoch"):
+                strategy.set_epoch(epoch)
             for network in strategy.networks.values():
                 network.train()
             sums: dict[str, float] = {}
@@ -643,6 +658,7 @@ def config_from_recipe(recipe, device: str = "cpu", progress: bool = True) -> Tr
         distance_losses=recipe.distance_losses, progress=progress,
         distance_target=recipe.distance_target, latent_samples=recipe.latent_samples,
         positives_per_item=recipe.positives_per_item, num_threads=recipe.threads,
+        kl_warmup_epochs=recipe.kl_warmup_epochs,
     )
 
 
