@@ -1,11 +1,17 @@
-"""`dexdrake datagen`: build a grasp dataset (lift-trial labelled grasps + rendered views) on Dask."""
+"""`dexdrake datagen`: build a grasp dataset (lift-trial labelled grasps + rendered views) on Dask; with
+``--proposals MODEL``, a proposal dataset (a generator's and the heuristic's scene-checked proposals for
+rendered scenes, executed; dexdrake.datagen.proposals)."""
 
 from __future__ import annotations
 
 import json
 import sys
 
-from dexdrake.cli.arguments import MAX_SEED, positive_int, seed
+from dexdrake.cli.arguments import MAX_SEED, float_range, int_range, positive_int, seed
+
+# Flags only a proposal run reads (argparse dest), and their defaults (dexdrake.datagen.proposals.ProposalSettings).
+PROPOSAL_FLAGS = {"scenes_per_object": 40, "scenes_per_shard": 4, "generated_per_scene": 8, "heuristic_per_scene": 4,
+                  "candidates": 200, "approach_distance": 0.025}
 
 
 def register(subparsers) -> None:
@@ -43,6 +49,31 @@ def register(subparsers) -> None:
     parser.add_argument("--render-views", action="store_true",
                         help="only render the view cache of DIR's compact shards (deterministic; ~30 ms a view), "
                              "nothing else; the other options are ignored")
+    proposals = parser.add_argument_group(
+        "proposal runs", "With --proposals MODEL: per object, resting pose and scene, one rendered view; MODEL's "
+        "generator samples --candidates grasps on it and the heuristic as many, the scene check drops those whose hand "
+        "meets the table, the cloud or occluded space, and the first survivors of each are executed by the lift trial "
+        "with dexdrake evaluate's guarded approach. Stored as their own dataset (same shards; per grasp its scene and "
+        "proposer; docs/dataset.md). --grasps-per-object, --views-per-object, --grasps-per-shard are not used.")
+    proposals.add_argument("--proposals", default=None, metavar="MODEL",
+                           help="label proposals instead of heuristic grasp data: a model folder of `dexdrake train` "
+                                "(with generator/), or 'pretrained' for the shipped model")
+    proposals.add_argument("--scenes-per-object", type=positive_int, default=None, metavar="N",
+                           help=f"scenes (one view each) per object (default {PROPOSAL_FLAGS['scenes_per_object']})")
+    proposals.add_argument("--scenes-per-shard", type=positive_int, default=None, metavar="N",
+                           help=f"at most N scenes per shard (default {PROPOSAL_FLAGS['scenes_per_shard']})")
+    proposals.add_argument("--generated-per-scene", type=int_range(0, 10_000), default=None, metavar="N",
+                           help=f"generated grasps kept after the scene check and executed per scene "
+                                f"(default {PROPOSAL_FLAGS['generated_per_scene']})")
+    proposals.add_argument("--heuristic-per-scene", type=int_range(0, 10_000), default=None, metavar="N",
+                           help=f"heuristic grasps kept after the scene check and executed per scene "
+                                f"(default {PROPOSAL_FLAGS['heuristic_per_scene']})")
+    proposals.add_argument("--candidates", type=int_range(1, 100_000), default=None, metavar="N",
+                           help=f"candidates drawn per scene and method before the scene check "
+                                f"(default {PROPOSAL_FLAGS['candidates']}, dexdrake evaluate's batch)")
+    proposals.add_argument("--approach-distance", type=float_range(0.0, 0.2), default=None, metavar="M",
+                           help=f"guarded approach of the executing lift trial in m "
+                                f"(default {PROPOSAL_FLAGS['approach_distance']}, dexdrake evaluate's)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     parser.set_defaults(handler=run)
 
@@ -69,10 +100,17 @@ def run(args) -> int:
               f"rendered {counts['rendered_views']} views of {counts['rendered_shards']} shards "
               f"({counts['cached_shards']} already cached)")
         return 0
+    given = [f"--{dest.replace('_', '-')}" for dest in PROPOSAL_FLAGS if getattr(args, dest) is not None]
+    if args.proposals is None and given:
+        from dexdrake.errors import DexdrakeError
+
+        raise DexdrakeError(f"{', '.join(given)} only apply to a proposal run; add --proposals MODEL or drop them")
     objects = resolve_objects(args.objects, args.split)
     width, height = args.image_size
     view_config = {} if (width, height) == (640, 480) else {"width": int(width), "height": int(height)}
     sources = tuple(args.objects) if args.objects else tuple(obj.name for obj in objects)
+    if args.proposals is not None:
+        return _run_proposals(args, sources, view_config)
     settings = PlanSettings(seed=args.seed, objects=sources,
                             grasps_per_object=args.grasps_per_object, views_per_object=args.views_per_object,
                             poses_per_object=args.poses_per_object, grasps_per_shard=args.grasps_per_shard,
@@ -91,6 +129,37 @@ def run(args) -> int:
     failed = summary["shards"]["failed"]
     if failed:
         print(f"dexdrake datagen: {len(failed)} shards failed ({', '.join(sorted(failed))}); "
+              "rerun the same command to retry them", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _run_proposals(args, sources, view_config) -> int:
+    """`dexdrake datagen --proposals MODEL`: the proposal dataset (dexdrake.datagen.proposals)."""
+    from pathlib import Path
+
+    from dexdrake.datagen.proposals import ProposalOptions, proposal_settings, run_proposals
+    from dexdrake.errors import DexdrakeError
+
+    if args.compact:
+        raise DexdrakeError("--compact does not apply to a proposal run (its shards keep their few views); drop it")
+    values = {dest: default if getattr(args, dest) is None else getattr(args, dest)
+              for dest, default in PROPOSAL_FLAGS.items()}
+    settings, model_dir = proposal_settings(args.proposals, seed=args.seed, objects=sources,
+                                            poses_per_object=args.poses_per_object, view_config=view_config, **values)
+    options = ProposalOptions(out=Path(args.out), settings=settings, model_dir=model_dir, workers=args.workers,
+                              scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty())
+    summary = run_proposals(options)
+    if args.json:
+        json.dump(summary, sys.stdout)
+        sys.stdout.write("\n")
+    else:
+        from dexdrake.datagen.runner import SUMMARY_MD
+
+        sys.stdout.write(Path(args.out, SUMMARY_MD).read_text())
+    failed = summary["shards"]["failed"]
+    if failed:
+        print(f"dexdrake datagen: {len(failed)} proposal shards failed ({', '.join(sorted(failed))}); "
               "rerun the same command to retry them", file=sys.stderr)
         return 1
     return 0
