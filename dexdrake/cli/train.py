@@ -24,6 +24,7 @@ RECIPE_FLAGS = {
     "checkpoint_every": "checkpoint_every", "distance_losses": "distance_losses", "distance_target": "distance_target",
     "latent_samples": "latent_samples", "positives_per_item": "positives_per_item",
     "samples_per_view": "samples_per_view", "approach_negatives": "approach_negatives", "mix_poses": "mix_poses",
+    "proposals": "proposals", "proposal_share": "proposal_share",
     "hidden_width": "hidden_width", "block_width": "block_width", "threads": "threads",
 }
 
@@ -76,6 +77,11 @@ def register(subparsers) -> None:
     parser.add_argument("--approach-negatives", type=fraction, default=None, metavar="FRACTION",
                         help="evaluator only: share of the hard negatives made by pushing a lifted grasp 2-5 cm "
                              "into the object along its approach axis (default 0, the paper's mix)")
+    parser.add_argument("--proposals", default=None, metavar="DIR",
+                        help="evaluator only: a proposal dataset (dexdrake datagen --proposals) whose executed "
+                             "proposals of the split's objects join the mix, paired with their own scenes")
+    parser.add_argument("--proposal-share", type=fraction, default=None, metavar="FRACTION",
+                        help="evaluator only: the share of every epoch's items that are proposals (default 0.3)")
     parser.add_argument("--mix-poses", action="store_const", const=True, default=None,
                         help="pair each view with grasps from every resting pose of its object, not only its own "
                              "(the default keeps a view with the grasps tried in the pose it shows)")
@@ -126,8 +132,19 @@ def _train(recipe, objects, bps_dim: int, data_dir, out, args, *, resume: bool):
     from dexdrake.learning import training
 
     metadata = {"dataset": str(data_dir), "split": recipe.split, "views_paired_by_pose": not recipe.mix_poses}
+    proposals = None
+    if recipe.proposals is not None:
+        from dexdrake.errors import DexdrakeError
+        from dexdrake.learning.proposal_data import read_proposals
+
+        proposals = read_proposals(recipe.proposals, split=recipe.split)
+        dims = {p.record.bps_dim for p in proposals}
+        if dims != {bps_dim}:
+            raise DexdrakeError(f"proposal dataset {recipe.proposals} has BPS length {sorted(dims)}, the dataset "
+                                f"{data_dir} {bps_dim}; make both with the same basis")
+        metadata["proposal_grasps"] = sum(p.num_grasps for p in proposals)
     return training.train_recipe(recipe, objects, bps_dim, out, device=args.device, progress=not args.no_progress,
-                                 resume=resume, metadata=metadata)
+                                 resume=resume, metadata=metadata, proposals=proposals)
 
 
 def _run_all(args) -> int:

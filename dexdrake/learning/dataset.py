@@ -604,12 +604,24 @@ class EvaluatorTrainingSet(_TrainingSet):
     """Evaluator items, per object and epoch: n = max(#grasps, #views) examples, of which about 30 %
     lifted grasps (label 1), 30 % executed failures (0) and 40 % hard negatives (0), each paired with a
     random view of its object and expressed in that view's centroid frame. An object without failures
-    gets hard negatives in their place; one without positives contributes only its failures."""
+    gets hard negatives in their place; one without positives contributes only its failures.
+
+    With `proposals` (dexdrake.learning.proposal_data.ProposalRecord list: executed proposals of a
+    generator and the heuristic, `dexdrake datagen --proposals`), a fixed share `proposal_share` of every
+    epoch's items are proposals: P = round(share · n_base / (1 - share)) of them beside the n_base items
+    above, each paired with the view of the scene it was proposed for (label 1 = lifted, 0 = any other
+    outcome). They are drawn without replacement, cycling through all proposals in a fresh random order
+    each epoch, so every proposal is seen about equally often. `is_proposal` (len,) says which items are.
+    """
 
     keys = ("bps", "rotation", "translation", "label")
+    # The proposal share when `proposals` are given without one (issue 10: at least 30 %).
+    DEFAULT_PROPOSAL_SHARE = 0.3
 
-    def __init__(self, objects: list[ObjectRecord], seed: int = 0, mix: EvaluatorMix = EvaluatorMix()):
+    def __init__(self, objects: list[ObjectRecord], seed: int = 0, mix: EvaluatorMix = EvaluatorMix(),
+                 proposals=None, proposal_share: float | None = None):
         self.mix = mix
+        self._prepare_proposals(proposals, proposal_share)
         failure_codes = outcome_codes(list(mix.failure_outcomes))
         usable = []
         for record in objects:
@@ -619,8 +631,54 @@ class EvaluatorTrainingSet(_TrainingSet):
             raise DexdrakeError("no object has views and executed grasps; the evaluator cannot be trained")
         self._failure_masks = [np.isin(r.grasp_outcomes, failure_codes) for r in usable]
         super().__init__(usable, seed)
+        if self._proposal_count:
+            # The proposals' scene views sit after the objects' own views (the items' "view" indices say so).
+            self.bps = np.concatenate([self.bps, self._proposal_bps])
+            del self._proposal_bps
+
+    def _prepare_proposals(self, proposals, share) -> None:
+        """Stack the proposals' grasps (object frame), labels and scene views (the class docstring)."""
+        proposals = [p for p in (proposals or []) if p.num_grasps]
+        if share is None:
+            share = self.DEFAULT_PROPOSAL_SHARE if proposals else 0.0
+        share = float(share)
+        if not 0.0 <= share < 1.0 or (proposals and share == 0.0):
+            raise DexdrakeError(f"proposal_share must be a fraction in (0, 1) when proposals are given, got {share}")
+        if share > 0.0 and not proposals:
+            raise DexdrakeError("proposal_share > 0 needs proposals with executed grasps (dexdrake datagen --proposals)")
+        self.proposal_share = share
+        self._proposal_count = sum(p.num_grasps for p in proposals)
+        if not proposals:
+            return
+        view_offsets = np.concatenate([[0], np.cumsum([p.num_scenes for p in proposals])[:-1]])
+        self._proposal_view = np.concatenate([p.grasp_view + offset for p, offset in zip(proposals, view_offsets)])
+        self._proposal_R_OG = np.concatenate([p.record.grasp_rotations for p in proposals]).astype(np.float64)
+        self._proposal_p_OG = np.concatenate([p.record.grasp_translations for p in proposals]).astype(np.float64)
+        self._proposal_label = np.concatenate([p.record.positive_mask for p in proposals]).astype(np.float64)
+        self._proposal_X_CO = np.concatenate([p.record.view_X_CO for p in proposals])
+        self._proposal_bps = np.concatenate([p.record.view_bps.astype(np.float32) for p in proposals])
+
+    @property
+    def is_proposal(self) -> np.ndarray:
+        """(len,) bool: which of this epoch's items are proposals."""
+        return self._columns["_proposal"].astype(bool)
 
     def _draw(self, rng: np.random.Generator) -> dict:
+        columns = self._draw_base(rng)
+        count = len(columns["view"])
+        columns["_proposal"] = np.zeros(count, dtype=bool)
+        if not self._proposal_count:
+            return columns
+        wanted = int(round(self.proposal_share * count / (1.0 - self.proposal_share)))
+        rounds = -(-wanted // self._proposal_count)
+        picks = np.concatenate([rng.permutation(self._proposal_count) for _ in range(rounds)])[:wanted]
+        views = self._proposal_view[picks]
+        R_CG, p_CG = _centroid_frame(self._proposal_X_CO[views], self._proposal_R_OG[picks], self._proposal_p_OG[picks])
+        extra = {"view": len(self.view_object) + views, "rotation": R_CG.reshape(-1, 9), "translation": p_CG,
+                 "label": self._proposal_label[picks], "_proposal": np.ones(wanted, dtype=bool)}
+        return {key: np.concatenate([columns[key], extra[key]]) for key in columns}
+
+    def _draw_base(self, rng: np.random.Generator) -> dict:
         first_view = np.concatenate([[0], np.cumsum([r.num_views for r in self.objects])])
         columns = {"view": [], "R_OG": [], "p_OG": [], "label": []}
         for k, record in enumerate(self.objects):

@@ -67,6 +67,11 @@ class TrainingRecipe:
     samples_per_view: int = 1
     # evaluator only: share (0-1) of the hard negatives made by pushing a lifted grasp into the object.
     approach_negatives: float = 0.0
+    # evaluator only: a proposal dataset (`dexdrake datagen --proposals`, a directory relative to where the
+    # command runs) whose executed proposals of `split`'s objects join the mix; null: none.
+    proposals: typing.Optional[str] = None
+    # evaluator only: the share (0-1, exclusive) of every epoch's items that are proposals (with `proposals`).
+    proposal_share: float = 0.3
     # Pair each view with the grasps of every resting pose of its object (false: only its own pose's).
     mix_poses: bool = False
     # gan and vae: the generator's normalisation layers, "batch" (the paper's) or "layer" (per sample;
@@ -105,6 +110,8 @@ _ONLY_FOR = {
     "normalization": (("gan", "vae"), "the recipe key normalization"),
     "kl_warmup_epochs": (("vae",), "the recipe key kl_warmup_epochs"),
     "approach_negatives": (("evaluator",), "--approach-negatives"),
+    "proposals": (("evaluator",), "--proposals"),
+    "proposal_share": (("evaluator",), "--proposal-share"),
 }
 
 
@@ -128,6 +135,10 @@ def check_recipe(recipe: TrainingRecipe, where: str = "recipe") -> None:
         raise DexdrakeError(f"{where}: learning_rate must be a finite number > 0, got {recipe.learning_rate}")
     if not 0.0 <= recipe.approach_negatives <= 1.0:
         raise DexdrakeError(f"{where}: approach_negatives must be a fraction in [0, 1], got {recipe.approach_negatives}")
+    if not 0.0 < recipe.proposal_share < 1.0:
+        raise DexdrakeError(f"{where}: proposal_share must be a fraction in (0, 1), got {recipe.proposal_share}")
+    if recipe.proposals is not None and not recipe.proposals.strip():
+        raise DexdrakeError(f"{where}: proposals must be a proposal dataset directory or null, got an empty string")
     if not (recipe.keep == "last" or (recipe.keep.startswith("lowest:") and len(recipe.keep) > len("lowest:"))):
         raise DexdrakeError(f"{where}: keep must be 'last' or 'lowest:METRIC' (a metrics.csv column), got {recipe.keep!r}")
     if recipe.normalization not in NORMALIZATIONS:

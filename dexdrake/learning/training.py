@@ -663,10 +663,12 @@ def config_from_recipe(recipe, device: str = "cpu", progress: bool = True) -> Tr
 
 
 def train_recipe(recipe, objects: list[ObjectRecord], bps_dim: int, out_dir=None, *, device: str = "cpu",
-                 progress: bool = True, resume: bool = False, metadata: dict | None = None) -> TrainingResult:
+                 progress: bool = True, resume: bool = False, metadata: dict | None = None,
+                 proposals=None) -> TrainingResult:
     """One training run of a resolved `recipes.TrainingRecipe` on `objects` (ObjectRecords, usually one
     dataset split by pose) -> TrainingResult; what `dexdrake train` runs. The recipe is stored in the
-    checkpoints' metadata (``recipe``)."""
+    checkpoints' metadata (``recipe``). `proposals` (proposal_data.ProposalRecord list, evaluator only)
+    join the evaluator's mix at the recipe's ``proposal_share``."""
     config = config_from_recipe(recipe, device, progress)
     per_view = recipe.samples_per_view
     widths = {"hidden_width": recipe.hidden_width, "block_width": recipe.block_width}
@@ -686,5 +688,7 @@ def train_recipe(recipe, objects: list[ObjectRecord], bps_dim: int, out_dir=None
                          out_dir, config, network_config, resume=resume, metadata=metadata)
     mix = EvaluatorMix(approach_negative_fraction=recipe.approach_negatives)
     metadata["approach_negative_fraction"] = recipe.approach_negatives
-    return train_evaluator(EvaluatorTrainingSet(objects, seed=recipe.seed, mix=mix), out_dir, config,
+    share = recipe.proposal_share if proposals else None
+    return train_evaluator(EvaluatorTrainingSet(objects, seed=recipe.seed, mix=mix, proposals=proposals,
+                                                proposal_share=share), out_dir, config,
                            EvaluatorConfig(bps_dim=bps_dim, **widths), resume=resume, metadata=metadata)
