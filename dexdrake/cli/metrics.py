@@ -1,4 +1,6 @@
-"""`dexdrake metrics`: MAGD and coverage of a trained generator on a dataset split (the paper's metrics)."""
+"""`dexdrake metrics`: MAGD and coverage of a trained generator on a dataset split (the paper's metrics);
+`dexdrake metrics evaluator`: an evaluator's ROC AUC and its pick against the oracle on a proposal dataset
+(dexdrake.learning.evaluator_report)."""
 
 from __future__ import annotations
 
@@ -17,8 +19,18 @@ def register(subparsers) -> None:
         "metrics", help="MAGD and coverage of a generator on a held-out split",
         description="MAGD (nearest-translation match; translation, rotation, joint distances) and coverage.",
     )
-    parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards)")
-    parser.add_argument("--model", required=True, help="a generator/ffhnet checkpoint, or a training --out directory")
+    parser.add_argument("what", nargs="?", choices=("generator", "evaluator"), default="generator",
+                        help="generator (default): MAGD and coverage; evaluator: ROC AUC and, per scene, the evaluator's "
+                             "pick against the best of the same candidates, on a proposal dataset "
+                             "(dexdrake datagen --proposals) of held-out objects")
+    parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards; a proposal dataset for evaluator)")
+    parser.add_argument("--model", default=None,
+                        help="a generator/ffhnet checkpoint, or a training --out directory (required for generator); "
+                             "evaluator: an evaluator checkpoint or a model folder with evaluator/ (default: the shipped model)")
+    parser.add_argument("--criterion", choices=("lifted", "risen"), default="lifted",
+                        help="evaluator only: success = lifted and held (default) or the paper's rise > 15 cm")
+    parser.add_argument("--report", default=None, metavar="FILE",
+                        help="evaluator only: also write the report as Markdown to FILE")
     parser.add_argument("--split", default="test", help="dataset split (default: test)")
     parser.add_argument("--n", type=int_range(1, 100_000), default=100, help="generated grasps per evaluation item (default 100)")
     parser.add_argument("--items", type=positive_int, default=None, help="evaluate this many random views (default: all)")
@@ -49,6 +61,10 @@ def run(args) -> int:
     from dexdrake.learning import checkpoints, dataset, metrics
 
     check_device(args.device)
+    if args.what == "evaluator":
+        return _run_evaluator(args)
+    if args.model is None:
+        raise DexdrakeError("dexdrake metrics needs --model DIR (a generator/ffhnet checkpoint or a training --out directory)")
     path = resolve_generator(Path(args.model))
     kind, _, _ = checkpoints.read_config(path)
     if kind not in ("generator", "ffhnet"):
@@ -77,4 +93,36 @@ def run(args) -> int:
         width = max(len(name) for name, _ in rows)
         for name, value in rows:
             print(f"{name:<{width}}  {value}")
+    return 0
+
+
+def _run_evaluator(args) -> int:
+    """`dexdrake metrics evaluator`: the evaluator report on a proposal dataset's split."""
+    from dexdrake.errors import DexdrakeError
+    from dexdrake.learning import checkpoints, evaluator_report
+    from dexdrake.learning.proposal_data import read_proposals
+
+    if args.model is None:
+        from dexdrake.learning.inference import PRETRAINED_DIR
+
+        model = Path(PRETRAINED_DIR)
+    else:
+        model = Path(args.model)
+    path = model if (model / "config.yaml").is_file() else model / "evaluator"
+    if not (path / "config.yaml").is_file():
+        raise DexdrakeError(f"no evaluator checkpoint in {model}; pass an evaluator/ checkpoint or a model folder with one")
+    network = checkpoints.load(path, "evaluator", args.device)
+    proposals = read_proposals(args.data, split=args.split)
+    if network.config.bps_dim != proposals[0].record.bps_dim:
+        raise DexdrakeError(f"{path} expects BPS length {network.config.bps_dim}, the proposals have {proposals[0].record.bps_dim}")
+    scores = evaluator_report.score_proposals(proposals, evaluator_report.evaluator_scorer(network, args.device))
+    report = evaluator_report.evaluator_report(proposals, scores, criterion=args.criterion)
+    report = {"model": str(path), "data": str(args.data), "split": args.split, **report}
+    text = evaluator_report.report_markdown(report, title=f"Evaluator {path} on the proposals of {args.data} ({args.split})")
+    if args.report:
+        Path(args.report).write_text(text)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        sys.stdout.write(text)
     return 0
