@@ -93,8 +93,11 @@ def test_run_gate_trains_the_recipe_on_the_group_and_counts_its_steps():
     assert result.steps == 15 and result.recipe["samples_per_view"] == 3 and result.recipe["epochs"] == 3
     assert 0.0 <= result.scores.precision <= 1.0 and result.scores.samples == 200
     assert result.to_dict()["passed"] is False
-    with pytest.raises(DexdrakeError, match="gan recipe"):
+    with pytest.raises(DexdrakeError, match="gan or vae recipe"):
         gate.run_gate(record, recipes.load_recipe("evaluator"), steps=2)
+    # FFHNet's cVAE is scored by its decoder, as it generates at inference.
+    vae = recipes.load_recipe("vae", text="{batch_size: 4, hidden_width: 16, block_width: 24, threads: 1}")
+    assert gate.run_gate(record, vae, steps=4, epochs=2).scores.samples == 200
 
 
 def test_layer_norm_generator_is_per_sample_and_runs_unfolded():

@@ -65,7 +65,9 @@ def _bench_pipeline(args) -> int:
 def _bench_gate(args) -> int:
     from dexdrake.learning import gate, recipes
 
-    recipe = recipes.load_recipe("gan", filename=args.config, name=args.config_name, text=args.config_text)
+    if args.config_name is None and args.config is not None:
+        args.config_name = {"gan": "generator", "vae": "ffhnet"}[args.model]
+    recipe = recipes.load_recipe(args.model, filename=args.config, name=args.config_name, text=args.config_text)
     record = gate.load_group(args.data, args.group)
     result = gate.run_gate(record, recipe, steps=args.steps, progress=not args.json)
     _print_figures(result.to_dict(), args.json)
@@ -112,7 +114,10 @@ def register(subparsers) -> None:
     gate_parser.add_argument("--group", default="spray_bottle_00@pose0", help="object-pose group, OBJECT@poseK")
     gate_parser.add_argument("--steps", type=int_range(1, 1_000_000), default=800, help="optimiser steps (default 800)")
     gate_parser.add_argument("--config", default="configs/pretrained.yaml", help="recipe file (default configs/pretrained.yaml)")
-    gate_parser.add_argument("--config_name", default="generator", help="named recipe in --config (default generator)")
+    gate_parser.add_argument("--model", choices=("gan", "vae"), default="gan",
+                             help="gan: DexGAN's generator (default); vae: the FFHNet cVAE's decoder")
+    gate_parser.add_argument("--config_name", default=None,
+                             help="named recipe in --config (default: generator for gan, ffhnet for vae)")
     gate_parser.add_argument("--config_text", default=None, help="recipe overrides, e.g. '{normalization: layer}'")
     gate_parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     gate_parser.set_defaults(handler=_bench_gate)

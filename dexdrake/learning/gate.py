@@ -148,13 +148,14 @@ def gate_scores(generator, record: ObjectRecord, views: int = 10, samples: int =
 
 def run_gate(record: ObjectRecord, recipe, steps: int = 800, epochs: int = 10, device: str = "cpu",
              progress: bool = False, out_dir=None) -> GateResult:
-    """Train the generator of `recipe` (a resolved gan `recipes.TrainingRecipe`) on `record` alone for about
+    """Train the generator of `recipe` (a resolved gan or vae `recipes.TrainingRecipe`; a cVAE is scored by
+    its decoder sampling the prior, as at inference) on `record` alone for about
     `steps` optimiser steps (`epochs` passes, the views repeated to fill them; the recipe's own epochs are
     ignored) and score it with `gate_scores`."""
     from dexdrake.learning import training  # noqa: PLC0415 - keeps `dexdrake bench --help` light
 
-    if recipe.model != "gan":
-        raise DexdrakeError(f"the gate trains a generator: the recipe must be a gan recipe, not {recipe.model!r}")
+    if recipe.model not in ("gan", "vae"):
+        raise DexdrakeError(f"the gate trains a generator: the recipe must be a gan or vae recipe, not {recipe.model!r}")
     if steps < 1 or epochs < 1:
         raise DexdrakeError(f"the gate needs steps >= 1 and epochs >= 1, got {steps}, {epochs}")
     epochs = min(int(epochs), int(steps))
@@ -168,6 +169,7 @@ def run_gate(record: ObjectRecord, recipe, steps: int = 800, epochs: int = 10, d
     items = record.num_views * samples_per_view
     # training._batches: full batches plus a last one of >= 2 items
     steps_run = len(result.history) * (items // recipe.batch_size + (1 if items % recipe.batch_size >= 2 else 0))
-    scores = gate_scores(result.networks["generator"], record, seed=recipe.seed)
+    generator = result.networks["generator"] if recipe.model == "gan" else result.networks["ffhnet"].decoder
+    scores = gate_scores(generator, record, seed=recipe.seed)
     return GateResult(record.name, int(record.positive_mask.sum()), record.num_views, scores, steps_run, seconds,
                       recipe.to_dict())
