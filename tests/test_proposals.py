@@ -255,3 +255,15 @@ def test_proposal_flags_need_proposals_and_a_model_with_a_generator(tmp_path, ca
     assert "--candidates only apply to a proposal run" in capsys.readouterr().err
     assert main(["datagen", "--proposals", str(tmp_path), "--out", str(tmp_path / "x"), "--objects", "cylinder_00"]) == 2
     assert "no generator/ checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_proposal_run_on_two_local_worker_processes(tmp_path, capsys):
+    from dexdrake.cli.main import main
+
+    out = tmp_path / "props"
+    assert main(_cli_args(out, "--workers", "2")) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["complete"] and summary["timing"]["workers"] == 2 and summary["shards"]["done"] == 2
+    (proposals,) = read_proposals(out)
+    assert proposals.num_scenes == 2 and proposals.num_grasps == summary["totals"]["trials"]

@@ -202,9 +202,12 @@ def _suite(model_dir: str, settings: ProposalSettings):
            settings.scene_check, settings.max_view_attempts, json.dumps(settings.to_json()["view_config"], sort_keys=True))
     if key not in _SUITES:
         _SUITES.clear()
-        import torch
+        import multiprocessing
 
-        torch.set_num_threads(1)  # one Dask worker = one core
+        if multiprocessing.parent_process() is not None:  # a worker process: one core each, as datagen's
+            import torch
+
+            torch.set_num_threads(1)
         _SUITES[key] = MethodSuite(["dexgan", "heuristic"], model_dir, _evaluation_config(settings))
     return _SUITES[key]
 
