@@ -573,3 +573,20 @@ def test_kl_warmup_ramps_the_kl_weight_per_epoch():
     np.testing.assert_allclose(weights, [0.0025, 0.005, 0.0075, 0.01, 0.01])
     with pytest.raises(DexdrakeError, match="kl_warmup_epochs"):
         training.TrainingConfig(kl_warmup_epochs=-1)
+
+
+def test_adversarial_weight_scales_the_generator_term():
+    objects = tiny_objects(count=4, views=6)
+    data = dataset.GeneratorTrainingSet(objects, seed=0, samples_per_view=2, positives_per_item=4)
+    batch = data.batch(np.arange(12))
+    values = {}
+    for weight in (1.0, 0.0):
+        config = training.TrainingConfig(adversarial_weight=weight, progress=False)
+        torch.manual_seed(5)
+        strategy = _tiny_gan_strategy(config)
+        values[weight] = strategy.step(batch, torch.Generator().manual_seed(1))
+    # Same networks and draws: the generator loss is the distance term alone at weight 0.
+    assert values[0.0]["loss_g"] == pytest.approx(values[0.0]["loss_distance"], rel=1e-6)
+    assert values[1.0]["loss_g"] == pytest.approx(values[1.0]["loss_distance"] + values[1.0]["loss_adversarial"], rel=1e-6)
+    with pytest.raises(DexdrakeError, match="adversarial_weight"):
+        training.TrainingConfig(adversarial_weight=float("nan"))

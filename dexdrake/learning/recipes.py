@@ -77,6 +77,8 @@ class TrainingRecipe:
     # gan and vae: the generator's normalisation layers, "batch" (the paper's) or "layer" (per sample;
     # networks.GeneratorConfig.normalization).
     normalization: str = "batch"
+    # gan only: weight of the adversarial term in the generator's loss (the paper's 1).
+    adversarial_weight: float = 1.0
     # vae only: epochs over which the KL weight rises from 0 to its value (0: constant; KL annealing).
     kl_warmup_epochs: int = 0
     # Residual block hidden width.
@@ -109,6 +111,7 @@ _ONLY_FOR = {
     "samples_per_view": (("gan", "vae"), "--samples-per-view"),
     "normalization": (("gan", "vae"), "the recipe key normalization"),
     "kl_warmup_epochs": (("vae",), "the recipe key kl_warmup_epochs"),
+    "adversarial_weight": (("gan",), "the recipe key adversarial_weight"),
     "approach_negatives": (("evaluator",), "--approach-negatives"),
     "proposals": (("evaluator",), "--proposals"),
     "proposal_share": (("evaluator",), "--proposal-share"),
@@ -125,6 +128,8 @@ def check_recipe(recipe: TrainingRecipe, where: str = "recipe") -> None:
         value = getattr(recipe, key)
         if value is not None and value < 1:
             raise DexdrakeError(f"{where}: {key} must be >= 1, got {value}")
+    if not (math.isfinite(recipe.adversarial_weight) and recipe.adversarial_weight >= 0):
+        raise DexdrakeError(f"{where}: adversarial_weight must be a finite number >= 0, got {recipe.adversarial_weight}")
     if recipe.kl_warmup_epochs < 0:
         raise DexdrakeError(f"{where}: kl_warmup_epochs must be >= 0, got {recipe.kl_warmup_epochs}")
     if recipe.batch_size is not None and recipe.batch_size < 2:

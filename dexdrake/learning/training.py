@@ -105,6 +105,10 @@ class TrainingConfig:
     kl_warmup_epochs: int = 0
     # GAN only: False trains the vanilla cGAN (adversarial loss only), the paper's ablation.
     distance_losses: bool = True
+    # GAN only: weight of the adversarial term BCE(D(fake), 1) in L_G (the paper's: 1; 0 trains the
+    # generator on the distance terms alone while the discriminator still learns). On the fitting gate the
+    # adversarial gradient kept the rotations from fitting (docs/training.md, "The fitting gate").
+    adversarial_weight: float = 1.0
     # GAN only: what the generator's distance terms compare a generated grasp with (docs/training.md).
     #   "paired":  the positive paired with the same BPS row (the paper's objective);
     #   "nearest": the nearest of the item's K positives (same object, same view), per generated grasp;
@@ -144,6 +148,8 @@ class TrainingConfig:
             raise DexdrakeError(
                 f"unknown distance_target {self.distance_target!r}; use one of {', '.join(DISTANCE_TARGETS)}"
             )
+        if not (np.isfinite(self.adversarial_weight) and self.adversarial_weight >= 0):
+            raise DexdrakeError(f"adversarial_weight must be a finite number >= 0, got {self.adversarial_weight}")
         if self.kl_warmup_epochs < 0:
             raise DexdrakeError(f"kl_warmup_epochs must be >= 0, got {self.kl_warmup_epochs}")
         if self.num_threads is not None:
@@ -332,7 +338,7 @@ class GanStrategy:
                 config, rotation.reshape(count, samples, 9), translation.reshape(count, samples, 3),
                 joints.reshape(count, samples, -1), batch,
             )
-        loss_g = loss_adversarial
+        loss_g = config.adversarial_weight * loss_adversarial
         if config.distance_losses:
             loss_g = loss_g + loss_distance
         return loss_g, loss_adversarial, loss_distance, terms
@@ -658,7 +664,7 @@ def config_from_recipe(recipe, device: str = "cpu", progress: bool = True) -> Tr
         distance_losses=recipe.distance_losses, progress=progress,
         distance_target=recipe.distance_target, latent_samples=recipe.latent_samples,
         positives_per_item=recipe.positives_per_item, num_threads=recipe.threads,
-        kl_warmup_epochs=recipe.kl_warmup_epochs,
+        kl_warmup_epochs=recipe.kl_warmup_epochs, adversarial_weight=recipe.adversarial_weight,
     )
 
 
