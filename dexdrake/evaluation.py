@@ -286,75 +286,50 @@ class MethodSuite:
         self.methods = check_methods(methods, model_dir)
         self.directory, _ = model_directory(model_dir)
         needs = sorted({need for m in self.methods for need in METHOD_NEEDS[m]})
-        self.networks = {}
+        # One `GraspSampler` per network (generator-only or scorer-only, loaded once); `sampler` pairs
+        # them per method. float32 per-sample products: records do not depend on the CPU's bfloat16.
+        self.samplers = {}
         self.bps_dim = None
         if needs:
-            import torch
+            from dexdrake.learning.inference import GENERATOR_KINDS, GraspSampler
 
-            from dexdrake.learning import checkpoints, inference
-
-            fast = {"generator": inference.FastGenerator, "ffhnet": inference.FastGenerator,
-                    "evaluator": inference.FastEvaluator, "discriminator": inference.FastDiscriminator}
             for need in needs:
                 subdir, kind, _ = _REQUIREMENTS[need]
-                module = checkpoints.load(self.directory / subdir, expected_kind=kind, device=self.config.device)
-                with torch.no_grad():  # local: a global switch would leak into the caller's training
-                    self.networks[need] = fast[need](module)
-                bps_dim = module.config.bps_dim
-                if self.bps_dim is not None and bps_dim != self.bps_dim:
+                role = "generator" if kind in GENERATOR_KINDS else "scorer"
+                sampler = GraspSampler(**{role: self.directory / subdir, f"{role}_kind": kind},
+                                       device=self.config.device, precision="float32")
+                if self.bps_dim is not None and sampler.bps_dim != self.bps_dim:
                     raise DexdrakeError(f"the checkpoints in {self.directory} expect different BPS sizes "
-                                        f"({self.bps_dim} and {bps_dim}); train them on the same dataset")
-                self.bps_dim = bps_dim
-        self._basis = None
+                                        f"({self.bps_dim} and {sampler.bps_dim}); train them on the same dataset")
+                self.samplers[need] = sampler
+                self.bps_dim = sampler.bps_dim
 
-    @property
-    def basis(self) -> np.ndarray:
-        from dexdrake.learning import bps
-
-        if self._basis is None:
-            dim = self.bps_dim or bps.NUM_BASIS_POINTS
-            self._basis = bps.basis_of_size(dim)
-        return self._basis
+    def sampler(self, generator: str | None, scorer: str | None = None):
+        """The `GraspSampler` of generator need `generator` ("generator" | "ffhnet") with scorer need
+        `scorer` ("evaluator" | "discriminator" | None); either may be None (not both)."""
+        if generator is None:
+            return self.samplers[scorer]
+        return self.samplers[generator].with_scorer(None if scorer is None else self.samplers[scorer])
 
     def encode(self, points_Camera) -> tuple[np.ndarray, np.ndarray]:
-        """(bps (D,) float32, X_CameraCentroid (4, 4)) of the observed cloud."""
+        """(bps (D,) float32, X_CameraCentroid (4, 4)) of the observed cloud, in the networks' basis
+        (the paper's 4096 points when none is loaded)."""
         from dexdrake.learning import bps
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", bps.PointCloudWarning)
-            return bps.encode_cloud(points_Camera, basis=self.basis)
+            if not self.samplers:
+                return bps.encode_cloud(points_Camera)
+            return next(iter(self.samplers.values())).encode(points_Camera)
 
     def _generate(self, need: str, bps_vector, count: int, latent_seed: int):
         """`count` grasps of generator `need` in the centroid frame, pulled back by its checkpoint's
-        distance (0 for dexdrake-trained generators; GraspCandidates)."""
-        import torch
-
-        from dexdrake.learning.grasps import GraspCandidates
-        from dexdrake.learning.inference import pull_back
-
-        network = self.networks[need]
-        generator = torch.Generator(device=self.config.device).manual_seed(int(latent_seed))
-        bps_tensor = torch.as_tensor(bps_vector, dtype=torch.float32, device=self.config.device).unsqueeze(0)
-        sample = network.sample(bps_tensor, count, generator)
-        translations = pull_back(sample.rotation, sample.translation, network.pull_back_distance)
-        return GraspCandidates.unscored(sample.rotation.cpu().numpy(), translations.cpu().numpy(),
-                                        sample.joints.cpu().numpy(), frame="centroid")
+        distance, unscored (GraspCandidates): `sampler(need).sample` (kept for datagen's proposals)."""
+        return self.sampler(need).sample(bps_vector, count, seed=latent_seed)
 
     def _score(self, need: str, bps_vector, grasps_Centroid) -> np.ndarray:
-        """Scores in [0, 1] of centroid-frame grasps by the evaluator or the discriminator."""
-        import torch
-
-        network = self.networks[need]
-        device = self.config.device
-        bps_tensor = torch.as_tensor(bps_vector, dtype=torch.float32, device=device).unsqueeze(0)
-        rotations = torch.as_tensor(grasps_Centroid.rotations, dtype=torch.float32, device=device)
-        translations = torch.as_tensor(grasps_Centroid.translations, dtype=torch.float32, device=device)
-        if need == "discriminator":
-            joints = torch.as_tensor(grasps_Centroid.joints, dtype=torch.float32, device=device)
-            logits = network(bps_tensor, rotations, translations, joints)
-        else:
-            logits = network(bps_tensor, rotations, translations)
-        return torch.sigmoid(logits).cpu().numpy()
+        """Scores in [0, 1] of centroid-frame grasps by scorer `need`: `sampler(None, need).scores`."""
+        return self.sampler(None, need).scores(bps_vector, grasps_Centroid)
 
     def _heuristic(self, scene: TrialScene, count: int, rng: np.random.Generator):
         """Up to `count` heuristic grasps on the observed cloud, in the Camera frame."""
@@ -413,19 +388,19 @@ class MethodSuite:
                 return grasps_Camera[:1], counts
             bps_vector, X_CameraCentroid = self.encode(scene.points_Camera)
             grasps_Centroid = grasps_Camera.transformed(np.linalg.inv(X_CameraCentroid), "centroid")
-            scores = self._score("evaluator", bps_vector, grasps_Centroid)
+            scores = self.sampler(None, "evaluator").scores(bps_vector, grasps_Centroid)
             return grasps_Camera.with_scores(scores).sorted_by_score()[:1], counts
-        generator_need = "ffhnet" if method.startswith("ffhnet") else "generator"
+        sampler = self.sampler("ffhnet" if method.startswith("ffhnet") else "generator",
+                               None if single else method.split("+", 1)[1])
         bps_vector, X_CameraCentroid = self.encode(scene.points_Camera)
-        grasps_Centroid = self._generate(generator_need, bps_vector, batch if checking or not single else 1, latent_seed)
+        grasps_Centroid = sampler.sample(bps_vector, batch if checking or not single else 1, seed=latent_seed)
         grasps_Centroid = self._checked(grasps_Centroid, scene, X_CameraCentroid, counts)
         if len(grasps_Centroid) == 0:
             return None, counts
         if single:
             grasps_Centroid = grasps_Centroid[:1]
         else:
-            scorer = method.split("+", 1)[1]
-            grasps_Centroid = grasps_Centroid.with_scores(self._score(scorer, bps_vector, grasps_Centroid))
+            grasps_Centroid = grasps_Centroid.with_scores(sampler.scores(bps_vector, grasps_Centroid))
             grasps_Centroid = grasps_Centroid.sorted_by_score()[:1]
         return grasps_Centroid.transformed(X_CameraCentroid, "camera"), counts
 

@@ -59,7 +59,8 @@ class GraspGenerator(LeafSystem):
     NaN (unranked). ``status`` is "ok" or a one-line reason for an empty result. The generator is the
     scenario's tagged union: ``!DexGan {checkpoint}`` (a DexGenerator checkpoint) or ``!FFHNet
     {checkpoint}`` (its cVAE's decoder) sample ``num_samples`` latents z ~ N(0, I) for the cloud's BPS in
-    its centroid frame (camera axes, origin at the centroid), decode them, pull each palm back along its
+    its centroid frame (camera axes, origin at the centroid), decode them (`GraspSampler`: folded where
+    the network folds, the plain module for a LayerNorm generator), pull each palm back along its
     approach axis by the checkpoint's distance (0 for dexdrake-trained ones, whose data holds the poses
     where closing starts; the paper's 2.5 cm otherwise; ``pull_back_distance`` overrides) and map them
     to the world with X_W_Centroid; ``!Heuristic {}`` samples
@@ -80,12 +81,10 @@ class GraspGenerator(LeafSystem):
         self._num_samples = int(num_samples)
         self._seed = int(seed)
         self._heuristic_config = heuristic_config
-        self._fast_generator = None
-        self._device = device
+        # The learned generator's `GraspSampler` (immutable after construction), None for the heuristic.
+        self._sampler = None
         if isinstance(generator, (DexGan, FFHNet)):
-            self._fast_generator = _load_generator(generator, device, base_dir)
-            self._pull_back = (self._fast_generator.fast_generator.pull_back_distance if pull_back_distance is None
-                               else float(pull_back_distance))
+            self._sampler = _load_sampler(generator, device, base_dir, pull_back_distance)
         elif not isinstance(generator, Heuristic):
             raise DexdrakeError(
                 f"GraspGenerator: unknown generator {type(generator).__name__}; use !DexGan, !FFHNet or !Heuristic")
@@ -108,7 +107,12 @@ class GraspGenerator(LeafSystem):
 
     @property
     def uses_learned_model(self) -> bool:
-        return self._fast_generator is not None
+        return self._sampler is not None
+
+    @property
+    def pull_back_distance(self) -> float | None:
+        """The pull-back (m) of the learned generator's grasps (None for the heuristic)."""
+        return None if self._sampler is None else self._sampler.pull_back_distance
 
     def _calc(self, context, value) -> None:
         if not self._cloud_port.HasValue(context):
@@ -122,7 +126,7 @@ class GraspGenerator(LeafSystem):
 
     def generate(self, cloud: SegmentedCloud) -> GeneratedGrasps:
         """The grasps for one cloud (what the cache entry computes; pure: seeded on every call)."""
-        if self._fast_generator is None:
+        if self._sampler is None:
             return self._heuristic(cloud)
         return self._learned(cloud)
 
@@ -139,23 +143,14 @@ class GraspGenerator(LeafSystem):
         return GeneratedGrasps(grasps, "ok")
 
     def _learned(self, cloud: SegmentedCloud) -> GeneratedGrasps:
-        import torch
-
         from dexdrake.learning import bps as bps_module
-        from dexdrake.learning.inference import pull_back
 
         try:
-            basis = bps_module.basis_of_size(self._fast_generator.bps_dim)
-            features = bps_module.encode(cloud.points_Centroid, basis=basis)
+            features = self._sampler.encode_centred(cloud.points_Centroid)
         except bps_module.PointCloudError as error:
             return _empty(f"no grasps: {error}")
-        generator = torch.Generator(device=self._device)
-        generator.manual_seed(self._seed)
-        sample = self._fast_generator.sample(torch.from_numpy(features).to(self._device), self._num_samples, generator)
-        translations = pull_back(sample.rotation, sample.translation, self._pull_back)
-        joints = np.asarray([hand.clip_to_limits(q) for q in sample.joints.cpu().numpy().astype(np.float64)])
-        grasps_centroid = GraspCandidates.unscored(
-            sample.rotation.cpu().numpy(), translations.cpu().numpy(), joints, frame="centroid")
+        grasps_centroid = self._sampler.sample(features, self._num_samples, seed=self._seed)
+        grasps_centroid = dc.replace(grasps_centroid, joints=hand.clip_to_limits(grasps_centroid.joints))
         return GeneratedGrasps(grasps_centroid.transformed(cloud.X_W_Centroid, WORLD_FRAME), "ok")
 
     @staticmethod
@@ -175,21 +170,10 @@ class GraspGenerator(LeafSystem):
         return system
 
 
-class _FastSampler:
-    """A FastGenerator plus its BPS size (what the system keeps: immutable after construction)."""
-
-    def __init__(self, fast_generator, bps_dim: int):
-        self.fast_generator = fast_generator
-        self.bps_dim = bps_dim
-
-    def sample(self, features, num_samples, generator):
-        return self.fast_generator.sample(features, num_samples, generator)
-
-
-def _load_generator(config, device: str, base_dir) -> _FastSampler:
-    """The FastGenerator of a !DexGan (kind "generator") or !FFHNet (kind "ffhnet": its decoder) checkpoint."""
-    from dexdrake.learning import checkpoints
-    from dexdrake.learning.inference import FastGenerator
+def _load_sampler(config, device: str, base_dir, pull_back_distance: float | None):
+    """The generator-only `GraspSampler` of a !DexGan (kind "generator") or !FFHNet (kind "ffhnet": its
+    decoder) checkpoint: the folded fast path where the network folds, else the module (LayerNorm)."""
+    from dexdrake.learning.inference import GraspSampler
 
     path = resolve_checkpoint(config.checkpoint, base_dir)
     tag = "DexGan" if isinstance(config, DexGan) else "FFHNet"
@@ -197,6 +181,5 @@ def _load_generator(config, device: str, base_dir) -> _FastSampler:
         raise DexdrakeError(
             f"!{tag} checkpoint folder {path} does not exist; train one (`dexdrake train "
             f"{'gan' if tag == 'DexGan' else 'vae'}`) or use `generator: !Heuristic {{}}`")
-    expected = "generator" if tag == "DexGan" else "ffhnet"
-    module = checkpoints.load(path, expected_kind=expected, device=device)
-    return _FastSampler(FastGenerator(module, "auto"), module.config.bps_dim)  # FFHNet: its decoder
+    return GraspSampler(generator=path, generator_kind="generator" if tag == "DexGan" else "ffhnet", device=device,
+                        precision="auto", pull_back_distance=pull_back_distance)

@@ -118,8 +118,8 @@ class GraspRanker(LeafSystem):
 
         self._scene_check = scene_check if scene_check is not None else SceneCheckConfig()
         self._scene_check.validate()
-        self._device = device
         self._p_W_base = np.asarray(p_W_base, dtype=float).reshape(3)
+        # The evaluator's scorer-only `GraspSampler` (immutable after construction), None: geometric score.
         self._evaluator = None
         if evaluator_checkpoint is not None:
             self._evaluator = _load_evaluator(evaluator_checkpoint, device, base_dir)
@@ -163,20 +163,13 @@ class GraspRanker(LeafSystem):
             return np.zeros(len(grasps_W))
         if self._evaluator is None:
             return geometric_scores(grasps_W, cloud, self._p_W_base)
-        import torch
-
         from dexdrake.learning import bps as bps_module
 
-        fast_evaluator, basis = self._evaluator
         try:
-            features = bps_module.encode(cloud.points_Centroid, basis=basis)
+            features = self._evaluator.encode_centred(cloud.points_Centroid)
         except bps_module.PointCloudError:
             return np.zeros(len(grasps_W))
-        grasps_centroid = grasps_W.transformed(np.linalg.inv(cloud.X_W_Centroid), "centroid")
-        rotations = torch.as_tensor(grasps_centroid.rotations, dtype=torch.float32, device=self._device)
-        translations = torch.as_tensor(grasps_centroid.translations, dtype=torch.float32, device=self._device)
-        logits = fast_evaluator(torch.from_numpy(features).to(self._device), rotations, translations)
-        return torch.sigmoid(logits).cpu().numpy().astype(np.float64)
+        return self._evaluator.score(features, grasps_W, cloud.X_W_Centroid).scores
 
     def rank(self, grasps_W: GraspCandidates, cloud: SegmentedCloud) -> GraspCandidates:
         """The grasps scored, best first, score >= threshold (what ``ranked_grasps`` outputs)."""
@@ -214,10 +207,8 @@ class GraspRanker(LeafSystem):
 
 
 def _load_evaluator(checkpoint, device: str, base_dir):
-    """(FastEvaluator, its BPS basis) of a DexEvaluator checkpoint folder."""
-    from dexdrake.learning import bps as bps_module
-    from dexdrake.learning import checkpoints
-    from dexdrake.learning.inference import FastEvaluator
+    """The scorer-only `GraspSampler` of a DexEvaluator checkpoint folder (folded where it folds)."""
+    from dexdrake.learning.inference import GraspSampler
     from dexdrake.systems.grasp_generator import resolve_checkpoint
 
     path = resolve_checkpoint(checkpoint, base_dir)
@@ -225,5 +216,4 @@ def _load_evaluator(checkpoint, device: str, base_dir):
         raise DexdrakeError(
             f"evaluator checkpoint folder {path} does not exist; train one (`dexdrake train evaluator`) "
             "or set grasping.evaluator.checkpoint to null to rank by the geometric score")
-    module = checkpoints.load(path, expected_kind="evaluator", device=device)
-    return FastEvaluator(module, "auto"), bps_module.basis_of_size(module.config.bps_dim)
+    return GraspSampler(scorer=path, scorer_kind="evaluator", device=device, precision="auto")

@@ -18,12 +18,16 @@ Tensor contract (N samples of one cloud, or B clouds with N each, cloud-major ro
     FastEvaluator.forward   bps (4096,) or (B, 4096), rotation (B·N, 9 | 3, 3), translation (B·N, 3) -> logits
     FastDiscriminator       as the evaluator, plus joints (B·N, 12)
 
-`GraspModel.generate` works in the centroid frame of the cloud (bps.centroid_frame: camera axes,
-origin at the centroid) and also returns the grasps in the caller's frame F of the input cloud.
+`GraspSampler` is the one inference path every caller uses (GraspModel and `dexdrake generate`,
+evaluate's MethodSuite, the Drake systems GraspGenerator and GraspRanker): encode -> sample -> pull
+back -> score, on the folded path where the network folds and as the plain module otherwise. It works
+in the centroid frame of the cloud (bps.centroid_frame: camera axes, origin at the centroid) and
+`generate` also returns the grasps in the caller's frame F of the input cloud.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses as dc
 from pathlib import Path
 
@@ -417,21 +421,263 @@ class GenerationResult:
         return dc.replace(self, grasps_centroid=self.grasps_centroid[index], grasps=self.grasps[index])
 
 
-def _load_network(source, kind: str, device):
+GENERATOR_KINDS = ("generator", "ffhnet")
+SCORER_KINDS = ("evaluator", "discriminator")
+
+
+def _load_network(source, kind: str | None, kinds: tuple[str, ...], device) -> nn.Module:
+    """The module `source` (moved to `device`, in eval mode) or the network in checkpoint folder `source`
+    (of kind `kind` when given, one of `kinds`)."""
     if isinstance(source, nn.Module):
         return source.to(device).eval()
-    return checkpoints.load(source, expected_kind=None if kind == "generator" else kind, device=device)
+    if kind is not None and kind not in kinds:
+        raise ValueError(f"kind {kind!r} is not one of {kinds}")
+    return checkpoints.load(source, expected_kind=kind, device=device)  # any kind: the caller checks the type
 
 
-class GraspModel:
-    """A trained generator (DexGenerator, or FFHNet's cVAE decoder) plus a DexEvaluator, ready for inference.
+def _folded_or_none(fast_class, module, precision: str):
+    """`fast_class(module, precision)`, or None where the network cannot be folded (its constructor's
+    ValueError: LayerNorm, an identity shortcut in an X0-block, BatchNorm without running statistics)."""
+    try:
+        with torch.no_grad():  # local: a global switch would leak into the caller's training
+            return fast_class(module, precision)
+    except ValueError:
+        return None
+
+
+def _torch_generator(seed: int | None, device) -> torch.Generator:
+    """A torch.Generator on `device` seeded with `seed` (None: a random seed)."""
+    generator = torch.Generator(device=device)
+    if seed is None:
+        generator.seed()
+    else:
+        generator.manual_seed(int(seed))
+    return generator
+
+
+class GraspSampler:
+    """The one inference path: encode a cloud -> sample N grasps -> pull back -> score.
+
+    Every caller goes through it: `GraspModel` (the library API and `dexdrake generate`), evaluate's
+    `MethodSuite`, and the Drake systems `GraspGenerator` and `GraspRanker`.
+
+    generator: a DexGenerator, an FFHGenerator (its cVAE decoder samples from the prior), or the
+    checkpoint folder of one ("generator" or "ffhnet"; `generator_kind` demands one of them); None for
+    a scorer-only sampler. scorer: a DexEvaluator or DexDiscriminator, or its checkpoint folder
+    ("evaluator" or "discriminator"; `scorer_kind` demands one); None for an unscored sampler.
+    `fast`: run each network on the folded per-cloud path (`FastGenerator` / `FastEvaluator` /
+    `FastDiscriminator`) where it can be folded, else as the plain module in eval mode (a LayerNorm
+    generator, GeneratorConfig.normalization "layer", always runs as the module); `fast=False` runs
+    all as modules. `pull_back_distance` (m): None takes the generator checkpoint's own
+    (`pull_back_distance_of`). `precision` of the folded path's per-sample products (`_FastStack`).
+
+    Tensor contract (one cloud; N samples; frames in the names):
+
+        encode    points_F (P, 3) m                      -> bps (D,) float32, X_F_Centroid (4, 4)
+        sample    bps (D,), N, seed                      -> GraspCandidates (N) in "centroid", pulled back, scores NaN
+        scores    bps (D,), GraspCandidates in centroid  -> (N,) float32 probabilities in [0, 1]
+        generate  cloud (P, 3) in F | bps (D,), N, seed  -> GenerationResult (centroid frame and F)
+
+    The same seed gives the same latents z on every path (`FastGenerator.sample` draws as
+    `DexGenerator.sample`), so the fast and plain paths agree to float32 rounding.
+    """
+
+    def __init__(self, generator=None, scorer=None, *, device="cpu", fast: bool = True,
+                 pull_back_distance: float | None = None, precision: str = "auto",
+                 generator_kind: str | None = None, scorer_kind: str | None = None):
+        self.device = torch.device(device)
+        resolve_precision(precision, self.device)  # a DexdrakeError for an unknown name, before any loading
+        self.fast = bool(fast)
+        self.precision = precision
+        self.generator_module = self.fast_generator = None
+        self.scorer_module = self.fast_scorer = None
+        self.pull_back_distance = None
+        if generator is None and scorer is None:
+            raise DexdrakeError("a GraspSampler needs a generator, a scorer or both")
+        if generator is not None:
+            module = _load_network(generator, generator_kind, GENERATOR_KINDS, self.device)
+            if pull_back_distance is None:  # read before an FFHNet is replaced by its decoder
+                pull_back_distance = pull_back_distance_of(module)
+            if isinstance(module, networks.FFHGenerator):
+                module = module.decoder
+            if not isinstance(module, networks.DexGenerator):
+                raise DexdrakeError(f"the generator checkpoint holds a {type(module).__name__}, not a generator")
+            self.generator_module = module
+            self.pull_back_distance = float(pull_back_distance)
+            if fast:
+                self.fast_generator = _folded_or_none(FastGenerator, module, precision)
+        if scorer is not None:
+            module = _load_network(scorer, scorer_kind, SCORER_KINDS, self.device)
+            if not isinstance(module, (networks.DexEvaluator, networks.DexDiscriminator)):
+                raise DexdrakeError(f"the scorer is a {type(module).__name__}, not a DexEvaluator or DexDiscriminator")
+            self.scorer_module = module
+            if fast:
+                fast_class = FastDiscriminator if isinstance(module, networks.DexDiscriminator) else FastEvaluator
+                self.fast_scorer = _folded_or_none(fast_class, module, precision)
+        dims = {m.config.bps_dim for m in (self.generator_module, self.scorer_module) if m is not None}
+        if len(dims) > 1:
+            raise DexdrakeError(
+                f"generator (bps_dim {self.generator_module.config.bps_dim}) and scorer "
+                f"(bps_dim {self.scorer_module.config.bps_dim}) expect different BPS sizes"
+            )
+        self.bps_dim = dims.pop()
+        self.basis = bps_module.basis_of_size(self.bps_dim)
+
+    @property
+    def has_generator(self) -> bool:
+        return self.generator_module is not None
+
+    @property
+    def has_scorer(self) -> bool:
+        return self.scorer_module is not None
+
+    def with_scorer(self, other: "GraspSampler | None") -> "GraspSampler":
+        """This sampler's generator with `other`'s scorer (None: no scorer); shares the loaded networks."""
+        combined = copy.copy(self)
+        combined.scorer_module = other.scorer_module if other is not None else None
+        combined.fast_scorer = other.fast_scorer if other is not None else None
+        if other is not None and other.bps_dim != self.bps_dim:
+            raise DexdrakeError(f"generator (bps_dim {self.bps_dim}) and scorer (bps_dim {other.bps_dim}) "
+                                "expect different BPS sizes")
+        return combined
+
+    # -- encoding -------------------------------------------------------------------------------------
+    def encode(self, points_F) -> tuple[np.ndarray, np.ndarray]:
+        """Cloud (P, 3) in frame F (metres) -> (bps (bps_dim,) float32, X_F_Centroid (4, 4))."""
+        return bps_module.encode_cloud(points_F, basis=self.basis)
+
+    def encode_centred(self, points_Centroid) -> np.ndarray:
+        """BPS (bps_dim,) float32 of a cloud already in its centroid frame (e.g. SegmentedCloud.points_Centroid)."""
+        return bps_module.encode(points_Centroid, basis=self.basis)
+
+    def _bps_and_frame(self, cloud_or_bps):
+        array = np.asarray(cloud_or_bps, dtype=np.float32)
+        if array.ndim == 1 or (array.ndim == 2 and array.shape[0] == 1 and array.shape[1] != 3):
+            if array.size != self.bps_dim:
+                raise DexdrakeError(
+                    f"a BPS vector must have {self.bps_dim} values, got {array.size}; or pass a (P, 3) point cloud"
+                )
+            if not np.all(np.isfinite(array)):
+                raise DexdrakeError("the BPS vector contains NaN or inf")
+            return array.reshape(self.bps_dim), np.eye(4), False
+        bps, X_F_Centroid = self.encode(cloud_or_bps)
+        return bps, X_F_Centroid, True
+
+    def _bps_tensor(self, bps) -> torch.Tensor:
+        bps_array, _, _ = self._bps_and_frame(bps)
+        return torch.from_numpy(bps_array).to(self.device).unsqueeze(0)
+
+    # -- sampling and scoring --------------------------------------------------------------------------
+    def _sample(self, bps_tensor, num_samples: int, generator: torch.Generator) -> networks.GeneratorSample:
+        if self.fast_generator is not None:
+            return self.fast_generator.sample(bps_tensor, num_samples, generator)
+        with torch.inference_mode():
+            return self.generator_module.sample(bps_tensor, num_samples, generator)
+
+    def _sample_tensors(self, bps_tensor, num_samples: int, seed: int | None):
+        if self.generator_module is None:
+            raise DexdrakeError("this GraspSampler has no generator; pass one to sample grasps")
+        num_samples = int(num_samples)
+        if num_samples < 1:
+            raise DexdrakeError(f"the number of grasps must be at least 1, got {num_samples}")
+        sample = self._sample(bps_tensor, num_samples, _torch_generator(seed, self.device))
+        return sample.rotation, pull_back(sample.rotation, sample.translation, self.pull_back_distance), sample.joints
+
+    def _probabilities(self, bps_tensor, rotations, translations, joints) -> np.ndarray:
+        """(N,) float32 sigmoid of the scorer's logits for centroid-frame grasps (tensors on the device)."""
+        if self.scorer_module is None:
+            raise DexdrakeError("this GraspSampler has no scorer; pass an evaluator or a discriminator")
+        discriminator = isinstance(self.scorer_module, networks.DexDiscriminator)
+        if self.fast_scorer is not None:
+            extra = (joints,) if discriminator else ()
+            logits = self.fast_scorer(bps_tensor, rotations, translations, *extra)
+        else:
+            with torch.inference_mode():
+                rows = bps_tensor.expand(rotations.shape[0], -1)
+                extra = (joints,) if discriminator else ()
+                logits = self.scorer_module(rows, rotations.reshape(-1, 9), translations, *extra)
+        return torch.sigmoid(logits).cpu().numpy()
+
+    def sample(self, bps, num_samples: int, seed: int | None = None) -> GraspCandidates:
+        """`num_samples` grasps for the BPS `bps` (bps_dim,) of one cloud, in its centroid frame, pulled back
+        by `pull_back_distance` along the approach axis, unscored (scores NaN). seed: seeds z (None: random)."""
+        rotations, translations, joints = self._sample_tensors(self._bps_tensor(bps), num_samples, seed)
+        return GraspCandidates.unscored(rotations.cpu().numpy(), translations.cpu().numpy(), joints.cpu().numpy(),
+                                        frame="centroid")
+
+    def scores(self, bps, grasps_centroid: GraspCandidates) -> np.ndarray:
+        """(N,) float32 scorer probabilities of centroid-frame grasps (translations as given: no pull-back)."""
+        if len(grasps_centroid) == 0:
+            return np.zeros(0, dtype=np.float32)
+        bps_tensor = self._bps_tensor(bps)
+
+        def as_tensor(array):
+            return torch.as_tensor(array, dtype=torch.float32, device=self.device)
+
+        return self._probabilities(bps_tensor, as_tensor(grasps_centroid.rotations),
+                                   as_tensor(grasps_centroid.translations), as_tensor(grasps_centroid.joints))
+
+    def score(self, bps, grasps: GraspCandidates, X_F_Centroid: np.ndarray | None = None) -> GraspCandidates:
+        """The same grasps with scorer probabilities as scores.
+
+        bps: (bps_dim,) features of the cloud. grasps: in the centroid frame, or in frame F when
+        `X_F_Centroid` (the centroid frame in F) is given. Translations are scored as given (no pull-back).
+        """
+        if len(grasps) == 0:
+            return grasps
+        grasps_centroid = grasps
+        if X_F_Centroid is not None:
+            grasps_centroid = grasps.transformed(np.linalg.inv(np.asarray(X_F_Centroid, dtype=np.float64)), "centroid")
+        return grasps.with_scores(self.scores(bps, grasps_centroid))
+
+    def generate(self, cloud_or_bps, num_samples: int, seed: int | None = None, frame: str = "camera",
+                 score: bool | None = None) -> GenerationResult:
+        """Sample `num_samples` grasps for one object.
+
+        cloud_or_bps: a (P, 3) segmented cloud in the caller's frame F (metres; it is centred here), or a
+        (bps_dim,) BPS vector already computed in the centroid frame. seed: seeds z (None: random).
+        frame: the name given to F in the result. Returns grasps in the centroid frame and in F, pulled
+        back by `pull_back_distance` along the approach axis, scored by the scorer when `score` (default:
+        when the sampler has one; else the scores are NaN).
+        """
+        num_samples = int(num_samples)
+        if num_samples > MAX_GRASPS_PER_CLOUD:
+            raise DexdrakeError(f"at most {MAX_GRASPS_PER_CLOUD} grasps per cloud and call, got {num_samples}; "
+                                "call generate again for more (another seed)")
+        if num_samples < 1:
+            raise DexdrakeError(f"the number of grasps must be at least 1, got {num_samples}")
+        score = self.has_scorer if score is None else bool(score)
+        if score and not self.has_scorer:
+            raise DexdrakeError("this GraspSampler has no scorer; pass score=False or load an evaluator")
+        bps, X_F_Centroid, from_cloud = self._bps_and_frame(cloud_or_bps)
+        bps_tensor = torch.from_numpy(bps).to(self.device).unsqueeze(0)
+        rotations, translations, joints = self._sample_tensors(bps_tensor, num_samples, seed)
+        if score:
+            scores = self._probabilities(bps_tensor, rotations, translations, joints)
+        else:
+            scores = np.full(num_samples, np.nan)
+        grasps_centroid = GraspCandidates(
+            rotations.cpu().numpy(), translations.cpu().numpy(), joints.cpu().numpy(), scores, "centroid"
+        )
+        grasps = grasps_centroid.transformed(X_F_Centroid, frame) if from_cloud else grasps_centroid
+        return GenerationResult(grasps_centroid, grasps, X_F_Centroid, bps)
+
+    @staticmethod
+    def filter(grasps, threshold: float | None = None, top_k: int | None = None):
+        """Best first, score >= threshold, at most top_k (a GraspCandidates or a GenerationResult)."""
+        return grasps.filter(threshold=threshold, top_k=top_k)
+
+
+class GraspModel(GraspSampler):
+    """A trained generator (DexGenerator, or FFHNet's cVAE decoder) plus a DexEvaluator: the
+    `GraspSampler` of the library API and of `dexdrake generate`.
 
     generator / evaluator: a module, or a checkpoint directory (see `checkpoints`). `fast` uses the
-    folded per-cloud path (FastGenerator / FastEvaluator); `fast=False` runs the modules in eval mode.
-    `pull_back_distance` (m), applied before scoring (the paper's order: generate, pull back, score): None takes the generator
-    checkpoint's own (`pull_back_distance_of`: 0 for dexdrake-trained ones, else the paper's 2.5 cm).
-    `precision` of the fast path's per-sample products: "auto" (bfloat16 on a CPU with AMX, else
-    float32), "float32" or "bfloat16" (see `_FastStack`).
+    folded per-cloud path where the network folds (FastGenerator / FastEvaluator); `fast=False` runs the
+    modules in eval mode. `pull_back_distance` (m), applied before scoring (the paper's order:
+    generate, pull back, score): None takes the generator checkpoint's own (`pull_back_distance_of`: 0
+    for dexdrake-trained ones, else the paper's 2.5 cm). `precision` of the fast path's per-sample
+    products: "auto" (bfloat16 on a CPU with AMX, else float32), "float32" or "bfloat16" (see `_FastStack`).
     """
 
     def __init__(
@@ -443,32 +689,20 @@ class GraspModel:
         pull_back_distance: float | None = None,
         precision: str = "auto",
     ):
-        self.device = torch.device(device)
-        generator_module = _load_network(generator, "generator", self.device)
-        if pull_back_distance is None:  # read before an FFHNet is replaced by its decoder
-            pull_back_distance = pull_back_distance_of(generator_module)
-        if isinstance(generator_module, networks.FFHGenerator):
-            generator_module = generator_module.decoder
-        if not isinstance(generator_module, networks.DexGenerator):
-            raise DexdrakeError(f"the generator checkpoint holds a {type(generator_module).__name__}, not a generator")
-        self.generator_module = generator_module
-        self.evaluator_module = _load_network(evaluator, "evaluator", self.device)
-        if not isinstance(self.evaluator_module, networks.DexEvaluator):
-            raise DexdrakeError(f"the evaluator is a {type(self.evaluator_module).__name__}, not a DexEvaluator")
-        if generator_module.config.bps_dim != self.evaluator_module.config.bps_dim:
-            raise DexdrakeError(
-                f"generator (bps_dim {generator_module.config.bps_dim}) and evaluator "
-                f"(bps_dim {self.evaluator_module.config.bps_dim}) expect different BPS sizes"
-            )
-        self.bps_dim = generator_module.config.bps_dim
-        self.fast = fast
-        self.pull_back_distance = float(pull_back_distance)
-        # The folded path needs BatchNorm (a fixed affine map at inference); a LayerNorm generator runs
-        # as the module (GeneratorConfig.normalization).
-        self.fast_generator = (FastGenerator(generator_module, precision)
-                               if fast and generator_module.config.normalization == "batch" else None)
-        self.fast_evaluator = FastEvaluator(self.evaluator_module, precision) if fast else None
-        self.basis = bps_module.basis_of_size(self.bps_dim)
+        if generator is None or evaluator is None:
+            raise DexdrakeError("a GraspModel needs a generator and an evaluator; use GraspSampler for either alone")
+        if isinstance(evaluator, nn.Module) and not isinstance(evaluator, networks.DexEvaluator):
+            raise DexdrakeError(f"the evaluator is a {type(evaluator).__name__}, not a DexEvaluator")
+        super().__init__(generator, evaluator, device=device, fast=fast, pull_back_distance=pull_back_distance,
+                         precision=precision, scorer_kind=None if isinstance(evaluator, nn.Module) else "evaluator")
+
+    @property
+    def evaluator_module(self) -> networks.DexEvaluator:
+        return self.scorer_module
+
+    @property
+    def fast_evaluator(self) -> FastEvaluator | None:
+        return self.fast_scorer
 
     @classmethod
     def from_directory(cls, model_dir=None, device="cpu", fast: bool = True, precision: str = "auto") -> "GraspModel":
@@ -487,92 +721,3 @@ class GraspModel:
             if not (directory / sub).is_dir():
                 raise DexdrakeError(f"model directory {directory} has no {sub}/ checkpoint; it needs generator/ and evaluator/")
         return cls(directory / GENERATOR_SUBDIR, directory / EVALUATOR_SUBDIR, device=device, fast=fast, precision=precision)
-
-    # -- encoding -------------------------------------------------------------------------------------
-    def encode(self, points_F) -> tuple[np.ndarray, np.ndarray]:
-        """Cloud (P, 3) in frame F (metres) -> (bps (bps_dim,) float32, X_F_Centroid (4, 4))."""
-        return bps_module.encode_cloud(points_F, basis=self.basis)
-
-    def _bps_and_frame(self, cloud_or_bps):
-        array = np.asarray(cloud_or_bps, dtype=np.float32)
-        if array.ndim == 1 or (array.ndim == 2 and array.shape[0] == 1 and array.shape[1] != 3):
-            if array.size != self.bps_dim:
-                raise DexdrakeError(
-                    f"a BPS vector must have {self.bps_dim} values, got {array.size}; or pass a (P, 3) point cloud"
-                )
-            if not np.all(np.isfinite(array)):
-                raise DexdrakeError("the BPS vector contains NaN or inf")
-            return array.reshape(self.bps_dim), np.eye(4), False
-        bps, X_F_Centroid = self.encode(cloud_or_bps)
-        return bps, X_F_Centroid, True
-
-    # -- generation and scoring ------------------------------------------------------------------------
-    def _evaluate_logits(self, bps_tensor, rotations, translations) -> torch.Tensor:
-        if self.fast:
-            return self.fast_evaluator(bps_tensor, rotations, translations)
-        with torch.inference_mode():
-            rows = bps_tensor.expand(rotations.shape[0], -1)
-            return self.evaluator_module(rows, rotations.reshape(-1, 9), translations)
-
-    def _sample(self, bps_tensor, num_samples, generator):
-        if self.fast_generator is not None:
-            return self.fast_generator.sample(bps_tensor, num_samples, generator)
-        with torch.inference_mode():
-            return self.generator_module.sample(bps_tensor, num_samples, generator)
-
-    def generate(self, cloud_or_bps, num_samples: int, seed: int | None = None, frame: str = "camera", score: bool = True) -> GenerationResult:
-        """Sample `num_samples` grasps for one object.
-
-        cloud_or_bps: a (P, 3) segmented cloud in the caller's frame F (metres; it is centred here), or a
-        (bps_dim,) BPS vector already computed in the centroid frame. seed: seeds z (None: random).
-        frame: the name given to F in the result. Returns grasps in the centroid frame and in F, pulled
-        back by `pull_back_distance` along the approach axis, scored by the evaluator when `score`.
-        """
-        num_samples = int(num_samples)
-        if num_samples < 1:
-            raise DexdrakeError(f"the number of grasps must be at least 1, got {num_samples}")
-        if num_samples > MAX_GRASPS_PER_CLOUD:
-            raise DexdrakeError(f"at most {MAX_GRASPS_PER_CLOUD} grasps per cloud and call, got {num_samples}; "
-                                "call generate again for more (another seed)")
-        bps, X_F_Centroid, from_cloud = self._bps_and_frame(cloud_or_bps)
-        generator = torch.Generator(device=self.device)
-        if seed is None:
-            generator.seed()
-        else:
-            generator.manual_seed(int(seed))
-        bps_tensor = torch.from_numpy(bps).to(self.device).unsqueeze(0)
-        sample = self._sample(bps_tensor, num_samples, generator)
-        rotations = sample.rotation
-        translations = pull_back(rotations, sample.translation, self.pull_back_distance)
-        if score:
-            scores = torch.sigmoid(self._evaluate_logits(bps_tensor, rotations, translations)).cpu().numpy()
-        else:
-            scores = np.full(num_samples, np.nan)
-        grasps_centroid = GraspCandidates(
-            rotations.cpu().numpy(), translations.cpu().numpy(), sample.joints.cpu().numpy(), scores, "centroid"
-        )
-        grasps = grasps_centroid.transformed(X_F_Centroid, frame) if from_cloud else grasps_centroid
-        return GenerationResult(grasps_centroid, grasps, X_F_Centroid, bps)
-
-    def score(self, bps, grasps: GraspCandidates, X_F_Centroid: np.ndarray | None = None) -> GraspCandidates:
-        """The same grasps with evaluator probabilities as scores.
-
-        bps: (bps_dim,) features of the cloud. grasps: in the centroid frame, or in frame F when
-        `X_F_Centroid` (the centroid frame in F) is given. Translations are scored as given (no pull-back).
-        """
-        if len(grasps) == 0:
-            return grasps
-        bps_array, _, _ = self._bps_and_frame(bps)
-        grasps_centroid = grasps
-        if X_F_Centroid is not None:
-            grasps_centroid = grasps.transformed(np.linalg.inv(np.asarray(X_F_Centroid, dtype=np.float64)), "centroid")
-        bps_tensor = torch.from_numpy(bps_array).to(self.device).unsqueeze(0)
-        rotations = torch.as_tensor(grasps_centroid.rotations, dtype=torch.float32, device=self.device)
-        translations = torch.as_tensor(grasps_centroid.translations, dtype=torch.float32, device=self.device)
-        scores = torch.sigmoid(self._evaluate_logits(bps_tensor, rotations, translations)).cpu().numpy()
-        return grasps.with_scores(scores)
-
-    @staticmethod
-    def filter(grasps, threshold: float | None = None, top_k: int | None = None):
-        """Best first, score >= threshold, at most top_k (a GraspCandidates or a GenerationResult)."""
-        return grasps.filter(threshold=threshold, top_k=top_k)
