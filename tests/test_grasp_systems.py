@@ -1,5 +1,8 @@
 """GraspGenerator, AffordanceFilter and GraspRanker with fixed inputs (tiny random checkpoints for torch paths)."""
 
+import dataclasses as dc
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -10,7 +13,7 @@ from dexdrake import hand
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning import checkpoints, networks
 from dexdrake.learning.grasps import GraspCandidates
-from dexdrake.learning.inference import GraspModel
+from dexdrake.learning.inference import GraspModel, GraspSampler
 from dexdrake.perception import SegmentedCloud, transform_points
 from dexdrake.scenario import DexGan, FFHNet, GraspingConfig, Heuristic
 from dexdrake.scene_check import SceneCheckConfig
@@ -144,6 +147,57 @@ def test_ffhnet_generator_and_configuration_errors(tiny_checkpoints):
         GraspGenerator(DexGan(checkpoint=str(tiny_checkpoints / "missing")))
     with pytest.raises(DexdrakeError, match="evaluator checkpoint, but a generator"):
         GraspGenerator(DexGan(checkpoint=str(tiny_checkpoints / "evaluator")))
+
+
+def _world_grasps_of_the_sampler(sampler, cloud, num_samples, seed):
+    """What GraspGenerator must output: the sampler's grasps for the cloud, joints clipped, in W."""
+    grasps = sampler.sample(sampler.encode_centred(cloud.points_Centroid), num_samples, seed=seed)
+    return dc.replace(grasps, joints=hand.clip_to_limits(grasps.joints)).transformed(cloud.X_W_Centroid, "world")
+
+
+def test_the_generator_system_outputs_the_samplers_grasps(tiny_checkpoints):
+    cloud = fixed_cloud()
+    for config, kind in ((DexGan(checkpoint=str(tiny_checkpoints / "dexgan")), "generator"),
+                         (FFHNet(checkpoint=str(tiny_checkpoints / "ffhnet")), "ffhnet")):
+        system = GraspGenerator(config, num_samples=16, seed=9)
+        grasps = system.GetOutputPort("grasps").Eval(_fixed_system(system, object_cloud=cloud))
+        sampler = GraspSampler(Path(config.checkpoint), generator_kind=kind, precision="auto")
+        expected = _world_grasps_of_the_sampler(sampler, cloud, 16, 9)
+        np.testing.assert_array_equal(grasps.rotations, expected.rotations)
+        np.testing.assert_array_equal(grasps.translations, expected.translations)
+        np.testing.assert_array_equal(grasps.joints, expected.joints)
+        assert system.pull_back_distance == sampler.pull_back_distance
+
+
+def test_a_layer_norm_generator_runs_in_the_diagram(tmp_path, tiny_checkpoints):
+    """A LayerNorm generator (not foldable) runs as the module inside GraspGenerator, wired to the ranker."""
+    config = networks.GeneratorConfig(bps_dim=BPS_DIM, hidden_width=16, block_width=32, normalization="layer")
+    checkpoints.save(tmp_path / "layer", _randomise(networks.DexGenerator(config), seed=5).eval())
+    sampler = GraspSampler(tmp_path / "layer")
+    assert sampler.fast_generator is None
+    grasping = GraspingConfig(generator=DexGan(checkpoint=str(tmp_path / "layer")), num_samples=12)
+    grasping.evaluator.checkpoint = str(tiny_checkpoints / "evaluator")
+    grasping.evaluator.threshold = 0.0
+    grasping.scene_check.enabled = False
+    builder = DiagramBuilder()
+    generator = GraspGenerator.AddToBuilder(builder=builder, grasping=grasping, seed=2)
+    ranker = GraspRanker.AddToBuilder(builder=builder, grasping=grasping, grasps_port=generator.GetOutputPort("grasps"))
+    builder.ExportInput(generator.GetInputPort("object_cloud"), "object_cloud")
+    builder.ConnectInput("object_cloud", ranker.GetInputPort("object_cloud"))
+    builder.ExportOutput(generator.GetOutputPort("grasps"), "grasps")
+    builder.ExportOutput(ranker.GetOutputPort("ranked_grasps"), "ranked_grasps")
+    diagram = builder.Build()
+    cloud = fixed_cloud()
+    context = _fixed_system(diagram, object_cloud=cloud)
+    grasps = diagram.GetOutputPort("grasps").Eval(context)
+    expected = _world_grasps_of_the_sampler(sampler, cloud, 12, 2)
+    np.testing.assert_array_equal(grasps.translations, expected.translations)
+    np.testing.assert_array_equal(grasps.rotations, expected.rotations)
+    ranked = diagram.GetOutputPort("ranked_grasps").Eval(context)
+    assert len(ranked) == 12 and np.all(np.diff(ranked.scores) <= 0)
+    model = GraspModel(tmp_path / "layer", tiny_checkpoints / "evaluator")
+    scores = model.score(sampler.encode_centred(cloud.points_Centroid), grasps, cloud.X_W_Centroid).scores
+    np.testing.assert_array_equal(ranked.scores, np.sort(scores)[::-1])
 
 
 # --- AffordanceFilter -------------------------------------------------------------------------------
