@@ -44,6 +44,8 @@ from pathlib import Path
 import numpy as np
 
 from dexdrake.errors import DexdrakeError
+# Checkpoint sub-directories of a model directory (dexdrake.paths names the layout once).
+from dexdrake.paths import CGAN_SUBDIR, DISCRIMINATOR_SUBDIR, EVALUATOR_SUBDIR, FFHNET_SUBDIR, GENERATOR_SUBDIR
 
 # Every method the protocol knows, in the order tables list them.
 METHODS = (
@@ -55,13 +57,6 @@ METHODS = (
     "heuristic",
     "heuristic+evaluator",
 )
-# Checkpoint sub-directories of a model directory (the layout `dexdrake train --out DIR` writes).
-GENERATOR_SUBDIR = "generator"
-DISCRIMINATOR_SUBDIR = "discriminator"
-EVALUATOR_SUBDIR = "evaluator"
-FFHNET_SUBDIR = "ffhnet"
-# The vanilla cGAN of the paper's ablation: `dexdrake train gan --no-distance-losses --out DIR/cgan`.
-CGAN_SUBDIR = "cgan/generator"
 # Checkpoints each method needs: (sub-directory, checkpoint kind, how to make it).
 _REQUIREMENTS = {
     "generator": (GENERATOR_SUBDIR, "generator", "dexdrake train gan --out DIR"),

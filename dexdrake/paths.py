@@ -33,6 +33,16 @@ def scenarios_dir() -> Path:
 PRETRAINED_SCHEME = "pretrained://"
 
 
+# The layout of a model folder (what `dexdrake train all --out DIR` writes and `--model DIR` reads): one
+# checkpoint folder per network, named here once.
+GENERATOR_SUBDIR = "generator"
+DISCRIMINATOR_SUBDIR = "discriminator"
+EVALUATOR_SUBDIR = "evaluator"
+FFHNET_SUBDIR = "ffhnet"
+# The vanilla cGAN of the paper's ablation: `dexdrake train gan --no-distance-losses --out DIR/cgan`.
+CGAN_SUBDIR = "cgan/generator"
+
+
 def pretrained_dir() -> Path:
     """The shipped model's folder, ``dexdrake/learning/pretrained`` (one checkpoint folder per network)."""
     return Path(str(importlib.resources.files("dexdrake.learning"))) / "pretrained"

@@ -113,7 +113,7 @@ class ProposalPlan:
 
 def resolve_model(model: str) -> Path:
     """The model directory `model` names ("pretrained": the shipped one); DexdrakeError without a generator."""
-    from dexdrake.evaluation import GENERATOR_SUBDIR
+    from dexdrake.paths import GENERATOR_SUBDIR
     from dexdrake.learning.inference import PRETRAINED_DIR
 
     directory = Path(PRETRAINED_DIR) if model == PRETRAINED else Path(model)
@@ -125,7 +125,7 @@ def resolve_model(model: str) -> Path:
 
 def model_fingerprint(directory) -> str:
     """16 hex digits of sha256 over the generator checkpoint's config.yaml and weights.pt."""
-    from dexdrake.evaluation import GENERATOR_SUBDIR
+    from dexdrake.paths import GENERATOR_SUBDIR
 
     digest = hashlib.sha256()
     for name in ("config.yaml", "weights.pt"):

@@ -41,7 +41,7 @@ from dexdrake.learning import bps as bps_module
 from dexdrake.learning import checkpoints, networks
 from dexdrake.learning.grasps import MAX_GRASPS_PER_CLOUD, GraspCandidates
 from dexdrake.learning.rotations import rotation_6d_to_matrix
-from dexdrake.paths import pretrained_dir
+from dexdrake.paths import EVALUATOR_SUBDIR, GENERATOR_SUBDIR, pretrained_dir
 
 # The paper pulls each generated palm back along its approach axis (+x of the grasp frame) by this (m);
 # its data holds palm poses after closing. Checkpoints trained by dexdrake record their own distance
@@ -50,8 +50,6 @@ from dexdrake.paths import pretrained_dir
 PULL_BACK_DISTANCE = 0.025
 # The shipped model's folder, defined once in dexdrake.paths (also what pretrained://NAME resolves to).
 PRETRAINED_DIR = pretrained_dir()
-GENERATOR_SUBDIR = "generator"
-EVALUATOR_SUBDIR = "evaluator"
 
 
 def _bn_affine(bn: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:

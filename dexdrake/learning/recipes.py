@@ -21,6 +21,7 @@ import typing
 from pathlib import Path
 
 from dexdrake.errors import DexdrakeError
+from dexdrake.paths import DISCRIMINATOR_SUBDIR, EVALUATOR_SUBDIR, FFHNET_SUBDIR, GENERATOR_SUBDIR
 
 MODELS = ("gan", "vae", "evaluator")
 # Per model: (epochs, batch size) when a recipe does not set them (the paper's / FFHNet's released settings).
@@ -31,9 +32,9 @@ MAX_SEED = 2**32 - 1
 # `dexdrake train all`: the named recipes a model folder is made of, the model each trains and the
 # checkpoint folders it contributes (the FFHNet run contributes its decoder, all that generating needs).
 MODEL_FOLDER_RECIPES = {
-    "generator": ("gan", ("generator", "discriminator")),
-    "evaluator": ("evaluator", ("evaluator",)),
-    "ffhnet": ("vae", ("ffhnet",)),
+    "generator": ("gan", (GENERATOR_SUBDIR, DISCRIMINATOR_SUBDIR)),
+    "evaluator": ("evaluator", (EVALUATOR_SUBDIR,)),
+    "ffhnet": ("vae", (FFHNET_SUBDIR,)),
 }
 
 
