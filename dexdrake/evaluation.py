@@ -45,7 +45,14 @@ import numpy as np
 
 from dexdrake.errors import DexdrakeError
 # Checkpoint sub-directories of a model directory (dexdrake.paths names the layout once).
-from dexdrake.paths import CGAN_SUBDIR, DISCRIMINATOR_SUBDIR, EVALUATOR_SUBDIR, FFHNET_SUBDIR, GENERATOR_SUBDIR
+from dexdrake.paths import (
+    CGAN_SUBDIR,
+    DISCRIMINATOR_SUBDIR,
+    EVALUATOR_SUBDIR,
+    FFHNET_SUBDIR,
+    GENERATOR_SUBDIR,
+    pretrained_dir,
+)
 
 # Every method the protocol knows, in the order tables list them.
 METHODS = (
@@ -241,9 +248,8 @@ def _missing_message(method: str, need: str, directory: Path, default: bool) -> 
 def model_directory(model_dir=None) -> tuple[Path, bool]:
     """(directory, is_default): `model_dir`, or the shipped dexdrake/learning/pretrained/."""
     if model_dir is None:
-        from dexdrake.learning.inference import PRETRAINED_DIR
 
-        return Path(PRETRAINED_DIR), True
+        return pretrained_dir(), True
     directory = Path(model_dir)
     if not directory.is_dir():
         raise DexdrakeError(f"model directory {directory} does not exist; pass the --out directory of `dexdrake train`")

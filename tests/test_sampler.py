@@ -14,10 +14,10 @@ import torch
 
 from dexdrake.benchmarks.inference import synthetic_cloud
 from dexdrake.errors import DexdrakeError
+from dexdrake.paths import pretrained_dir
 from dexdrake.learning import checkpoints, networks
 from dexdrake.learning.grasps import GraspCandidates
 from dexdrake.learning.inference import (
-    PRETRAINED_DIR,
     FastDiscriminator,
     FastEvaluator,
     FastGenerator,
@@ -117,7 +117,7 @@ def test_tiny_model_outputs_are_pinned():
 def test_shipped_model_outputs_are_pinned():
     digest = hashlib.sha256()
     for sub in ("generator", "evaluator"):
-        digest.update((PRETRAINED_DIR / sub / checkpoints.WEIGHTS_FILE).read_bytes())
+        digest.update((pretrained_dir() / sub / checkpoints.WEIGHTS_FILE).read_bytes())
     if digest.hexdigest()[:16] != PINNED_SHIPPED_WEIGHTS:
         pytest.skip("the shipped model's weights changed: re-record PINNED['shipped'] and PINNED_SHIPPED_WEIGHTS")
     _assert_pinned(GraspModel.from_directory(precision="float32"), PINNED["shipped"])

@@ -103,9 +103,9 @@ def _run_evaluator(args) -> int:
     from dexdrake.learning.proposal_data import read_proposals
 
     if args.model is None:
-        from dexdrake.learning.inference import PRETRAINED_DIR
+        from dexdrake.paths import pretrained_dir
 
-        model = Path(PRETRAINED_DIR)
+        model = pretrained_dir()
     else:
         model = Path(args.model)
     path = model if (model / "config.yaml").is_file() else model / "evaluator"

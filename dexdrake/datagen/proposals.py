@@ -114,9 +114,9 @@ class ProposalPlan:
 def resolve_model(model: str) -> Path:
     """The model directory `model` names ("pretrained": the shipped one); DexdrakeError without a generator."""
     from dexdrake.paths import GENERATOR_SUBDIR
-    from dexdrake.learning.inference import PRETRAINED_DIR
+    from dexdrake.paths import pretrained_dir
 
-    directory = Path(PRETRAINED_DIR) if model == PRETRAINED else Path(model)
+    directory = pretrained_dir() if model == PRETRAINED else Path(model)
     if not (directory / GENERATOR_SUBDIR / "config.yaml").is_file():
         raise DexdrakeError(f"--proposals {model}: {directory} has no {GENERATOR_SUBDIR}/ checkpoint; pass a model "
                             f"folder of `dexdrake train` (with {GENERATOR_SUBDIR}/) or '{PRETRAINED}'")

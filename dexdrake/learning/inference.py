@@ -48,8 +48,6 @@ from dexdrake.paths import EVALUATOR_SUBDIR, GENERATOR_SUBDIR, pretrained_dir
 # (metadata "pull_back_distance", 0: our data holds the poses where closing starts); see
 # `pull_back_distance_of`.
 PULL_BACK_DISTANCE = 0.025
-# The shipped model's folder, defined once in dexdrake.paths (also what pretrained://NAME resolves to).
-PRETRAINED_DIR = pretrained_dir()
 
 
 def _bn_affine(bn: nn.BatchNorm1d) -> tuple[torch.Tensor, torch.Tensor]:
@@ -705,7 +703,7 @@ class GraspModel(GraspSampler):
     @classmethod
     def from_directory(cls, model_dir=None, device="cpu", fast: bool = True, precision: str = "auto") -> "GraspModel":
         """Load `model_dir`/generator and `model_dir`/evaluator; default: the shipped pretrained model."""
-        directory = Path(model_dir) if model_dir is not None else PRETRAINED_DIR
+        directory = Path(model_dir) if model_dir is not None else pretrained_dir()
         if model_dir is None and not (directory / GENERATOR_SUBDIR / checkpoints.CONFIG_FILE).is_file():
             raise DexdrakeError(
                 "the shipped model is missing from dexdrake/learning/pretrained/ (an incomplete install?); "
