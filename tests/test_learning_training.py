@@ -590,3 +590,24 @@ def test_adversarial_weight_scales_the_generator_term():
     assert values[1.0]["loss_g"] == pytest.approx(values[1.0]["loss_distance"] + values[1.0]["loss_adversarial"], rel=1e-6)
     with pytest.raises(DexdrakeError, match="adversarial_weight"):
         training.TrainingConfig(adversarial_weight=float("nan"))
+
+
+def test_matched_target_gives_each_positive_its_own_sample():
+    """Two samples both nearest to positive A: "nearest" sends both to A, "matched" one to A and one to B."""
+    config = training.TrainingConfig(distance_target="matched", latent_samples=2, joints_weight=0.0, progress=False)
+    identity = torch.eye(3).reshape(1, 1, 9)
+    positives = torch.tensor([[[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [5.0, 5.0, 5.0]]])  # A, B, padding
+    batch = {"positives_translation": positives, "positives_rotation": identity.expand(1, 3, 9),
+             "positives_joints": torch.zeros(1, 3, 12), "positives_mask": torch.tensor([[1.0, 1.0, 0.0]])}
+    samples = torch.tensor([[[0.01, 0.0, 0.0], [0.02, 0.0, 0.0]]], requires_grad=True)
+    rotation, joints = identity.expand(1, 2, 9), torch.zeros(1, 2, 12)
+    matched = training._set_distance(config, rotation, samples, joints, batch)
+    # sample 0 -> A (0.01 m), sample 1 -> B (0.08 m) is the cheaper one-to-one assignment
+    expected = 100.0 * (0.01**2 + 0.08**2) / 3 / 2
+    assert matched.item() == pytest.approx(expected, rel=1e-5)
+    nearest = training._set_distance(dc.replace(config, distance_target="nearest"), rotation, samples, joints, batch)
+    assert nearest.item() == pytest.approx(100.0 * (0.01**2 + 0.02**2) / 3 / 2, rel=1e-5)
+    matched.backward()
+    assert samples.grad[0, 1, 0] < 0  # sample 1 is pulled towards B (+x)
+    with pytest.raises(DexdrakeError, match="'matched' needs latent_samples >= 2"):
+        training.TrainingConfig(distance_target="matched", latent_samples=1)

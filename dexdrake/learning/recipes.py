@@ -26,7 +26,7 @@ from dexdrake.paths import DISCRIMINATOR_SUBDIR, EVALUATOR_SUBDIR, FFHNET_SUBDIR
 MODELS = ("gan", "vae", "evaluator")
 # Per model: (epochs, batch size) when a recipe does not set them (the paper's / FFHNet's released settings).
 MODEL_DEFAULTS = {"gan": (60, 32), "vae": (40, 5000), "evaluator": (30, 1024)}
-DISTANCE_TARGETS = ("paired", "nearest", "chamfer")
+DISTANCE_TARGETS = ("paired", "nearest", "chamfer", "matched")
 NORMALIZATIONS = ("batch", "layer")  # networks.NORMALIZATIONS (this module imports no torch)
 MAX_SEED = 2**32 - 1
 # `dexdrake train all`: the named recipes a model folder is made of, the model each trains and the

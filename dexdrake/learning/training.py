@@ -72,7 +72,7 @@ from dexdrake.learning.networks import (
 from dexdrake.learning.rotations import rotation_6d_to_matrix
 
 STATE_FILE = "training_state.pt"
-DISTANCE_TARGETS = ("paired", "nearest", "chamfer")
+DISTANCE_TARGETS = ("paired", "nearest", "chamfer", "matched")
 METRICS_FILE = "metrics.csv"
 
 
@@ -113,7 +113,9 @@ class TrainingConfig:
     #   "paired":  the positive paired with the same BPS row (the paper's objective);
     #   "nearest": the nearest of the item's K positives (same object, same view), per generated grasp;
     #   "chamfer": both directions between the row's `latent_samples` generated grasps and its K
-    #              positives: each grasp to its nearest positive and each positive to its nearest grasp.
+    #              positives: each grasp to its nearest positive and each positive to its nearest grasp;
+    #   "matched": a one-to-one assignment of the K positives to distinct generated grasps, the others
+    #              to their nearest positive (`_matched_distance`; the fitting gate's best, docs/training.md).
     # Distances use the same weights and per-component means as the paired MSE terms. Our default is
     # "chamfer": the paper's "paired" objective makes the generator ignore z and output the conditional
     # mean (docs/training.md has the measurements). distance_target="paired", latent_samples=1 is the paper.
@@ -157,15 +159,15 @@ class TrainingConfig:
             if self.num_threads < 1:
                 raise DexdrakeError(f"num_threads must be >= 1 (or None for torch's setting), got {self.num_threads}")
         if self.latent_samples is None:
-            self.latent_samples = 4 if self.distance_target == "chamfer" and self.distance_losses else 1
+            self.latent_samples = 4 if self.distance_target in ("chamfer", "matched") and self.distance_losses else 1
         self.latent_samples = int(self.latent_samples)
         if self.latent_samples < 1 or self.positives_per_item < 1:
             raise DexdrakeError(
                 f"latent_samples and positives_per_item must be >= 1, got {self.latent_samples}, {self.positives_per_item}"
             )
-        if self.distance_losses and self.distance_target == "chamfer" and self.latent_samples < 2:
+        if self.distance_losses and self.distance_target in ("chamfer", "matched") and self.latent_samples < 2:
             raise DexdrakeError(
-                "distance_target 'chamfer' needs latent_samples >= 2 (with one grasp per row every positive "
+                f"distance_target {self.distance_target!r} needs latent_samples >= 2 (with one grasp per row every positive "
                 "pulls it and it collapses to their mean); raise latent_samples or use 'nearest'"
             )
 
@@ -251,12 +253,37 @@ def _set_distance(config: TrainingConfig, rotation, translation, joints, batch) 
     """The "nearest" or "chamfer" distance loss (TrainingConfig.distance_target) for (B, M, ...) grasps."""
     distance = _pairwise_distance(config, rotation, translation, joints, batch)  # (B, M, K)
     valid = batch["positives_mask"].unsqueeze(1) > 0.5  # (B, 1, K)
+    if config.distance_target == "matched":
+        return _matched_distance(config, rotation, translation, distance, batch)
     to_positive = distance.masked_fill(~valid, float("inf")).min(dim=2).values.mean()
     if config.distance_target == "nearest":
         return to_positive
     to_sample = distance.min(dim=1).values  # (B, K): each positive's nearest generated grasp
     mask = batch["positives_mask"]
     return 0.5 * (to_positive + (to_sample * mask).sum() / mask.sum())
+
+
+def _matched_distance(config: TrainingConfig, rotation, translation, distance, batch) -> torch.Tensor:
+    """The "matched" target: per row a one-to-one assignment (Hungarian, on the pose terms only, so the
+    joints do not decide which grasp a sample is) of the row's real positives to distinct generated
+    grasps; the samples left over go to their nearest positive. Mean over all samples of the full
+    weighted distance to the grasp each was given. Unlike chamfer's positive -> nearest sample term, no
+    sample is pulled by two positives at once, so none is dragged to the mean of neighbouring grasps."""
+    from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 - scipy comes with osqp; GAN only
+
+    mask = batch["positives_mask"] > 0.5  # (B, K)
+    with torch.no_grad():
+        pose = (config.translation_weight * (translation.unsqueeze(2) - batch["positives_translation"].unsqueeze(1)).pow(2).mean(-1)
+                + config.rotation_weight * (rotation.unsqueeze(2) - batch["positives_rotation"].unsqueeze(1)).pow(2).mean(-1))
+        pose = pose.masked_fill(~mask.unsqueeze(1), float("inf"))
+        target = pose.argmin(dim=2)  # (B, M) nearest valid positive
+        pose_np = pose.cpu().numpy()
+        mask_np = mask.cpu().numpy()
+        for row in range(pose_np.shape[0]):
+            columns = np.flatnonzero(mask_np[row])
+            samples, positives = linear_sum_assignment(pose_np[row][:, columns])
+            target[row, torch.as_tensor(samples)] = torch.as_tensor(columns[positives], device=target.device)
+    return distance.gather(2, target.unsqueeze(2)).mean()
 
 
 class GanStrategy:
