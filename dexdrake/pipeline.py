@@ -18,22 +18,33 @@ from __future__ import annotations
 
 import dataclasses as dc
 import time
-import typing
 
 import numpy as np
+from pydrake.manipulation import IiwaDriver
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder
 
-if typing.TYPE_CHECKING:  # the field types of Pipeline; imported where the pipeline is built
-    from pydrake.systems.framework import Diagram
-
-    from dexdrake.planning import PlanningScene
-    from dexdrake.station import PlacedObject, Station
-    from dexdrake.systems.affordance_filter import AffordanceFilter
-    from dexdrake.systems.approach_planner import ApproachPlanner
-    from dexdrake.systems.grasp_generator import GraspGenerator
-    from dexdrake.systems.grasp_ranker import GraspRanker
-    from dexdrake.systems.grasp_sequencer import GraspSequencer
-    from dexdrake.systems.lift_check import LiftCheck
-    from dexdrake.systems.object_cloud import ObjectCloud
+from dexdrake import visualization
+from dexdrake.affordance.display import draw_affordance
+from dexdrake.affordance.segmentation import PartLabels
+from dexdrake.affordance.stage import AffordanceStage, TargetInfo
+from dexdrake.affordance.truth import segmentation_iou
+from dexdrake.errors import DexdrakeError
+from dexdrake.hardware.interface import close, connect
+from dexdrake.hardware.realtime import RealTimeClock
+from dexdrake.objects import get_object
+from dexdrake.objects.plant import assign_part_render_labels
+from dexdrake.perception import CameraIntrinsics
+from dexdrake.planning import PlanningScene
+from dexdrake.scenario import HAND_MODEL_NAME
+from dexdrake.station import MakeStation, PlacedObject, Station
+from dexdrake.systems.affordance_filter import AffordanceFilter
+from dexdrake.systems.approach_planner import ApproachPlanner, planning_scene_for_station
+from dexdrake.systems.grasp_generator import GraspGenerator
+from dexdrake.systems.grasp_ranker import GraspRanker
+from dexdrake.systems.grasp_sequencer import GraspSequencer, Phase
+from dexdrake.systems.lift_check import LiftCheck, LiftCheckOptions
+from dexdrake.systems.object_cloud import ObjectCloud, target_render_label
 
 # Simulated seconds after the plan's trajectory ends (the hold included) before the run stops anyway.
 END_MARGIN = 0.5
@@ -122,17 +133,6 @@ def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline
         hardware: build the station as the hardware interface (`dexdrake.station.MakeStation`); the
             rest of the diagram is the same.
     """
-    from pydrake.systems.framework import DiagramBuilder
-
-    from dexdrake.errors import DexdrakeError
-    from dexdrake.station import MakeStation
-    from dexdrake.systems.affordance_filter import AffordanceFilter
-    from dexdrake.systems.approach_planner import ApproachPlanner, planning_scene_for_station
-    from dexdrake.systems.grasp_generator import GraspGenerator
-    from dexdrake.systems.grasp_ranker import GraspRanker
-    from dexdrake.systems.grasp_sequencer import GraspSequencer
-    from dexdrake.systems.lift_check import LiftCheck, LiftCheckOptions
-    from dexdrake.systems.object_cloud import ObjectCloud, target_render_label
 
     grasping = scenario.grasping
     if grasping.camera not in scenario.cameras:
@@ -200,12 +200,6 @@ def _affordance_stage(scenario, station, camera, hardware: bool):
     config = scenario.grasping.affordance
     if not config.enabled:
         return None, None
-    from dexdrake.affordance.segmentation import PartLabels
-    from dexdrake.affordance.stage import AffordanceStage, TargetInfo
-    from dexdrake.errors import DexdrakeError
-    from dexdrake.objects import get_object
-    from dexdrake.objects.plant import assign_part_render_labels
-    from dexdrake.perception import CameraIntrinsics
 
     target = station.target
     plant = station.plant
@@ -240,8 +234,6 @@ def _affordance_image_ports(station, camera_name: str, stage) -> dict:
     if stage.uses_labels and station.HasOutputPort(f"{camera_name}.label_image"):
         ports["label_image_port"] = station.GetOutputPort(f"{camera_name}.label_image")
     if stage.needs_rgb:
-        from dexdrake.errors import DexdrakeError
-
         if not station.HasOutputPort(f"{camera_name}.rgb_image"):
             raise DexdrakeError(f"scenario: the openai naming backend needs an RGB image; set rgb: true on camera "
                                 f"'{camera_name}'")
@@ -251,8 +243,6 @@ def _affordance_image_ports(station, camera_name: str, stage) -> dict:
 
 def _hand_contacts_by_part(pipeline, context) -> dict:
     """The hand's contacts with the target at this moment, counted per target part ({part: count})."""
-    from dexdrake.objects import get_object
-    from dexdrake.scenario import HAND_MODEL_NAME
 
     plant = pipeline.station_parts.plant
     if not plant.HasModelInstanceNamed(HAND_MODEL_NAME):
@@ -291,9 +281,6 @@ def _affordance_report(pipeline, context, result, cloud, hardware: bool) -> dict
     if summary is None:
         return None
     if not hardware:
-        from dexdrake.affordance.truth import segmentation_iou
-        from dexdrake.objects import get_object
-
         choice = result.choice
         if cloud.ok and len(choice.part_mask) == len(cloud.points_W):
             # Against the geometry: each cloud point's nearest part of the target at its initial pose.
@@ -335,25 +322,16 @@ def run(scenario, *, meshcat=None, num_candidates_drawn: int = 20, hardware: boo
         return _run(scenario, pipeline, meshcat, num_candidates_drawn, hardware)
     finally:
         if hardware:
-            from dexdrake.hardware.interface import close
-
             close(pipeline.station_parts)
 
 
 def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool) -> RunResult:
-    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
-
-    from dexdrake.systems.grasp_sequencer import Phase
-
     diagram = pipeline.diagram
     simulator = Simulator(diagram)
     ApplySimulatorConfig(scenario.simulator_config, simulator)
     context = simulator.get_mutable_context()
     clock = None
     if hardware:
-        from dexdrake.hardware.interface import connect
-        from dexdrake.hardware.realtime import RealTimeClock
-
         # Real time, paced in Python so that the hand's Modbus thread keeps running.
         simulator.set_target_realtime_rate(0.0)
         connect(pipeline.station_parts, simulator)
@@ -386,14 +364,10 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
     timings["planning"] = 1e3 * (plan.planning_time if plan is not None else time.perf_counter() - started)
 
     if meshcat is not None and plan is not None:
-        from dexdrake import visualization
-
         visualization.look_at_the_table(meshcat, target_W=pipeline.target.X_WO[:3, 3])
         visualization.draw_grasp_result(meshcat, pipeline.scene, ranked, plan, cloud=cloud,
                                         num_candidates=num_candidates_drawn)
         if pipeline.affordance.stage is not None:
-            from dexdrake.affordance.display import draw_affordance
-
             draw_affordance(meshcat, affordance_result, ranked)
 
     started = time.perf_counter()
@@ -452,7 +426,6 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
 
 def _stale_status_window(scenario) -> float:
     """Seconds without IIWA_STATUS after which the hardware interface reports it stale (0 without an iiwa)."""
-    from pydrake.manipulation import IiwaDriver
 
     periods = [driver.lcm_status_period for driver in scenario.model_drivers.values() if isinstance(driver, IiwaDriver)]
     return float(scenario.hardware.iiwa_status_timeout_periods) * max(periods, default=0.0)

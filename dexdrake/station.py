@@ -35,20 +35,29 @@ body indices (``int(body.index())``), as Drake labels every body's perception ge
 
 import copy
 import dataclasses as dc
-import typing
 
 import numpy as np
+from pydrake.common import RandomGenerator
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import MakeRenderEngineGl, MakeRenderEngineVtk, RenderEngineGlParams, RenderEngineVtkParams
+from pydrake.lcm import DrakeLcm
+from pydrake.manipulation import ApplyNamedPositionsAsDefaults, IiwaDriver, SimIiwaDriver
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, SharedPointerSystem
+from pydrake.systems.sensors import RgbdSensor
+from pydrake.visualization import ApplyVisualizationConfig
 
+from dexdrake import arm, hand
 from dexdrake.errors import DexdrakeError
+from dexdrake.hardware.interface import HardwareLinks, MakeHardwareInterface
+from dexdrake.objects import get_object
 from dexdrake.paths import register_package
 from dexdrake.scenario import TABLE_TOP_FRAME, Scenario, SceneObject
-from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
-
-if typing.TYPE_CHECKING:  # the field types of Station; pydrake is imported where the station is built
-    from pydrake.multibody.plant import MultibodyPlant
-    from pydrake.systems.framework import Diagram
-
-    from dexdrake.hardware.interface import HardwareLinks
+from dexdrake.systems.robotiq_3f_driver import AddRobotiq3FSimDriver, ApplyRobotiq3FGains, Robotiq3FDriver
 
 
 @dc.dataclass
@@ -98,7 +107,6 @@ class Station:
 def keep_alive(builder, name: str, value) -> None:
     """Makes the diagram ``builder`` builds hold ``value`` (a subsystem named ``name``): for objects its
     systems refer to without owning them."""
-    from pydrake.systems.primitives import SharedPointerSystem
 
     if value is not None:
         builder.AddNamedSystem(name, SharedPointerSystem(value))
@@ -126,11 +134,7 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False) -> Sta
             bad camera replay.
     """
     if hardware:
-        from dexdrake.hardware.interface import MakeHardwareInterface
-
         return MakeHardwareInterface(scenario, meshcat=meshcat)
-    from pydrake.multibody.plant import AddMultibodyPlant
-    from pydrake.systems.framework import DiagramBuilder
 
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
@@ -146,9 +150,6 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False) -> Sta
     _export_no_faults(builder)
 
     if meshcat is not None:
-        from pydrake.lcm import DrakeLcm
-        from pydrake.visualization import ApplyVisualizationConfig
-
         # In-process LCM: the Meshcat visualizer needs no network; nothing listens to the messages.
         # The station must keep it alive (the LCM publisher systems only refer to it).
         visualization_lcm = DrakeLcm("memq://")
@@ -164,7 +165,6 @@ def build_station_plant(plant, scenario: Scenario) -> list[PlacedObject]:
     """Adds the scenario's models and objects to ``plant`` (registered with its SceneGraph, not yet
     finalized), applies the drivers' gains and the initial positions, finalizes it and places the objects.
     The simulated station and the hardware interface both build their plant here, so body indices agree."""
-    from pydrake.multibody.parsing import ModelDirectives, Parser, ProcessModelDirectives
 
     parser = Parser(plant)
     register_package(parser)
@@ -178,8 +178,6 @@ def build_station_plant(plant, scenario: Scenario) -> list[PlacedObject]:
     for model_name, driver in scenario.model_drivers.items():
         instance = _model_instance(plant, model_name, "model_drivers")
         if isinstance(driver, Robotiq3FDriver):
-            from dexdrake.systems.robotiq_3f_driver import ApplyRobotiq3FGains
-
             ApplyRobotiq3FGains(plant, instance, driver)
     plant.Finalize()
     return _place_objects(plant, scenario, object_instances)
@@ -187,8 +185,6 @@ def build_station_plant(plant, scenario: Scenario) -> list[PlacedObject]:
 
 def _export_no_faults(builder) -> None:
     """The simulated station's ``faults`` port: always "" (the hardware interface reports real ones)."""
-    from pydrake.common.value import AbstractValue
-    from pydrake.systems.primitives import ConstantValueSource
 
     source = builder.AddNamedSystem("no_faults", ConstantValueSource(AbstractValue.Make("")))
     builder.ExportOutput(source.get_output_port(), "faults")
@@ -199,8 +195,6 @@ def _export_no_faults(builder) -> None:
 
 
 def _add_objects(plant, objects: list[SceneObject]):
-    from dexdrake.objects import get_object
-
     added = []
     used = set()
     for item in objects:
@@ -221,8 +215,6 @@ def _add_objects(plant, objects: list[SceneObject]):
 
 def _place_objects(plant, scenario: Scenario, object_instances) -> list[PlacedObject]:
     """Sets each object's default free-body pose from its scenario pose (sampled with the seed)."""
-    from pydrake.common import RandomGenerator
-    from pydrake.math import RigidTransform
 
     generator = RandomGenerator(scenario.random_seed)
     context = plant.CreateDefaultContext()
@@ -264,8 +256,6 @@ def _model_instance(plant, model_name: str, where: str):
 
 
 def _instance_names(plant) -> list[str]:
-    from pydrake.multibody.tree import ModelInstanceIndex
-
     return [plant.GetModelInstanceName(ModelInstanceIndex(i)) for i in range(2, plant.num_model_instances())]
 
 
@@ -285,9 +275,6 @@ def _frame(plant, scoped_name: str, where: str):
 
 def _set_initial_positions(plant, scenario: Scenario) -> None:
     """The hand starts open (hand.OPEN), unless the scenario's initial_positions say otherwise."""
-    from pydrake.manipulation import ApplyNamedPositionsAsDefaults
-
-    from dexdrake import hand
 
     for model_name, driver in scenario.model_drivers.items():
         if isinstance(driver, Robotiq3FDriver) and plant.HasModelInstanceNamed(model_name):
@@ -314,7 +301,6 @@ def _set_initial_positions(plant, scenario: Scenario) -> None:
 
 def _port_prefixes(scenario: Scenario) -> dict[str, str]:
     """Model name -> port prefix: "iiwa" / "hand" for the only driver of its kind, else the model name."""
-    from pydrake.manipulation import IiwaDriver
 
     kinds = {"iiwa": IiwaDriver, "hand": Robotiq3FDriver}
     prefixes = {}
@@ -327,7 +313,6 @@ def _port_prefixes(scenario: Scenario) -> dict[str, str]:
 
 def _add_drivers(builder, plant, scenario: Scenario) -> dict:
     """Adds every driver; returns the iiwa controller plants by model name (the caller keeps them alive)."""
-    from pydrake.manipulation import IiwaDriver
 
     prefixes = _port_prefixes(scenario)
     controller_plants = {}
@@ -355,8 +340,6 @@ def _export_unconnected(builder, system, prefix: str) -> None:
 
 
 def _add_iiwa_driver(builder, plant, iiwa_instance, driver, prefix: str):
-    from pydrake.manipulation import SimIiwaDriver
-
     controller_plant = _make_iiwa_controller_plant(plant, iiwa_instance, driver.hand_model_name)
     system = SimIiwaDriver.AddToBuilder(
         builder=builder, plant=plant, iiwa_instance=iiwa_instance, driver_config=driver,
@@ -370,14 +353,11 @@ def _add_iiwa_driver(builder, plant, iiwa_instance, driver, prefix: str):
 def _make_iiwa_controller_plant(plant, iiwa_instance, hand_model_name: str):
     """A 7-DoF plant of the arm for the driver's inverse dynamics: the arm's bodies and joints, plus the
     hand (``hand_model_name``, at its default posture) as one rigid body welded to the last link."""
-    from pydrake.multibody.parsing import Parser
-    from pydrake.multibody.plant import MultibodyPlant
 
     model_name = plant.GetModelInstanceName(iiwa_instance)
     controller_plant = MultibodyPlant(time_step=plant.time_step())
     parser = Parser(controller_plant)
     register_package(parser)
-    from dexdrake import arm
 
     (arm_instance,) = parser.AddModels(url=arm.IIWA_MODEL_URI)
     context = plant.CreateDefaultContext()
@@ -402,9 +382,6 @@ def _make_iiwa_controller_plant(plant, iiwa_instance, hand_model_name: str):
 
 
 def _add_hand_driver(builder, plant, hand_instance, driver: Robotiq3FDriver, prefix: str) -> None:
-    from dexdrake import hand
-    from dexdrake.systems.robotiq_3f_driver import AddRobotiq3FSimDriver
-
     # The driver starts at the hand's default posture (so nothing moves until commanded).
     joints = np.array(hand.OPEN, dtype=float)
     for i, name in enumerate(hand.JOINT_NAMES):
@@ -422,10 +399,6 @@ def _add_hand_driver(builder, plant, hand_instance, driver: Robotiq3FDriver, pre
 
 
 def _add_camera(builder, plant, scene_graph, name: str, config) -> None:
-    from pydrake.geometry import MakeRenderEngineGl, MakeRenderEngineVtk, RenderEngineGlParams, RenderEngineVtkParams
-    from pydrake.math import RigidTransform
-    from pydrake.systems.sensors import RgbdSensor
-
     if not (config.rgb or config.depth or config.label):
         return
     if not scene_graph.HasRenderer(config.renderer_name):
