@@ -34,16 +34,44 @@ import dataclasses as dc
 import hashlib
 import json
 import math
+import multiprocessing
 import os
 import shutil
 import sys
 import time
 from pathlib import Path
 
+import dask
 import numpy as np
+import torch
+from distributed import as_completed
+from tqdm import tqdm
 
-from dexdrake.datagen import shards as shard_lib
+from dexdrake.datagen import runner, shards as shard_lib
+from dexdrake.datagen.lift_trial import run_lift_trial
+from dexdrake.datagen.runner import SUMMARY_JSON, SUMMARY_MD
+from dexdrake.datagen.temporaries import TEMPORARY_NAME, _process_is_running
+from dexdrake.datagen.views import ViewConfig, ViewRenderer, object_pose_on_table, sample_camera_pose
 from dexdrake.errors import DexdrakeError
+from dexdrake.evaluation import (
+    EvaluationConfig,
+    MethodSuite,
+    TrialScene,
+    _with_depth,
+    grasps_camera_to_object,
+    grasps_centroid_to_object,
+)
+from dexdrake.learning.bps import NUM_BASIS_POINTS, PointCloudError
+from dexdrake.learning.dataset import OUTCOMES, SHARD_SUFFIX, ObjectRecord
+from dexdrake.learning.proposal_data import (
+    PROPOSERS,
+    STAGING_PREFIX,
+    ProposalRecord,
+    read_proposal_shard,
+    write_proposal_shard,
+)
+from dexdrake.objects import get_object
+from dexdrake.paths import GENERATOR_SUBDIR, pretrained_dir
 
 # Bumped whenever the proposal labels change meaning; a resumed run regenerates shards of another version.
 PROPOSAL_GENERATOR_VERSION = "dexdrake-proposals/1"
@@ -113,8 +141,6 @@ class ProposalPlan:
 
 def resolve_model(model: str) -> Path:
     """The model directory `model` names ("pretrained": the shipped one); DexdrakeError without a generator."""
-    from dexdrake.paths import GENERATOR_SUBDIR
-    from dexdrake.paths import pretrained_dir
 
     directory = pretrained_dir() if model == PRETRAINED else Path(model)
     if not (directory / GENERATOR_SUBDIR / "config.yaml").is_file():
@@ -125,7 +151,6 @@ def resolve_model(model: str) -> Path:
 
 def model_fingerprint(directory) -> str:
     """16 hex digits of sha256 over the generator checkpoint's config.yaml and weights.pt."""
-    from dexdrake.paths import GENERATOR_SUBDIR
 
     digest = hashlib.sha256()
     for name in ("config.yaml", "weights.pt"):
@@ -187,25 +212,18 @@ _SUITES: dict = {}
 
 
 def _evaluation_config(settings: ProposalSettings):
-    from dexdrake.datagen.views import ViewConfig
-    from dexdrake.evaluation import EvaluationConfig
-
     return EvaluationConfig(batch=settings.candidates, max_view_attempts=settings.max_view_attempts,
                             view=ViewConfig(**shard_lib._view_kwargs(settings.view_config)),
                             approach_distance=settings.approach_distance, scene_check=settings.scene_check)
 
 
 def _suite(model_dir: str, settings: ProposalSettings):
-    from dexdrake.evaluation import MethodSuite
-
     key = (str(model_dir), settings.model_fingerprint, settings.candidates, settings.approach_distance,
            settings.scene_check, settings.max_view_attempts, json.dumps(settings.to_json()["view_config"], sort_keys=True))
     if key not in _SUITES:
         _SUITES.clear()
-        import multiprocessing
 
         if multiprocessing.parent_process() is not None:  # a worker process: one core each, as datagen's
-            import torch
 
             torch.set_num_threads(1)
         _SUITES[key] = MethodSuite(["dexgan", "heuristic"], model_dir, _evaluation_config(settings))
@@ -214,8 +232,6 @@ def _suite(model_dir: str, settings: ProposalSettings):
 
 def _scene(obj, renderer, spec, rng, config, index: int):
     """The evaluation's TrialScene of one camera draw loop, or None when no draw shows enough of the object."""
-    from dexdrake.datagen.views import sample_camera_pose
-    from dexdrake.evaluation import TrialScene, _with_depth
 
     for _ in range(config.max_view_attempts):
         X_WCamera = sample_camera_pose(rng, renderer.p_WCenter, config.view)
@@ -229,13 +245,6 @@ def _scene(obj, renderer, spec, rng, config, index: int):
 def generate_proposal_shard(spec: shard_lib.ShardSpec, settings: ProposalSettings, model_dir: str):
     """Run one shard (module docstring) -> (ProposalRecord, stats dict). The same spec, settings and
     model give the same record."""
-    from dexdrake.datagen.lift_trial import run_lift_trial
-    from dexdrake.datagen.views import ViewRenderer, object_pose_on_table
-    from dexdrake.evaluation import grasps_camera_to_object, grasps_centroid_to_object
-    from dexdrake.learning.bps import PointCloudError
-    from dexdrake.learning.dataset import ObjectRecord
-    from dexdrake.learning.proposal_data import PROPOSERS, ProposalRecord
-    from dexdrake.objects import get_object
 
     start = time.perf_counter()
     suite = _suite(model_dir, settings)
@@ -300,7 +309,6 @@ def generate_proposal_shard(spec: shard_lib.ShardSpec, settings: ProposalSetting
         stats["trial_time"] += time.perf_counter() - trial_start
     if first_trial:
         shard_lib._test_hooks(spec.name)
-    from dexdrake.learning.bps import NUM_BASIS_POINTS
 
     dim = suite.bps_dim or NUM_BASIS_POINTS
     record = ObjectRecord(
@@ -330,8 +338,6 @@ def generate_proposal_shard(spec: shard_lib.ShardSpec, settings: ProposalSetting
 def load_proposal_shard(directory, spec: shard_lib.ShardSpec):
     """-> (reason, attributes, ProposalRecord): reason None when shard `spec` exists, reads as a proposal
     shard and matches the plan, else the problem in words ("missing", ...)."""
-    from dexdrake.learning.dataset import SHARD_SUFFIX
-    from dexdrake.learning.proposal_data import read_proposal_shard
 
     path = Path(directory) / f"{spec.name}{SHARD_SUFFIX}"
     if not path.exists():
@@ -368,8 +374,6 @@ def check_proposal_shards(directory, plan: ProposalPlan):
 def remove_stale_staging(directory) -> list[Path]:
     """Delete the staging folders an interrupted proposal run left in `directory` (those whose writing
     process is gone); -> the removed folders."""
-    from dexdrake.datagen.temporaries import TEMPORARY_NAME, _process_is_running
-    from dexdrake.learning.proposal_data import STAGING_PREFIX
 
     removed = []
     for path in sorted(Path(directory).glob(f"{STAGING_PREFIX}*.tmp")) if Path(directory).is_dir() else ():
@@ -414,7 +418,6 @@ def proposal_settings(model: str, **values) -> tuple[ProposalSettings, Path]:
 
 def run_proposals(options: ProposalOptions) -> dict:
     """Generate (or resume) the proposal dataset in `options.out`; -> the summary (also written to disk)."""
-    from dexdrake.datagen import runner
 
     start = time.perf_counter()
     out = Path(options.out)
@@ -437,13 +440,6 @@ def run_proposals(options: ProposalOptions) -> dict:
 
 
 def _run_pending(options: ProposalOptions, out: Path, pending, run: dict) -> None:
-    import dask
-    from distributed import as_completed
-    from tqdm import tqdm
-
-    from dexdrake.datagen import runner
-    from dexdrake.learning.proposal_data import write_proposal_shard
-
     scratch = out / runner.SCRATCH_DIR
     scratch.mkdir(parents=True, exist_ok=True)
     previous = os.environ.get("DASK_TEMPORARY_DIRECTORY")
@@ -504,8 +500,6 @@ def build_proposal_summary(out: Path, plan: ProposalPlan, run: dict, wall_time: 
     """Per object and proposer: trials, outcomes, lifted and risen rates (over all executed proposals:
     a scene-checked proposal that collides counts as a failure), scenes and scenes where any proposal
     lifted (the oracle), the scene check's pass rates, and this run's timing."""
-    from dexdrake.learning.dataset import OUTCOMES
-    from dexdrake.learning.proposal_data import PROPOSERS
 
     per_object: dict[str, dict] = {}
     done = 0
@@ -589,7 +583,6 @@ def proposal_summary_markdown(summary: dict) -> str:
 
 def write_proposal_summary(out: Path, summary: dict) -> None:
     """summary.json and summary.md in `out` (each replaced atomically)."""
-    from dexdrake.datagen.runner import SUMMARY_JSON, SUMMARY_MD
 
     for name, text in ((SUMMARY_JSON, json.dumps(summary, indent=1) + "\n"), (SUMMARY_MD, proposal_summary_markdown(summary))):
         temporary = Path(out) / f".{name}.{os.getpid()}.tmp"
