@@ -35,6 +35,7 @@ body indices (``int(body.index())``), as Drake labels every body's perception ge
 
 import copy
 import dataclasses as dc
+import typing
 
 import numpy as np
 from pydrake.common import RandomGenerator
@@ -53,11 +54,13 @@ from pydrake.visualization import ApplyVisualizationConfig
 
 from dexdrake import arm, hand
 from dexdrake.errors import DexdrakeError
-from dexdrake.hardware.interface import HardwareLinks, MakeHardwareInterface
 from dexdrake.objects import get_object
 from dexdrake.paths import register_package
 from dexdrake.scenario import TABLE_TOP_FRAME, Scenario, SceneObject
 from dexdrake.systems.robotiq_3f_driver import AddRobotiq3FSimDriver, ApplyRobotiq3FGains, Robotiq3FDriver
+
+if typing.TYPE_CHECKING:  # dexdrake.hardware.interface builds on this module (an import cycle otherwise)
+    from dexdrake.hardware.interface import HardwareLinks
 
 
 @dc.dataclass
@@ -134,6 +137,8 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False) -> Sta
             bad camera replay.
     """
     if hardware:
+        from dexdrake.hardware.interface import MakeHardwareInterface  # cycle: it imports this module
+
         return MakeHardwareInterface(scenario, meshcat=meshcat)
 
     builder = DiagramBuilder()

@@ -35,6 +35,36 @@ import math
 import time
 
 import numpy as np
+from pydrake.geometry import (
+    AddCompliantHydroelasticProperties,
+    AddContactMaterial,
+    AddRigidHydroelasticProperties,
+    Box,
+    CollisionFilterDeclaration,
+    ProximityProperties,
+    Role,
+    RoleAssign,
+)
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
+from pydrake.multibody.tree import (
+    FixedOffsetFrame,
+    PdControllerGains,
+    PrismaticJoint,
+    RevoluteJoint,
+    SpatialInertia,
+    UnitInertia,
+)
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from dexdrake import hand
+from dexdrake.errors import DexdrakeError
+from dexdrake.paths import register_package, resolve_package_uri
+from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
 
 OUTCOMES = ("lifted", "slipped", "dropped", "collision")
 CONTACT_MODELS = ("point", "hydroelastic")
@@ -127,8 +157,6 @@ class LiftTrialConfig:
     approach_step: float = 0.002
 
     def __post_init__(self):
-        from dexdrake.errors import DexdrakeError
-
         if self.contact not in CONTACT_MODELS:
             raise DexdrakeError(f"lift trial contact must be one of {', '.join(CONTACT_MODELS)}, got {self.contact!r}")
         for name in ("grip_force", "grip_speed"):
@@ -150,8 +178,6 @@ class LiftTrialConfig:
     @property
     def drive_rate(self) -> float:
         """Finger drive rate (command counts per second) of this trial's speed request."""
-        from dexdrake import hand
-
         return float(self.closing_rate if self.closing_rate is not None else hand.closing_rate(255.0 * self.grip_speed))
 
     @property
@@ -212,8 +238,6 @@ def _rotation_z(angle: float) -> np.ndarray:
 def _as_pose(X) -> np.ndarray:
     X = np.asarray(X, dtype=float)
     if X.shape != (4, 4) or not np.all(np.isfinite(X)):
-        from dexdrake.errors import DexdrakeError
-
         raise DexdrakeError(f"a grasp pose must be a finite 4x4 matrix, got shape {X.shape}")
     return X
 
@@ -230,24 +254,6 @@ class _TrialScene:
 
 
 def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, config: LiftTrialConfig):
-    from pydrake.geometry import Box, CollisionFilterDeclaration, ProximityProperties, AddContactMaterial
-    from pydrake.math import RigidTransform, RotationMatrix
-    from pydrake.multibody.parsing import Parser
-    from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
-    from pydrake.multibody.tree import (
-        PdControllerGains,
-        PrismaticJoint,
-        RevoluteJoint,
-        SpatialInertia,
-        UnitInertia,
-    )
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
-
-    from dexdrake import hand
-    from dexdrake.paths import register_package
-    from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
-
     builder = DiagramBuilder()
     plant, scene_graph = AddMultibodyPlant(
         MultibodyPlantConfig(time_step=config.time_step, discrete_contact_approximation="sap",
@@ -332,15 +338,6 @@ def _set_contact_properties(plant, scene_graph, hand_instance, object_instance, 
     the hand compliant and the object rigid hydroelastic properties (before Finalize)."""
     if config.pad_friction is None and config.contact == "point":
         return
-    from pydrake.geometry import (
-        AddCompliantHydroelasticProperties,
-        AddContactMaterial,
-        AddRigidHydroelasticProperties,
-        ProximityProperties,
-        Role,
-        RoleAssign,
-    )
-    from pydrake.multibody.plant import CoulombFriction
 
     inspector = scene_graph.model_inspector()
     source = plant.get_source_id()
@@ -371,9 +368,6 @@ def _set_contact_properties(plant, scene_graph, hand_instance, object_instance, 
 def _hand_sdf_text() -> str:
     """The hand's SDF, read once per process: parsing it from a string is ~20 ms faster per trial
     than from its package URL (the model uses primitives only, so nothing needs resolving)."""
-    from dexdrake import hand
-    from dexdrake.paths import resolve_package_uri
-
     return resolve_package_uri(hand.MODEL_URI).read_text()
 
 
@@ -382,8 +376,6 @@ def _gantry_trajectory(start: float, config: LiftTrialConfig):
     ``start``, then z rises by ``lift_height`` along a cubic with zero speed at both ends over
     ``lift_duration``, then holds. A `TrajectorySource` with derivative order 1 turns it into the
     desired state [q (6), v (6)] in C++, without a Python call per time step."""
-    from pydrake.trajectories import PiecewisePolynomial
-
     breaks = [0.0, start, start + config.lift_duration, start + config.lift_duration + 1e3]
     if start <= 0.0:
         breaks = breaks[1:]
@@ -393,8 +385,6 @@ def _gantry_trajectory(start: float, config: LiftTrialConfig):
 
 
 def _fixed_frame(parent, X_PF, name):
-    from pydrake.multibody.tree import FixedOffsetFrame
-
     return FixedOffsetFrame(name, parent, X_PF)
 
 
@@ -438,8 +428,6 @@ def _guarded_approach(scene, plant_context, X_WG: np.ndarray, config: LiftTrialC
 
 
 def _hand_joint_vector(plant, plant_context, hand_instance) -> np.ndarray:
-    from dexdrake import hand
-
     values = np.zeros(len(hand.JOINT_NAMES))
     for i, name in enumerate(hand.JOINT_NAMES):
         joint = plant.GetJointByName(name, hand_instance)
@@ -456,11 +444,6 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     in rad (clipped to the hand's limits). The object rests in ``obj.stable_poses()[stable_pose_index]``
     turned by ``yaw`` (rad) about the table normal. Deterministic: the same inputs give the same result.
     """
-    from pydrake.systems.analysis import Simulator
-
-    from dexdrake import hand
-    from dexdrake.errors import DexdrakeError
-
     config = config or LiftTrialConfig()
     start = time.perf_counter()
     X_OG = _as_pose(X_OG)

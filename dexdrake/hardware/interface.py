@@ -29,10 +29,25 @@ import dataclasses as dc
 import time
 import typing
 
-from dexdrake.errors import DexdrakeError
+from drake import lcmt_iiwa_command, lcmt_iiwa_status, lcmt_image_array
+from pydrake.geometry import MeshcatVisualizer, SceneGraph
+from pydrake.manipulation import IiwaCommandSender, IiwaDriver, IiwaStatusReceiver, ParseIiwaControlMode, torque_enabled
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import ApplyMultibodyPlantConfig, MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.lcm import ApplyLcmBusConfig, LcmPublisherSystem, LcmSubscriberSystem
+from pydrake.systems.primitives import Multiplexer
+from pydrake.systems.sensors import LcmImageArrayToImages
 
-if typing.TYPE_CHECKING:
-    from dexdrake.station import Station
+from dexdrake.errors import DexdrakeError
+from dexdrake.hardware.camera_replay import load_replay
+from dexdrake.station import Station, _frame, _port_prefixes, build_station_plant, keep_alive
+from dexdrake.systems.camera_replay import CameraReplay
+from dexdrake.systems.fault_collector import FaultCollector
+from dexdrake.systems.iiwa_command_guard import IiwaCommandGuard
+from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
+from dexdrake.systems.robotiq_3f_modbus_driver import Robotiq3FModbusDriver
+from dexdrake.systems.station_model import StationModel
 
 IIWA_COMMAND_CHANNEL = "IIWA_COMMAND"
 IIWA_STATUS_CHANNEL = "IIWA_STATUS"
@@ -63,10 +78,6 @@ def camera_channel(name: str) -> str:
 
 def single_drivers(scenario):
     """(iiwa model name, IiwaDriver, hand model name, Robotiq3FDriver) of a scenario with one of each."""
-    from pydrake.manipulation import IiwaDriver
-
-    from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
-
     iiwas = [(n, d) for n, d in scenario.model_drivers.items() if isinstance(d, IiwaDriver)]
     hands = [(n, d) for n, d in scenario.model_drivers.items() if isinstance(d, Robotiq3FDriver)]
     if len(iiwas) != 1 or len(hands) != 1:
@@ -85,29 +96,6 @@ def lcm_bus(lcm_buses, scenario, bus_name: str, who: str):
 def MakeHardwareInterface(scenario, meshcat=None) -> Station:
     """The hardware interface of ``scenario`` (module docstring): a `dexdrake.station.Station` whose
     diagram is named "station" and whose ``hardware`` holds the `HardwareLinks`."""
-    from drake import lcmt_iiwa_command, lcmt_iiwa_status, lcmt_image_array
-    from pydrake.geometry import SceneGraph
-    from pydrake.manipulation import (
-        IiwaCommandSender,
-        IiwaStatusReceiver,
-        ParseIiwaControlMode,
-        torque_enabled,
-    )
-    from pydrake.math import RigidTransform
-    from pydrake.multibody.plant import ApplyMultibodyPlantConfig, MultibodyPlant
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.lcm import ApplyLcmBusConfig, LcmPublisherSystem, LcmSubscriberSystem
-    from pydrake.systems.primitives import Multiplexer
-    from pydrake.systems.sensors import LcmImageArrayToImages
-
-    from dexdrake.hardware.camera_replay import load_replay
-    from dexdrake.station import Station, _frame, _port_prefixes, build_station_plant, keep_alive
-    from dexdrake.systems.camera_replay import CameraReplay
-    from dexdrake.systems.fault_collector import FaultCollector
-    from dexdrake.systems.iiwa_command_guard import IiwaCommandGuard
-    from dexdrake.systems.robotiq_3f_modbus_driver import Robotiq3FModbusDriver
-    from dexdrake.systems.station_model import StationModel
-
     iiwa_name, iiwa_driver, hand_name, hand_driver = single_drivers(scenario)
     prefixes = _port_prefixes(scenario)
     iiwa_prefix, hand_prefix = prefixes[iiwa_name], prefixes[hand_name]
@@ -225,8 +213,6 @@ def MakeHardwareInterface(scenario, meshcat=None) -> Station:
     builder.ExportOutput(faults.GetOutputPort("faults"), "faults")
 
     if meshcat is not None:
-        from pydrake.geometry import MeshcatVisualizer
-
         MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat)
 
     station = builder.Build()
