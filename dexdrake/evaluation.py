@@ -54,6 +54,9 @@ from dexdrake.paths import (
     pretrained_dir,
 )
 
+# `dexdrake --help` imports this module (its parser lists METHODS), so it imports no pydrake, torch,
+# trimesh or tqdm, nor the dexdrake modules that do: those imports stay in the functions that use them.
+
 # Every method the protocol knows, in the order tables list them.
 METHODS = (
     "dexgan",
@@ -121,13 +124,13 @@ class EvaluationConfig:
 
     def lift_config(self):
         """The LiftTrialConfig trials run with: `lift`, or the defaults with `approach_distance`."""
-        from dexdrake.datagen.lift_trial import LiftTrialConfig
+        from dexdrake.datagen.lift_trial import LiftTrialConfig  # lazy: CLI start-up (see the imports)
 
         return self.lift or LiftTrialConfig(approach_distance=self.approach_distance)
 
     def check_config(self):
         """The SceneCheckConfig candidates are checked with (enabled as `scene_check` says)."""
-        from dexdrake.scene_check import SceneCheckConfig
+        from dexdrake.scene_check import SceneCheckConfig  # lazy: CLI start-up (see the imports)
 
         config = self.scene_check_config or SceneCheckConfig(approach_distance=self.lift_config().approach_distance)
         return dc.replace(config, enabled=bool(self.scene_check) and config.enabled)
@@ -189,7 +192,7 @@ class TrialScene:
 
     def observation(self):
         """The scene check's `SceneObservation` (camera frame) of this view."""
-        from dexdrake.scene_check import SceneObservation
+        from dexdrake.scene_check import SceneObservation  # lazy: CLI start-up (see the imports)
 
         return SceneObservation.from_world(self.X_WCamera, self.points_Camera, self.table_normal_W,
                                            self.table_offset_W, self.depth, self.intrinsics)
@@ -199,6 +202,7 @@ def sample_scene(obj, seed: int, trial: int, config: EvaluationConfig) -> TrialS
     """The scene of trial `trial` of `obj` under `seed` (module docstring, step 1).
 
     points_Camera is empty (and X_WCamera None) when no drawn view shows enough of the object."""
+    # lazy: CLI start-up (see the imports)
     from dexdrake.datagen.views import ViewConfig, ViewRenderer, object_pose_on_table, sample_camera_pose
 
     view_config = config.view or ViewConfig()
@@ -222,6 +226,7 @@ def sample_scene(obj, seed: int, trial: int, config: EvaluationConfig) -> TrialS
 def _with_depth(scene: TrialScene, renderer) -> TrialScene:
     """The scene with its view's depth image, intrinsics and RANSAC table plane (fitted by perception's
     `fit_table_plane` to the back-projected pixels that are not the object's)."""
+    # lazy: CLI start-up (see the imports)
     from dexdrake.perception import CameraIntrinsics, PerceptionConfig, depth_to_points_C, fit_table_plane, transform_points
 
     depth, label = renderer.render(scene.X_WCamera)
@@ -292,6 +297,7 @@ class MethodSuite:
         self.samplers = {}
         self.bps_dim = None
         if needs:
+            # lazy: CLI start-up (see the imports)
             from dexdrake.learning.inference import GENERATOR_KINDS, GraspSampler
 
             for need in needs:
@@ -315,7 +321,7 @@ class MethodSuite:
     def encode(self, points_Camera) -> tuple[np.ndarray, np.ndarray]:
         """(bps (D,) float32, X_CameraCentroid (4, 4)) of the observed cloud, in the networks' basis
         (the paper's 4096 points when none is loaded)."""
-        from dexdrake.learning import bps
+        from dexdrake.learning import bps  # lazy: CLI start-up (see the imports)
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", bps.PointCloudWarning)
@@ -334,6 +340,7 @@ class MethodSuite:
 
     def _heuristic(self, scene: TrialScene, count: int, rng: np.random.Generator):
         """Up to `count` heuristic grasps on the observed cloud, in the Camera frame."""
+        # lazy: CLI start-up (see the imports)
         from dexdrake.datagen.heuristic_sampler import estimate_normals, sample_grasps_on_cloud
 
         X_WCamera = scene.X_WCamera
@@ -357,7 +364,7 @@ class MethodSuite:
 
     def _checked(self, grasps, scene: TrialScene, X_CameraF, counts: dict):
         """The candidates the scene check keeps (all when it is off); adds its counts to `counts`."""
-        from dexdrake.scene_check import filter_grasps
+        from dexdrake.scene_check import filter_grasps  # lazy: CLI start-up (see the imports)
 
         config = self.config.check_config()
         if not config.enabled or grasps is None or len(grasps) == 0:
@@ -411,9 +418,9 @@ class MethodSuite:
 
 def run_trial(obj, suite: MethodSuite, seed: int, trial: int) -> list[dict]:
     """All of the suite's methods on one scene of `obj`: one record per method (JSON-ready dict)."""
-    from dexdrake.datagen.lift_trial import run_lift_trial
+    from dexdrake.datagen.lift_trial import run_lift_trial  # lazy: CLI start-up (see the imports)
 
-    from dexdrake.learning.bps import PointCloudError
+    from dexdrake.learning.bps import PointCloudError  # lazy: CLI start-up (see the imports)
 
     config = suite.config
     lift_config = config.lift_config()
@@ -454,7 +461,7 @@ _WORKER: dict = {}
 
 
 def _worker_init(methods, model_dir, config, torch_threads):
-    import torch
+    import torch  # lazy: CLI start-up (see the imports)
 
     torch.set_num_threads(max(int(torch_threads), 1))
     _WORKER["suite"] = MethodSuite(methods, model_dir, config)
@@ -462,7 +469,7 @@ def _worker_init(methods, model_dir, config, torch_threads):
 
 
 def _worker_task(spec: str, seed: int, trial: int) -> list[dict]:
-    from dexdrake.objects import get_object
+    from dexdrake.objects import get_object  # lazy: CLI start-up (see the imports)
 
     objects = _WORKER["objects"]
     if spec not in objects:
@@ -472,7 +479,7 @@ def _worker_task(spec: str, seed: int, trial: int) -> list[dict]:
 
 def resolve_objects(specs) -> list:
     """ObjectModels for library names or OBJ/STL/URDF/SDF files (default: the library's test split)."""
-    from dexdrake.objects import get_object, list_objects
+    from dexdrake.objects import get_object, list_objects  # lazy: CLI start-up (see the imports)
 
     if not specs:
         return list_objects("test")
@@ -492,7 +499,7 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
     each worker can load them; default: the object names). The results document is described in
     `summarize`.
     """
-    from tqdm import tqdm
+    from tqdm import tqdm  # lazy: CLI start-up (see the imports)
 
     config = config or EvaluationConfig()
     if config.trials < 1:
@@ -527,7 +534,7 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
             for index, seed, trial in tasks:
                 account(run_trial(objects[index], suite, seed, trial))
         else:
-            import multiprocessing
+            import multiprocessing  # lazy: CLI start-up (see the imports)
 
             context = multiprocessing.get_context("spawn")
             with concurrent.futures.ProcessPoolExecutor(
@@ -622,7 +629,7 @@ def generator_metrics(data_dir, model_dir=None, split: str = "test", num_samples
     (dexgan: generator/, ffhnet: ffhnet/, the vanilla cGAN: cgan/generator/) against the lifted grasps
     of `split` of the dataset at `data_dir`; -> {name: MagdResult.to_dict() + "checkpoint"}.
     Generators not present are left out; none present is an error."""
-    from dexdrake.learning import checkpoints, dataset, metrics
+    from dexdrake.learning import checkpoints, dataset, metrics  # lazy: CLI start-up (see the imports)
 
     directory, default = model_directory(model_dir)
     present = {name: directory / subdir for name, (subdir, _) in METRIC_GENERATORS.items()
