@@ -21,24 +21,27 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from pydrake.common.schema import Transform
+from pydrake.common.schema import Rotation, Transform
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.lcm import DrakeLcmParams
-from pydrake.manipulation import IiwaDriver
+from pydrake.manipulation import IiwaDriver, ParseIiwaControlMode
 from pydrake.multibody.parsing import (
     AddDirectives,
     AddModel,
     AddWeld,
     ModelDirective,
 )
-from pydrake.multibody.plant import MultibodyPlantConfig
-from pydrake.systems.analysis import SimulatorConfig
+from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
 from pydrake.systems.sensors import CameraConfig
 from pydrake.visualization import VisualizationConfig
 
 from dexdrake.affordance.config import AffordanceConfig  # grasping.affordance: task + backends (its module documents them)
 from dexdrake.datagen.lift_trial import LiftTrialConfig
 from dexdrake.errors import DexdrakeError
+from dexdrake.objects import get_object
 from dexdrake.perception import PerceptionConfig
 from dexdrake.planning import PlannerOptions
 from dexdrake.scene_check import SceneCheckConfig
@@ -249,8 +252,6 @@ def _default_cameras() -> dict[str, CameraConfig]:
 
 
 def _rpy_deg(deg):
-    from pydrake.common.schema import Rotation
-
     return Rotation(value=Rotation.Rpy(deg=np.asarray(deg, dtype=float)))
 
 
@@ -389,8 +390,6 @@ def check_scenario(scenario: Scenario) -> None:
                 _check_model_file(item.file)
     names = set()
     for item in scenario.objects:
-        from dexdrake.objects import get_object
-
         get_object(item.name)  # raises DexdrakeError for an unknown name or a missing file
         if item.model_name is not None:
             if item.model_name in names:
@@ -440,8 +439,6 @@ def _check_values(scenario: Scenario) -> None:
     _check_drake_config("simulator_config", lambda: _try_simulator_config(simulator))
     for name, driver in scenario.model_drivers.items():
         if isinstance(driver, IiwaDriver):
-            from pydrake.manipulation import ParseIiwaControlMode
-
             _check_drake_config(f"model_drivers.{name}.control_mode", lambda: ParseIiwaControlMode(driver.control_mode))
     for name, camera in scenario.cameras.items():
         # The dict key names the camera and its ports; a different explicit name would be ignored.
@@ -483,16 +480,10 @@ def _check_drake_config(key: str, attempt) -> None:
 
 
 def _try_plant_config(config: MultibodyPlantConfig) -> None:
-    from pydrake.multibody.plant import AddMultibodyPlant
-    from pydrake.systems.framework import DiagramBuilder
-
     AddMultibodyPlant(config, DiagramBuilder())
 
 
 def _try_simulator_config(config: SimulatorConfig) -> None:
-    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
-    from pydrake.systems.primitives import ConstantVectorSource
-
     ApplySimulatorConfig(config, Simulator(ConstantVectorSource([0.0])))
 
 

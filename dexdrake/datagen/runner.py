@@ -21,8 +21,15 @@ import sys
 import time
 from pathlib import Path
 
+import dask
+from distributed import Client, LocalCluster, as_completed
+from tqdm import tqdm
+
 from dexdrake.datagen import shards as shard_lib
+from dexdrake.datagen.view_cache import compact_dataset, render_view_cache
 from dexdrake.errors import DexdrakeError
+from dexdrake.learning.dataset import OUTCOMES, DatasetWriter
+from dexdrake.objects import get_object, list_objects
 
 SUMMARY_JSON = "summary.json"
 SUMMARY_MD = "summary.md"
@@ -54,8 +61,6 @@ def _log(message: str) -> None:
 
 def resolve_objects(names, split: str | None):
     """ObjectModels for `names` (library names or files), or the whole split when names is empty."""
-    from dexdrake.objects import get_object, list_objects
-
     if names:
         objects = [get_object(name) for name in names]
         if split is not None:
@@ -70,8 +75,6 @@ def resolve_objects(names, split: str | None):
 
 
 def _start_client(options: DatagenOptions, scratch: Path):
-    from distributed import Client, LocalCluster
-
     if options.scheduler:
         try:
             return Client(options.scheduler, timeout="20s"), None
@@ -98,8 +101,6 @@ def run_datagen(options: DatagenOptions) -> dict:
 
     The summary's ``shards.failed`` maps the shards that failed after all retries to their errors (rerun to retry them).
     """
-    from dexdrake.learning.dataset import DatasetWriter
-
     start = time.perf_counter()
     out = Path(options.out)
     settings = options.settings
@@ -108,7 +109,6 @@ def run_datagen(options: DatagenOptions) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     resumed = shard_lib.load_or_write_plan(out, plan)
     # Compact shards whose view cache is missing (a fresh clone) get it rendered, not regenerated.
-    from dexdrake.datagen.view_cache import compact_dataset, render_view_cache
 
     rendered = render_view_cache(out, progress=options.progress)
     if rendered["rendered_shards"]:
@@ -147,8 +147,6 @@ def interleave_by_object(specs) -> list[tuple[int, "shard_lib.ShardSpec"]]:
 
 
 def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> None:
-    import dask
-
     scratch = out / SCRATCH_DIR
     scratch.mkdir(parents=True, exist_ok=True)
     previous = os.environ.get("DASK_TEMPORARY_DIRECTORY")
@@ -165,11 +163,6 @@ def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> No
 
 
 def _run_on_cluster(options, scratch: Path, pending, settings, writer, run: dict) -> None:
-    from distributed import as_completed
-    from tqdm import tqdm
-
-    from dexdrake.learning.dataset import OUTCOMES
-
     client, cluster = _start_client(options, scratch)
     try:
         run["workers"] = _worker_count(client)
@@ -217,8 +210,6 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
     risen_rate = trials whose object rose more than 15 cm (the paper's criterion, recorded from
     datagen/2 on) / simulated trials; collision_rate = collisions / all trials; ``poses`` gives trials
     and lifted grasps per stable pose index."""
-    from dexdrake.learning.dataset import OUTCOMES
-
     per_object: dict[str, dict] = {}
     skipped_views: dict[str, int] = {}
     compute_time = 0.0

@@ -27,8 +27,16 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+from distributed import get_worker
 
+from dexdrake.datagen.heuristic_sampler import sample_grasps_on_mesh
+from dexdrake.datagen.lift_trial import run_lift_trial
+from dexdrake.datagen.views import ViewConfig, ViewRenderer, object_pose_on_table
 from dexdrake.errors import DexdrakeError
+from dexdrake.learning import dataset
+from dexdrake.learning.bps import NUM_BASIS_POINTS
+from dexdrake.learning.dataset import SHARD_SUFFIX, ObjectRecord
+from dexdrake.objects import get_object
 
 PLAN_FILE = "plan.json"
 PLAN_FORMAT = "dexdrake-datagen-plan"
@@ -209,8 +217,6 @@ def load_or_write_plan(directory, plan: RunPlan) -> bool:
 
 
 def _read_shard_file(path: Path):
-    from dexdrake.learning import dataset
-
     reader = getattr(dataset, "read_shard", None) or dataset._read_shard
     return reader(path)
 
@@ -218,8 +224,6 @@ def _read_shard_file(path: Path):
 def load_shard(directory, spec: ShardSpec):
     """-> (reason, attributes, record): reason is None when shard `spec` exists, opens and matches the
     plan (then attributes and its ObjectRecord are returned), else the problem in words ("missing", ...)."""
-    from dexdrake.learning.dataset import SHARD_SUFFIX
-
     path = Path(directory) / f"{spec.name}{SHARD_SUFFIX}"
     if not path.exists():
         return "missing", None, None
@@ -275,12 +279,6 @@ def generate_shard(spec: ShardSpec, view_config: dict | None = None):
 
     Runs on a Dask worker (or in-process). The same spec gives the same record.
     """
-    from dexdrake.datagen.heuristic_sampler import sample_grasps_on_mesh
-    from dexdrake.datagen.lift_trial import run_lift_trial
-    from dexdrake.datagen.views import ViewConfig, ViewRenderer, object_pose_on_table
-    from dexdrake.learning.dataset import ObjectRecord
-    from dexdrake.objects import get_object
-
     start = time.perf_counter()
     obj = get_object(spec.source)
     X_TO = obj.stable_poses()[spec.stable_pose_index][0]
@@ -313,8 +311,6 @@ def generate_shard(spec: ShardSpec, view_config: dict | None = None):
         views, skipped = renderer.sample_views(spec.num_views, np.random.default_rng(view_seed))
     view_time = time.perf_counter() - view_start
 
-    from dexdrake.learning.bps import NUM_BASIS_POINTS
-
     record = ObjectRecord(
         name=obj.name, split=obj.split,
         grasp_rotations=np.array(rotations).reshape(-1, 3, 3), grasp_translations=np.array(translations).reshape(-1, 3),
@@ -346,8 +342,6 @@ def _view_kwargs(view_config: dict | None) -> dict:
 
 def _worker_name() -> str:
     try:
-        from distributed import get_worker
-
         return str(get_worker().address)
-    except (ImportError, ValueError):
+    except ValueError:  # not in a Dask worker
         return f"pid {os.getpid()}"
