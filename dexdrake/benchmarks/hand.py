@@ -25,8 +25,26 @@ import dataclasses as dc
 import time
 
 import numpy as np
+from pydrake.geometry import AddContactMaterial, Box, ProximityProperties
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import (
+    AddMultibodyPlant,
+    CoulombFriction,
+    ExternallyAppliedSpatialForce,
+    MultibodyPlantConfig,
+)
+from pydrake.multibody.tree import SpatialInertia
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
 
 from dexdrake import hand
+from dexdrake.datagen.lift_trial import run_lift_trial
+from dexdrake.errors import DexdrakeError
+from dexdrake.objects.families import centered, part, with_mass
+from dexdrake.objects.shapes import box, cylinder
+from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
 
 # The instrumented block of the force and friction experiments, in G: x from 13.5 cm to 20 cm (only
 # the distal pads reach it), 12 cm along y (all three fingers), 4 cm along the closing direction z,
@@ -56,15 +74,6 @@ class HandCalibrationConfig:
 def _welded_hand_scene(config: HandCalibrationConfig, force: float, speed: float, block: str | None):
     """The hand welded at G = W with gravity off, its adaptive controller commanded to close, and the
     instrumented block ("fixed", "free" or None). -> (diagram, plant, hand instance, block body or None)."""
-    from pydrake.geometry import AddContactMaterial, Box, ProximityProperties
-    from pydrake.math import RigidTransform
-    from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlantConfig
-    from pydrake.multibody.tree import SpatialInertia
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import ConstantVectorSource
-
-    from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
-
     builder = DiagramBuilder()
     plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=config.time_step, discrete_contact_approximation="sap",
                                                       contact_model="point"), builder)
@@ -98,8 +107,6 @@ def _welded_hand_scene(config: HandCalibrationConfig, force: float, speed: float
 
 
 def _start(diagram, plant, instance):
-    from pydrake.systems.analysis import Simulator
-
     context = diagram.CreateDefaultContext()
     plant_context = plant.GetMyMutableContextFromRoot(context)
     hand.set_joint_positions(plant, plant_context, instance, hand.OPEN)
@@ -176,9 +183,6 @@ def pad_friction(config: HandCalibrationConfig | None = None) -> float:
     """Largest tangential / normal ratio of the finger contacts on a pinched free block pulled along
     G y (the finger joints' axes) until every pad slides on it (each contact's slip speed above
     ``slide_speed``): the pads' effective friction with the objects."""
-    from pydrake.multibody.math import SpatialForce
-    from pydrake.multibody.plant import ExternallyAppliedSpatialForce
-
     config = config or HandCalibrationConfig()
     diagram, plant, instance, block = _welded_hand_scene(config, force=0.0, speed=1.0, block="free")
     simulator, plant_context = _start(diagram, plant, instance)
@@ -229,9 +233,6 @@ PALM_GAP = 0.005
 
 
 def _payload_object(grip: str, mass: float):
-    from dexdrake.objects.families import centered, part, with_mass
-    from dexdrake.objects.shapes import box, cylinder
-
     if grip == "fingertip":
         return centered("payload_box", "user", "box", with_mass([part("body", [box(FINGERTIP_BOX_SIZE)], 500.0)], mass))
     if grip == "encompassing":
@@ -241,7 +242,6 @@ def _payload_object(grip: str, mass: float):
                  part("wheels", [cylinder(WHEEL_RADIUS, WHEEL_THICKNESS, xyz=(sign * offset, 0.0, 0.0), rpy=across_x)
                                  for sign in (-1.0, 1.0)], 500.0)]
         return centered("payload_dumbbell", "user", "dumbbell", with_mass(parts, mass))
-    from dexdrake.errors import DexdrakeError
 
     raise DexdrakeError(f"payload grip must be 'fingertip' or 'encompassing', got {grip!r}")
 
@@ -275,8 +275,6 @@ def _payload_scene(grip: str, mass: float):
 
 def holds(grip: str, mass: float) -> bool:
     """Whether the payload grip ``grip`` lifts an object of ``mass`` kg (outcome ``lifted``)."""
-    from dexdrake.datagen.lift_trial import run_lift_trial
-
     obj, X_OG, index = _payload_scene(grip, mass)
     return run_lift_trial(obj, X_OG, hand.OPEN, stable_pose_index=index).outcome == "lifted"
 

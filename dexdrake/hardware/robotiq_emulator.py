@@ -25,11 +25,16 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import socket
 import threading
 import time
 
 import numpy as np
+from pymodbus.constants import ExcCodes
+from pymodbus.server import ModbusTcpServer
+from pymodbus.simulator import DataType, SimData, SimDevice
 
+from dexdrake import hand
 from dexdrake.hardware.robotiq_registers import (
     IMC_ACTIVATING,
     IMC_CHANGING_MODE,
@@ -40,6 +45,7 @@ from dexdrake.hardware.robotiq_registers import (
     Status,
     registers_to_bytes,
 )
+from dexdrake.systems.robotiq_3f_driver import COMMAND_SIZE, STATUS_INDEX, Robotiq3FDriver, make_command
 
 # pymodbus logs every failed transaction with its last frames; the link and the emulator report their own.
 logging.getLogger("pymodbus.logging").setLevel(logging.CRITICAL)
@@ -61,8 +67,6 @@ def motion_status(detection) -> int:
 
 def scissor_position_for_mode(mode: int) -> float:
     """The scissor count a mode sets without rICS (basic keeps dexdrake's basic-mode spread)."""
-    from dexdrake import hand
-
     return {0: hand.SCISSOR_BASIC, 1: 255.0, 2: 0.0, 3: hand.SCISSOR_BASIC}[int(mode)]
 
 
@@ -75,9 +79,6 @@ class KinematicHand:
     """
 
     def __init__(self, *, speed_range=None, contact_at=None, initial=(0.0, 0.0, 0.0, None), clock=time.monotonic):
-        from dexdrake import hand
-        from dexdrake.systems.robotiq_3f_driver import Robotiq3FDriver
-
         if speed_range is None:
             config = Robotiq3FDriver()
             speed_range = (config.min_speed, config.max_speed)
@@ -146,8 +147,6 @@ class StationHand:
     """
 
     def __init__(self, initial_state=None):
-        from dexdrake.systems.robotiq_3f_driver import COMMAND_SIZE
-
         self._lock = threading.Lock()
         self._state = None if initial_state is None else np.asarray(initial_state, dtype=float).copy()
         self._command = None
@@ -155,8 +154,6 @@ class StationHand:
         self._command_size = COMMAND_SIZE
 
     def command(self, position, speed, force, mode: int = 0) -> None:
-        from dexdrake.systems.robotiq_3f_driver import make_command
-
         with self._lock:
             self._command = make_command(np.asarray(position, dtype=float), speed=np.asarray(speed, dtype=float),
                                          force=np.asarray(force, dtype=float), mode=mode)
@@ -168,8 +165,6 @@ class StationHand:
 
     def station_command(self, default) -> np.ndarray:
         """The ``hand.command`` for the station now: the targets, or (holding) the current positions."""
-        from dexdrake.systems.robotiq_3f_driver import STATUS_INDEX, make_command
-
         with self._lock:
             if not self._hold and self._command is not None:
                 return self._command.copy()
@@ -189,8 +184,6 @@ class StationHand:
             self._state = np.asarray(state, dtype=float).copy()
 
     def actuators(self):
-        from dexdrake.systems.robotiq_3f_driver import STATUS_INDEX
-
         with self._lock:
             state = self._state
         if state is None:
@@ -343,15 +336,11 @@ class Robotiq3FServer:
         self._error = None
 
     def _pick_port(self) -> int:
-        import socket
-
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
             sock.bind((self.host, 0))
             return sock.getsockname()[1]
 
     async def _action(self, function_code, start_address, address, count, registers, values):
-        from pymodbus.constants import ExcCodes
-
         if address != 0 or count != NUM_REGISTERS:
             return ExcCodes.ILLEGAL_ADDRESS
         if function_code == 4:
@@ -367,9 +356,6 @@ class Robotiq3FServer:
         return ExcCodes.ILLEGAL_FUNCTION
 
     def _serve(self) -> None:
-        from pymodbus.server import ModbusTcpServer
-        from pymodbus.simulator import DataType, SimData, SimDevice
-
         async def main():
             def block(read_only: bool):
                 return [SimData(0, count=NUM_REGISTERS, values=0, datatype=DataType.REGISTERS, readonly=read_only)]

@@ -23,8 +23,25 @@ import dataclasses as dc
 import typing
 
 import numpy as np
+from drake import lcmt_iiwa_command, lcmt_iiwa_status, lcmt_image_array
+from pydrake.manipulation import IiwaCommandReceiver, IiwaStatusSender, ParseIiwaControlMode
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.lcm import ApplyLcmBusConfig, LcmPublisherSystem, LcmSubscriberSystem
+from pydrake.systems.sensors import ImageToLcmImageArrayT, PixelType
 
 from dexdrake.errors import DexdrakeError
+from dexdrake.hardware.interface import (
+    IIWA_COMMAND_CHANNEL,
+    IIWA_STATUS_CHANNEL,
+    camera_channel,
+    lcm_bus,
+    single_drivers,
+)
+from dexdrake.hardware.realtime import RealTimeClock
+from dexdrake.hardware.robotiq_emulator import Robotiq3FDevice, Robotiq3FServer, StationHand
+from dexdrake.station import MakeStation, _port_prefixes
+from dexdrake.systems.robotiq_3f_emulator_bridge import Robotiq3FEmulatorBridge
 
 if typing.TYPE_CHECKING:
     from dexdrake.station import Station
@@ -49,23 +66,6 @@ def MakeSimulatedRobot(scenario, *, modbus_host: str = "127.0.0.1", modbus_port:
     """Builds the simulated robot of ``scenario``; the Modbus server is started by `run_simulated_robot`
     (or the caller: ``robot.server.start()``), not here. ``modbus_port`` None serves on the hand driver's
     ``port``."""
-    from drake import lcmt_iiwa_command, lcmt_iiwa_status, lcmt_image_array
-    from pydrake.manipulation import IiwaCommandReceiver, IiwaStatusSender, ParseIiwaControlMode
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.lcm import ApplyLcmBusConfig, LcmPublisherSystem, LcmSubscriberSystem
-    from pydrake.systems.sensors import ImageToLcmImageArrayT, PixelType
-
-    from dexdrake.hardware.interface import (
-        IIWA_COMMAND_CHANNEL,
-        IIWA_STATUS_CHANNEL,
-        camera_channel,
-        lcm_bus,
-        single_drivers,
-    )
-    from dexdrake.hardware.robotiq_emulator import Robotiq3FDevice, Robotiq3FServer, StationHand
-    from dexdrake.station import MakeStation, _port_prefixes
-    from dexdrake.systems.robotiq_3f_emulator_bridge import Robotiq3FEmulatorBridge
-
     iiwa_name, iiwa_driver, hand_name, hand_driver = single_drivers(scenario)
     prefixes = _port_prefixes(scenario)
     iiwa_prefix, hand_prefix = prefixes[iiwa_name], prefixes[hand_name]
@@ -140,15 +140,11 @@ def run_simulated_robot(robot: SimulatedRobot, scenario, *, duration: float | No
                         should_stop=None) -> dict:
     """Serves the hand, then simulates at real time until ``duration`` s (None: until ``should_stop()``
     returns True or KeyboardInterrupt); returns `target_report` at the end."""
-    from pydrake.systems.analysis import ApplySimulatorConfig, Simulator
-
     try:
         robot.server.start()
     except RuntimeError as error:
         raise DexdrakeError(f"sim-hardware: {error}; pick another port (--modbus-port)") from None
     try:
-        from dexdrake.hardware.realtime import RealTimeClock
-
         simulator = Simulator(robot.diagram)
         ApplySimulatorConfig(scenario.simulator_config, simulator)
         # Paced in Python (RealTimeClock), not by Drake, so the Modbus server thread keeps running.
