@@ -52,12 +52,20 @@ function serves `dexdrake evaluate`, `dexdrake generate` and the GraspRanker.
 import dataclasses as dc
 import functools
 import itertools
+import statistics
+import time
 import types
 import typing
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from dexdrake import hand
+from dexdrake.benchmarks.clouds import synthetic_cloud
 from dexdrake.errors import DexdrakeError
+from dexdrake.hand_boxes import hand_boxes
+from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.perception import CameraIntrinsics
 
 # Rejection reasons; a candidate gets the first test it fails, in this order.
 KEPT, TABLE, CLOUD, OCCLUDED = 0, 1, 2, 3
@@ -274,8 +282,6 @@ class _HandKinematics:
     BLAS call) instead of a batch of 4 x 4 products."""
 
     def __init__(self):
-        from dexdrake.hand_boxes import hand_boxes
-
         boxes = hand_boxes()
         self.half = np.array(boxes._half_extents, dtype=float)  # (K, 3)
         # Per body in parent-first order: (parent slot or -1, constant after the parent's rotated
@@ -1093,7 +1099,6 @@ def reference_check_grasps(grasps, scene: SceneObservation, X_CF=None, config: S
     X_CF = np.eye(4) if X_CF is None else np.asarray(X_CF, dtype=float)
     R_CG = np.einsum("ij,njk->nik", X_CF[:3, :3], grasps.rotations)
     p_CG = np.einsum("ij,nj->ni", X_CF[:3, :3], grasps.translations) + X_CF[:3, 3]
-    from dexdrake.hand_boxes import hand_boxes
 
     centers_G, rotations_G, half = hand_boxes().boxes_batch(grasps.joints)
     centers_C = np.einsum("nij,nkj->nki", R_CG, centers_G) + p_CG[:, None, :]  # (N, K, 3)
@@ -1118,8 +1123,6 @@ class _ReferenceScene:
     """A SceneObservation with its KD-tree, voxel table and depth pyramid built (the reference's)."""
 
     def __init__(self, scene: SceneObservation, voxel: float = CLOUD_POINT_VOXEL):
-        from scipy.spatial import cKDTree
-
         self.scene = scene
         points = np.asarray(scene.points_C, dtype=float).reshape(-1, 3)
         # The exact test's points: one per cube of `voxel` (a dense camera cloud holds ~10 per cube).
@@ -1313,11 +1316,6 @@ def benchmark_scene(num_grasps: int = 1000, seed: int = 0):
     its depth image (the cloud splatted on 3 x 3 pixels, and the table plane 1 mm under the box,
     seen up to 1.5 m), and `num_grasps` candidates: palms 8-14 cm from a cloud point, approaching it
     within 40 deg of the camera ray, random preshapes."""
-    from dexdrake import hand
-    from dexdrake.benchmarks.inference import synthetic_cloud
-    from dexdrake.learning.grasps import GraspCandidates
-    from dexdrake.perception import CameraIntrinsics
-
     rng = np.random.default_rng(seed)
     points = synthetic_cloud(seed=seed)
     intrinsics = CameraIntrinsics(640, 480, 500.0, 500.0, 319.5, 239.5)
@@ -1356,9 +1354,6 @@ def benchmark(num_grasps: int = 1000, repeats: int = 5, seed: int = 0) -> dict:
     included); ``scene_check_counts``: the reasons; ``scene_check_target_occludes_ms``: prepare and
     tests with ``occluded_by_target`` (the occlusion pyramid's search at work); ``scene_check_reference_ms``:
     `reference_check_grasps` end to end, the same decisions (``scene_check_reference_agrees``)."""
-    import statistics
-    import time
-
     scene, grasps = benchmark_scene(num_grasps, seed)
     config = SceneCheckConfig()
     prepare, check, occluding, reference = [], [], [], []

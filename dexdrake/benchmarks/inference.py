@@ -29,20 +29,10 @@ import time
 import numpy as np
 import torch
 
+from dexdrake.benchmarks.clouds import synthetic_cloud
 from dexdrake.learning import bps as bps_module
 from dexdrake.learning.inference import FastEvaluator, FastGenerator, GraspModel, pull_back
 from dexdrake.learning.networks import DexEvaluator, DexGenerator
-
-
-def synthetic_cloud(num_points: int = 2000, seed: int = 0) -> np.ndarray:
-    """(num_points, 3) points on the three camera-facing faces of a 6 x 8 x 12 cm box, 0.6 m ahead of a camera (m)."""
-    rng = np.random.default_rng(seed)
-    half = np.array([0.03, 0.04, 0.06])
-    points = rng.uniform(-half, half, size=(num_points, 3))
-    face = rng.integers(0, 3, size=num_points)
-    points[np.arange(num_points), face] = -half[face]  # the faces towards the camera (-x, -y, -z)
-    points += rng.normal(scale=0.001, size=points.shape)
-    return points + np.array([0.05, -0.02, 0.6])
 
 
 def _times_ms(function, repeats: int, warmup: int) -> list[float]:
