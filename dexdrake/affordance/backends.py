@@ -22,7 +22,9 @@ import dataclasses as dc
 import hashlib
 import os
 import warnings
+from pathlib import Path
 
+import cv2
 import numpy as np
 
 from dexdrake.affordance import parts as part_table
@@ -93,7 +95,7 @@ class ChatEndpoint:
 
     def _make_client(self):
         try:
-            import openai
+            import openai  # optional: the [openai] extra
         except ImportError:
             raise DexdrakeError(f"{self.stage}: the openai backend needs the openai client; "
                                 "pip install 'dexdrake[openai]'") from None
@@ -109,7 +111,7 @@ class ChatEndpoint:
         """The endpoint's answer text to ``messages`` (temperature 0), or a DexdrakeError naming the URL."""
         if memo_key in self._answers:
             return self._answers[memo_key]
-        import openai
+        import openai  # optional: the [openai] extra
 
         if self._client is None:
             self._client = self._make_client()
@@ -143,8 +145,6 @@ class ChatEndpoint:
 
 def image_data_url(rgb_image) -> str:
     """A ``data:image/png;base64,...`` URL of an (H, W, 3|4) uint8 image (what chat endpoints take)."""
-    import cv2
-
     image = np.asarray(rgb_image)
     if image.ndim != 3 or image.shape[2] not in (3, 4):
         raise DexdrakeError(f"object naming: the RGB image must be (H, W, 3|4), got shape {image.shape}")
@@ -233,8 +233,6 @@ def make_reasoner(config):
 
 def read_mask_file(path, width: int, height: int) -> np.ndarray:
     """A part mask (H, W) bool from a .png / .npy file of the camera's size (non-zero = the part)."""
-    from pathlib import Path
-
     path = Path(path).expanduser()
     if not path.is_file():
         raise DexdrakeError(f"part segmentation: mask file {path} does not exist")
@@ -244,8 +242,6 @@ def read_mask_file(path, width: int, height: int) -> np.ndarray:
         except (ValueError, OSError) as error:
             raise DexdrakeError(f"part segmentation: cannot read mask {path}: {error}") from None
     else:
-        import cv2
-
         mask = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if mask is None:
             raise DexdrakeError(f"part segmentation: cannot read mask {path} (use a .png or .npy file)")

@@ -23,6 +23,7 @@ import argparse
 import concurrent.futures
 import json
 import math
+import os
 import shlex
 import sys
 import time
@@ -30,6 +31,9 @@ import zlib
 from pathlib import Path
 
 import numpy as np
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.paths import scenarios_dir
 
 # Task name -> (scenario name in scenarios/tasks.yaml, the part the task grasps).
 TASK_CASES = {
@@ -51,8 +55,6 @@ CAMERA_HEIGHT = (0.65, 0.80)
 
 
 def tasks_file() -> Path:
-    from dexdrake.paths import scenarios_dir
-
     return scenarios_dir() / "tasks.yaml"
 
 
@@ -69,10 +71,10 @@ def look_at(p_WC: np.ndarray, p_WT: np.ndarray) -> np.ndarray:
 def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str | None = None,
                    generator: str = "heuristic", evaluator: bool = False, base=None):
     """The scenario of one trial: the task's scenario with a random object pose and camera view."""
-    from pydrake.common.schema import Transform
-    from pydrake.math import RigidTransform, RotationMatrix
+    from pydrake.common.schema import Transform  # lazy: after _worker sets OMP_NUM_THREADS (torch)
+    from pydrake.math import RigidTransform, RotationMatrix  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
-    from dexdrake.scenario import DexGan, LoadScenario, RankerConfig
+    from dexdrake.scenario import DexGan, LoadScenario, RankerConfig  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
     name, _ = TASK_CASES[task]
     scenario = base or LoadScenario(filename=tasks_file(), scenario_name=name)
@@ -107,8 +109,7 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
 def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = None, generator: str = "heuristic",
               evaluator: bool = False) -> dict:
     """One trial: the pipeline's result reduced to the table's numbers (and the run's message)."""
-    from dexdrake.errors import DexdrakeError
-    from dexdrake.pipeline import run
+    from dexdrake.pipeline import run  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
     _, expected_part = TASK_CASES[task]
     scenario = trial_scenario(task, trial, seed, filter_method=filter_method, generator=generator,
@@ -132,8 +133,6 @@ def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = 
 
 
 def _worker(args) -> dict:
-    import os
-
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     return run_trial(*args)
 
