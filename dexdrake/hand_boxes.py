@@ -12,6 +12,11 @@ from __future__ import annotations
 import functools
 
 import numpy as np
+from pydrake.geometry import Box, Capsule, Cylinder, Sphere
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.multibody.tree import RevoluteJoint
+from pydrake.systems.framework import DiagramBuilder
 
 from dexdrake import hand
 
@@ -25,11 +30,6 @@ class HandBoxes:
     """
 
     def __init__(self):
-        from pydrake.geometry import Box, Capsule, Cylinder, Sphere
-        from pydrake.math import RigidTransform
-        from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-        from pydrake.systems.framework import DiagramBuilder
-
         builder = DiagramBuilder()
         plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.0)
         instance = hand.add_hand(plant)
@@ -63,8 +63,6 @@ class HandBoxes:
     def _build_kinematics(self) -> None:
         """The hand's kinematic tree for `boxes_batch`: per body, its parent, the revolute joint's
         fixed poses and axis (or a constant parent-child pose for welds), in parent-first order."""
-        from pydrake.multibody.tree import RevoluteJoint
-
         plant, context = self._plant, self._plant_context
         names = list(hand.JOINT_NAMES)
         bodies = [plant.get_body(index) for index in plant.GetBodyIndices(self._instance)]

@@ -14,12 +14,18 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 from pathlib import Path
 
+import h5py
 import numpy as np
 
+from dexdrake.datagen.shards import _view_kwargs
+from dexdrake.datagen.views import ViewConfig, ViewRenderer, object_pose_on_table
 from dexdrake.errors import DexdrakeError
+from dexdrake.learning import bps as bps_lib
 from dexdrake.learning.dataset import SHARD_SUFFIX, VIEWS_IN_CACHE, view_cache_path
+from dexdrake.objects import get_object
 
 # Rendered views must reproduce the stored object pose in the centroid frame to this tolerance (m,
 # and the same number for the rotation entries): the centroid moves if the cloud does.
@@ -48,8 +54,6 @@ def compact_shard(path) -> bool:
     """Move the views' BPS of shard ``path`` into its cache file and rewrite the shard without it
     (both atomically, cache first, so an interruption leaves a valid shard). -> False when the shard
     was already compact."""
-    import h5py
-
     path = Path(path)
     with h5py.File(path, "r") as source:
         if source.attrs.get("views_bps") == VIEWS_IN_CACHE:
@@ -107,13 +111,6 @@ def render_shard_cache(path, source: str | None = None, view_config: dict | None
     ``source`` is what `get_object` loads (default: the shard's object name); ``view_config`` the plan's
     camera settings. Raises DexdrakeError when a view does not reproduce its stored X_CO.
     """
-    import h5py
-
-    from dexdrake.datagen.shards import _view_kwargs
-    from dexdrake.datagen.views import ViewConfig, ViewRenderer, object_pose_on_table
-    from dexdrake.learning import bps as bps_lib
-    from dexdrake.objects import get_object
-
     path = Path(path)
     try:
         with h5py.File(path, "r") as file:
@@ -148,8 +145,6 @@ def render_shard_cache(path, source: str | None = None, view_config: dict | None
 
 def render_view_cache(directory, progress: bool = False) -> dict:
     """Render the cache of every compact shard of ``directory`` that lacks one; -> counts."""
-    import sys
-
     directory = Path(directory)
     if not directory.is_dir():
         raise DexdrakeError(f"dataset directory {directory} does not exist")

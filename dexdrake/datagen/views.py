@@ -23,6 +23,22 @@ import math
 import warnings
 
 import numpy as np
+from pydrake.geometry import (
+    Box,
+    ClippingRange,
+    ColorRenderCamera,
+    DepthRange,
+    DepthRenderCamera,
+    MakeRenderEngineVtk,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+)
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.sensors import CameraInfo, RgbdSensor
+
+from dexdrake.learning import bps
 
 # Reasons a rendered view is not kept (the keys of the `skipped` counts).
 SKIP_TOO_FEW_POINTS = "too_few_points"
@@ -112,23 +128,6 @@ class ViewRenderer:
     """
 
     def __init__(self, obj, X_WO, config: ViewConfig | None = None):
-        from pydrake.geometry import (
-            Box,
-            MakeRenderEngineVtk,
-            RenderEngineVtkParams,
-        )
-        from pydrake.geometry import (
-            ClippingRange,
-            ColorRenderCamera,
-            DepthRange,
-            DepthRenderCamera,
-            RenderCameraCore,
-        )
-        from pydrake.math import RigidTransform
-        from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-        from pydrake.systems.framework import DiagramBuilder
-        from pydrake.systems.sensors import CameraInfo, RgbdSensor
-
         self.obj = obj
         self.config = config or ViewConfig()
         self.X_WO = np.asarray(X_WO, dtype=float).copy()
@@ -192,8 +191,6 @@ class ViewRenderer:
 
     def view(self, X_WCamera, basis: np.ndarray | None = None) -> tuple[View | None, str | None]:
         """Render and encode one view: (View, None), or (None, skip reason) for an unusable cloud."""
-        from dexdrake.learning import bps
-
         points_Camera = self.object_cloud(X_WCamera)
         if len(points_Camera) < max(self.config.min_points, bps.MIN_POINTS):
             return None, SKIP_TOO_FEW_POINTS
