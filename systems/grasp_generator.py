@@ -10,10 +10,14 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from dexdrake import hand
+from dexdrake.datagen.heuristic_sampler import sample_grasps_on_cloud
 from dexdrake.errors import DexdrakeError
+from dexdrake.learning import bps as bps_module
 from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.learning.inference import GraspSampler
+from dexdrake.paths import resolve_package_uri
 from dexdrake.perception import SegmentedCloud
-from dexdrake.scenario import DexGan, FFHNet, Heuristic
+from dexdrake.scenario import DexGan, FFHNet, GraspingConfig, Heuristic
 
 WORLD_FRAME = "world"
 
@@ -21,8 +25,6 @@ WORLD_FRAME = "world"
 def resolve_checkpoint(checkpoint: str, base_dir=None) -> Path:
     """A checkpoint folder from a scenario string: ``package://dexdrake/...``, absolute, or relative to
     ``base_dir`` (the scenario file's folder) when it exists there, else to the working directory."""
-    from dexdrake.paths import resolve_package_uri
-
     path = resolve_package_uri(str(checkpoint))
     if not path.is_absolute() and base_dir is not None and (Path(base_dir) / path).exists():
         path = Path(base_dir) / path
@@ -131,8 +133,6 @@ class GraspGenerator(LeafSystem):
         return self._learned(cloud)
 
     def _heuristic(self, cloud: SegmentedCloud) -> GeneratedGrasps:
-        from dexdrake.datagen.heuristic_sampler import sample_grasps_on_cloud
-
         rng = np.random.default_rng(self._seed)
         grasps = sample_grasps_on_cloud(cloud.points_W, cloud.normals_W, self._num_samples, rng,
                                         table_height=cloud.table_height, config=self._heuristic_config)
@@ -143,8 +143,6 @@ class GraspGenerator(LeafSystem):
         return GeneratedGrasps(grasps, "ok")
 
     def _learned(self, cloud: SegmentedCloud) -> GeneratedGrasps:
-        from dexdrake.learning import bps as bps_module
-
         try:
             features = self._sampler.encode_centred(cloud.points_Centroid)
         except bps_module.PointCloudError as error:
@@ -159,8 +157,6 @@ class GraspGenerator(LeafSystem):
         """Adds a GraspGenerator configured from a scenario's `GraspingConfig` (generator, num_samples,
         device) and seeded with the scenario's ``random_seed``; connects ``object_cloud_port`` if given.
         ``base_dir``: the scenario file's folder, for relative checkpoint paths."""
-        from dexdrake.scenario import GraspingConfig
-
         grasping = grasping or GraspingConfig()
         system = builder.AddNamedSystem(name, GraspGenerator(
             grasping.generator, num_samples=grasping.num_samples, seed=seed, device=grasping.device,
@@ -173,8 +169,6 @@ class GraspGenerator(LeafSystem):
 def _load_sampler(config, device: str, base_dir, pull_back_distance: float | None):
     """The generator-only `GraspSampler` of a !DexGan (kind "generator") or !FFHNet (kind "ffhnet": its
     decoder) checkpoint: the folded fast path where the network folds, else the module (LayerNorm)."""
-    from dexdrake.learning.inference import GraspSampler
-
     path = resolve_checkpoint(config.checkpoint, base_dir)
     tag = "DexGan" if isinstance(config, DexGan) else "FFHNet"
     if not path.is_dir():

@@ -8,8 +8,13 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from dexdrake import hand
 from dexdrake.errors import DexdrakeError
+from dexdrake.learning import bps as bps_module
 from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.learning.inference import GraspSampler
 from dexdrake.perception import SegmentedCloud
+from dexdrake.scenario import GraspingConfig
+from dexdrake.scene_check import SceneCheckConfig, SceneObservation, filter_grasps
+from dexdrake.systems.grasp_generator import resolve_checkpoint
 
 WORLD_FRAME = "world"
 # x of the palm's front face in the grasp frame G (m): fingers leave the palm there.
@@ -114,7 +119,6 @@ class GraspRanker(LeafSystem):
                  geometric_threshold: float = DEFAULT_GEOMETRIC_THRESHOLD, p_W_base=(0.0, 0.0, 0.0),
                  device: str = "cpu", base_dir=None, scene_check=None):
         super().__init__()
-        from dexdrake.scene_check import SceneCheckConfig
 
         self._scene_check = scene_check if scene_check is not None else SceneCheckConfig()
         self._scene_check.validate()
@@ -163,7 +167,6 @@ class GraspRanker(LeafSystem):
             return np.zeros(len(grasps_W))
         if self._evaluator is None:
             return geometric_scores(grasps_W, cloud, self._p_W_base)
-        from dexdrake.learning import bps as bps_module
 
         try:
             features = self._evaluator.encode_centred(cloud.points_Centroid)
@@ -180,8 +183,6 @@ class GraspRanker(LeafSystem):
 
     def scene_checked(self, grasps_W: GraspCandidates, cloud: SegmentedCloud) -> GraspCandidates:
         """The world-frame candidates the scene check keeps for this cloud (all when it is off)."""
-        from dexdrake.scene_check import SceneObservation, filter_grasps
-
         if not self._scene_check.enabled or len(grasps_W) == 0 or not cloud.ok:
             return grasps_W
         kept, _ = filter_grasps(grasps_W, SceneObservation.from_segmented_cloud(cloud),
@@ -193,8 +194,6 @@ class GraspRanker(LeafSystem):
                      base_dir=None, name: str = "grasp_ranker") -> "GraspRanker":
         """Adds a GraspRanker configured from a scenario `GraspingConfig` (evaluator checkpoint and
         threshold, device) and connects the ports given. ``p_W_base``: the robot base in the world (m)."""
-        from dexdrake.scenario import GraspingConfig
-
         grasping = grasping or GraspingConfig()
         system = builder.AddNamedSystem(name, GraspRanker(
             evaluator_checkpoint=grasping.evaluator.checkpoint, threshold=grasping.evaluator.threshold,
@@ -208,9 +207,6 @@ class GraspRanker(LeafSystem):
 
 def _load_evaluator(checkpoint, device: str, base_dir):
     """The scorer-only `GraspSampler` of a DexEvaluator checkpoint folder (folded where it folds)."""
-    from dexdrake.learning.inference import GraspSampler
-    from dexdrake.systems.grasp_generator import resolve_checkpoint
-
     path = resolve_checkpoint(checkpoint, base_dir)
     if not path.is_dir():
         raise DexdrakeError(

@@ -20,6 +20,13 @@ from __future__ import annotations
 import statistics
 import time
 
+from pydrake.math import RigidTransform
+
+from dexdrake.errors import DexdrakeError
+from dexdrake.pipeline import BuildPipeline
+from dexdrake.planning import plan_approach
+from dexdrake.scenario import DEFAULT_SCENARIO_NAME, LoadScenario, default_scenario_file
+
 STAGES = ("perception", "generation", "ranking", "planning")
 
 
@@ -37,13 +44,6 @@ def pipeline_benchmark(num_samples: int = 400, repeats: int = 5, seed: int = 0, 
         "candidates" (generated), "ranked" (above the threshold), "tried" (IK candidates tried until
         the first reachable one), "reachable" (bool), "repeats", "num_samples".
     """
-    from pydrake.math import RigidTransform
-
-    from dexdrake.errors import DexdrakeError
-    from dexdrake.pipeline import BuildPipeline
-    from dexdrake.planning import plan_approach
-    from dexdrake.scenario import DEFAULT_SCENARIO_NAME, LoadScenario, default_scenario_file
-
     if int(repeats) < 1:
         raise DexdrakeError(f"bench pipeline: --repeats must be >= 1, got {repeats}")
     if scenario is None:

@@ -5,6 +5,11 @@ from __future__ import annotations
 import os
 import time
 
+from dexdrake.datagen.heuristic_sampler import plan_heuristic_trials
+from dexdrake.datagen.lift_trial import OUTCOMES, LiftTrialConfig, run_lift_trial, summarize
+from dexdrake.errors import DexdrakeError
+from dexdrake.objects import get_object, object_names
+
 
 def trials_benchmark(object_name: str = "bottle_01", num_trials: int = 8, seed: int = 0, config=None,
                      contact: str = "point") -> dict:
@@ -18,11 +23,6 @@ def trials_benchmark(object_name: str = "bottle_01", num_trials: int = 8, seed: 
     >= 0.7), the mean simulated seconds per trial, the time step and the outcome counts of both.
     Sampling the grasps is not timed.
     """
-    from dexdrake.datagen.heuristic_sampler import plan_heuristic_trials
-    from dexdrake.datagen.lift_trial import LiftTrialConfig, run_lift_trial, summarize
-    from dexdrake.errors import DexdrakeError
-    from dexdrake.objects import get_object
-
     if num_trials < 1:
         raise DexdrakeError(f"the trial benchmark needs at least 1 trial, got {num_trials}")
     config = config or LiftTrialConfig(contact=contact)
@@ -84,10 +84,6 @@ def heuristic_yield(split: str = "train", trials_per_object: int = 4, seed: int 
     dict {"objects": {name: {"trials", "fractions": {outcome: fraction}, "risen"}}, "total": {...},
     "seconds"}; ``risen`` is the fraction by the paper's criterion (the object rose more than 15 cm).
     """
-    from dexdrake.datagen.heuristic_sampler import plan_heuristic_trials
-    from dexdrake.datagen.lift_trial import OUTCOMES, LiftTrialConfig, run_lift_trial
-    from dexdrake.objects import get_object, object_names
-
     config = config or LiftTrialConfig()
     names = list(names) if names is not None else object_names(split)
     start = time.perf_counter()
