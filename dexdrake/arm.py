@@ -27,7 +27,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import LoadModelDirectives, Parser, ProcessModelDirectives
 
+from dexdrake import hand
 from dexdrake.errors import DexdrakeError
 from dexdrake.paths import package_uri, register_package, resolve_package_uri
 
@@ -90,10 +93,6 @@ def add_arm_and_hand(plant, parser=None):
     Returns:
         (iiwa_instance, hand_instance): the two ``ModelInstanceIndex`` values.
     """
-    from pydrake.multibody.parsing import LoadModelDirectives, Parser, ProcessModelDirectives
-
-    from dexdrake import hand
-
     if plant.is_finalized():
         raise DexdrakeError("add_arm_and_hand: the plant is already finalized; add the arm before Finalize()")
     for name in (IIWA_MODEL_NAME, hand.MODEL_NAME):
@@ -124,9 +123,6 @@ def add_table(plant, parser=None, p_WT=None):
     Returns:
         The table's ``ModelInstanceIndex``.
     """
-    from pydrake.math import RigidTransform
-    from pydrake.multibody.parsing import Parser
-
     if plant.is_finalized():
         raise DexdrakeError("add_table: the plant is already finalized; add the table before Finalize()")
     p_WT = TABLE_TOP_POSITION if p_WT is None else np.asarray(p_WT, dtype=float)

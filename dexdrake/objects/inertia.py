@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses as dc
 
 import numpy as np
+from pydrake.multibody.tree import RotationalInertia, SpatialInertia
 
 from dexdrake.errors import DexdrakeError
 
@@ -44,8 +45,6 @@ class MassProperties:
 
     def spatial_inertia(self):
         """Drake SpatialInertia of the body about its frame origin (O), expressed in O."""
-        from pydrake.multibody.tree import RotationalInertia, SpatialInertia
-
         inertia = self.I_SScm_O
         rotational = RotationalInertia(inertia[0, 0], inertia[1, 1], inertia[2, 2],
                                        inertia[0, 1], inertia[0, 2], inertia[1, 2])

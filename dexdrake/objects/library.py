@@ -18,6 +18,7 @@ import numpy as np
 
 from dexdrake.errors import DexdrakeError
 from dexdrake.objects.families import TRAINING_FAMILIES
+from dexdrake.objects.loaders import load_object_file
 from dexdrake.objects.model import ObjectModel
 from dexdrake.objects.ycb import TEST_OBJECTS
 
@@ -83,6 +84,5 @@ def get_object(name_or_path: str, **options) -> ObjectModel:
         close = difflib.get_close_matches(text, list(_builders()), n=3, cutoff=0.5)
         hint = f"; did you mean {', '.join(close)}?" if close else "; `dexdrake objects` lists them"
         raise DexdrakeError(f"unknown object {text!r}: not a library name nor a file{hint}")
-    from dexdrake.objects.loaders import load_object_file
 
     return load_object_file(path, **options)

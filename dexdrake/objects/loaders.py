@@ -27,7 +27,8 @@ from dexdrake.objects.cache import write_obj
 from dexdrake.objects.inertia import MassProperties, composite
 from dexdrake.objects.model import (DEFAULT_MU_DYNAMIC, DEFAULT_MU_STATIC, ObjectModel, Part,
                                     sanitize_name)
-from dexdrake.objects.shapes import Primitive, box, capsule, convex, cylinder, ellipsoid, pose, sphere
+from dexdrake.objects.shapes import Primitive, box, capsule, convex, cylinder, ellipsoid, pose, rpy_of, sphere
+from dexdrake.paths import resolve_package_uri
 
 logger = logging.getLogger(__name__)
 
@@ -183,8 +184,6 @@ def _floats(text: str | None, count: int, what: str, path: Path) -> list[float]:
 
 
 def _resolve_uri(uri: str, path: Path) -> Path:
-    from dexdrake.paths import resolve_package_uri
-
     if uri.startswith("package://dexdrake/"):
         return resolve_package_uri(uri)
     if uri.startswith("file://"):
@@ -348,8 +347,6 @@ def _read_sdf(path: Path) -> _ModelData:
 
 
 def _rpy_of_transform(X: np.ndarray):
-    from dexdrake.objects.shapes import rpy_of
-
     return rpy_of(X[:3, :3])
 
 

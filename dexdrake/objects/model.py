@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import warnings
+from pathlib import Path
 
 import numpy as np
 import trimesh
@@ -19,6 +20,8 @@ from dexdrake.errors import DexdrakeError
 from dexdrake.objects.inertia import MassProperties, composite
 from dexdrake.objects.names import NAME_PATTERN as _NAME_PATTERN
 from dexdrake.objects.names import VISUAL_SUFFIX, sanitize_name  # noqa: F401 (re-exported)
+from dexdrake.objects.plant import add_object_to_plant
+from dexdrake.objects.sdf import object_sdf
 from dexdrake.objects.shapes import Primitive
 from dexdrake.objects.stable import compute_stable_poses, smooth_primitive_stable_poses
 
@@ -254,20 +257,14 @@ class ObjectModel:
     # --- Drake ----------------------------------------------------------------------------------
     def sdf_text(self, model_name: str | None = None) -> str:
         """An SDFormat model of this object: one link (``body_name``) with part-named geometries."""
-        from dexdrake.objects.sdf import object_sdf
-
         return object_sdf(self, model_name or self.name)
 
     def write_sdf(self, path, model_name: str | None = None) -> None:
         """Write `sdf_text` to ``path``."""
-        from pathlib import Path
-
         Path(path).write_text(self.sdf_text(model_name))
 
     def add_to_plant(self, plant, model_name: str | None = None):
         """Add the object as one free body to a MultibodyPlant (before Finalize); returns its instance."""
-        from dexdrake.objects.plant import add_object_to_plant
-
         return add_object_to_plant(self, plant, model_name)
 
     def summary(self) -> dict:

@@ -11,6 +11,9 @@ from __future__ import annotations
 from dexdrake.errors import DexdrakeError
 from typing import TYPE_CHECKING
 
+from pydrake.geometry import PerceptionProperties, RenderLabel, Role, RoleAssign
+from pydrake.multibody.parsing import Parser
+
 from dexdrake.objects.names import sanitize_name
 
 if TYPE_CHECKING:
@@ -19,8 +22,6 @@ if TYPE_CHECKING:
 
 def add_object_to_plant(model: ObjectModel, plant, model_name: str | None = None):
     """Parse ``model`` into ``plant`` (not yet finalized) as ``model_name``; returns the ModelInstanceIndex."""
-    from pydrake.multibody.parsing import Parser
-
     if plant.is_finalized():
         raise DexdrakeError("add the object before plant.Finalize()")
     name = sanitize_name(model_name) if model_name else model.name
@@ -60,8 +61,6 @@ def assign_part_render_labels(model: ObjectModel, plant, scene_graph, model_inst
     render the parts apart. The plant may be finalized (and its diagram built); the object model is not
     changed. Returns {label: part name}.
     """
-    from pydrake.geometry import PerceptionProperties, RenderLabel, Role, RoleAssign
-
     inspector = scene_graph.model_inspector()
     source_id = plant.get_source_id()
     (body_index,) = plant.GetBodyIndices(model_instance)

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import trimesh
+from pydrake.geometry import Box, Capsule, Convex, Cylinder, Ellipsoid, Sphere
 
 from dexdrake.errors import DexdrakeError
 
@@ -201,8 +202,6 @@ class Primitive:
     # --- Drake ----------------------------------------------------------------------------------
     def drake_shape(self):
         """The pydrake.geometry shape (in frame P)."""
-        from pydrake.geometry import Box, Capsule, Convex, Cylinder, Ellipsoid, Sphere
-
         d = self.dimensions
         if self.kind == "box":
             return Box(*d)
