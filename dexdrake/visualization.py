@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.geometry import Cylinder, Rgba, Sphere
 from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.perception import BaseField, Fields, PointCloud
 
 from dexdrake import hand
 
@@ -106,8 +107,6 @@ def draw_path(meshcat, scene, trajectory, *, path: str = f"{ROOT}/path", line_wi
 
 def draw_cloud(meshcat, cloud, *, path: str = f"{ROOT}/cloud", point_size: float = 0.004) -> None:
     """The segmented object cloud (a dexdrake.perception.SegmentedCloud), world frame, in cyan."""
-    from pydrake.perception import BaseField, Fields, PointCloud
-
     meshcat.Delete(path)
     if len(cloud) == 0:
         return

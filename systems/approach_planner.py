@@ -5,11 +5,13 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue, Value
 from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import ModelDirectives, ProcessModelDirectives
 from pydrake.systems.framework import EventStatus, LeafSystem
 
 from dexdrake import arm
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.objects import get_object
 from dexdrake.planning import ApproachPlan, PlannerOptions, PlanningScene, plan_approach
 
 
@@ -118,10 +120,6 @@ def planning_scene_for_station(scenario, station) -> PlanningScene:
     """A planning scene with the same models as ``station`` (the `dexdrake.station.Station` MakeStation
     built from ``scenario``): the scenario's model directives and its objects, placed at their initial
     poses; the target object is the one the hand may touch at the grasp."""
-    from pydrake.multibody.parsing import ModelDirectives, ProcessModelDirectives
-
-    from dexdrake.objects import get_object
-
     placed = station.objects
 
     def add_models(plant, parser):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+from drake import lcmt_iiwa_status
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
@@ -20,8 +21,6 @@ _SIZE = 27
 
 
 def _empty_status():
-    from drake import lcmt_iiwa_status
-
     return lcmt_iiwa_status()
 
 

@@ -15,6 +15,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from dexdrake import hand
 from dexdrake.datagen.lift_trial import LiftTrialConfig
 from dexdrake.errors import DexdrakeError
 
@@ -101,8 +102,6 @@ class LiftCheck(LeafSystem):
     def from_plant(cls, plant, object_body_name: str, object_model_name: str | None = None,
                    options: LiftCheckOptions | None = None, *, period: float = 0.01) -> "LiftCheck":
         """A LiftCheck for the named object body and the Robotiq palm of ``plant``."""
-        from dexdrake import hand
-
         if object_model_name is not None:
             body = plant.GetBodyByName(object_body_name, plant.GetModelInstanceByName(object_model_name))
         elif plant.HasBodyNamed(object_body_name):

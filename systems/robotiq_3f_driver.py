@@ -28,6 +28,7 @@ joint's torque over its limit). `STATUS_INDEX` names the entries.
 import dataclasses as dc
 
 import numpy as np
+from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
 from dexdrake import hand
@@ -361,8 +362,6 @@ def AddRobotiq3FSimDriver(*, builder: DiagramBuilder, plant, hand_instance, conf
 
 def ApplyRobotiq3FGains(plant, hand_instance, config: Robotiq3FDriver) -> None:
     """Makes the hand's joint actuators SAP implicit-PD actuators with ``config``'s gains (before Finalize)."""
-    from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
-
     gains = PdControllerGains(p=config.controller.stiffness, d=config.controller.damping)
     # (GetJointActuatorIndices(instance) is empty before Finalize, so walk every actuator.)
     for i in range(plant.num_actuators()):

@@ -8,6 +8,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import FramePoseVector
 from pydrake.math import RigidTransform
+from pydrake.multibody.tree import BodyIndex
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 
 from dexdrake import arm, hand
@@ -162,6 +163,4 @@ class StationModel(LeafSystem):
 
 
 def _body_index(index: int):
-    from pydrake.multibody.tree import BodyIndex
-
     return BodyIndex(int(index))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.geometry import Rgba
+from pydrake.perception import BaseField, Fields, PointCloud
 
 from dexdrake.visualization import ROOT, draw_candidates
 
@@ -20,8 +21,6 @@ PART_RGBA = Rgba(1.0, 0.0, 0.8, 1.0)
 
 def draw_affordance(meshcat, result, ranked, *, point_size: float = 0.006) -> int:
     """Draws the part points of an `AffordanceResult` and the kept, ranked grasps; returns how many grasps."""
-    from pydrake.perception import BaseField, Fields, PointCloud
-
     meshcat.Delete(PATH)
     choice = getattr(result, "choice", None)
     if choice is not None and len(choice.part_points_W):

@@ -17,6 +17,7 @@ import dataclasses as dc
 import re
 
 from dexdrake.errors import DexdrakeError
+from dexdrake.objects.families import FAMILY_PARTS
 
 # Canonical tasks and what each means for the grasp (the paper's prompt leaves this to the LLM).
 TASKS = {
@@ -122,8 +123,6 @@ def canonical_task(task: str) -> str:
 
 def family_of_name(name: str, known_families=None) -> str | None:
     """The library family an object name denotes ("cup" -> "mug", "hammer_03" -> "hammer"), or None."""
-    from dexdrake.objects.families import FAMILY_PARTS
-
     families = set(FAMILY_PARTS) if known_families is None else set(known_families)
     text = _normalize(name)
     text = re.sub(r"\s\d+$", "", text)  # "hammer 03" (a library variant) -> "hammer"

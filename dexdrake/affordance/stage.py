@@ -18,6 +18,7 @@ from dexdrake.affordance.backends import make_namer, make_reasoner, read_mask_fi
 from dexdrake.affordance.config import AffordanceConfig, LabelSegmentation, MaskSegmentation
 from dexdrake.affordance.segmentation import mask_points, point_part_labels
 from dexdrake.errors import DexdrakeError
+from dexdrake.objects.families import FAMILY_PARTS
 from dexdrake.perception import CameraIntrinsics
 
 
@@ -138,6 +139,4 @@ class AffordanceStage:
 
 
 def _family_parts(family: str) -> tuple[str, ...]:
-    from dexdrake.objects.families import FAMILY_PARTS
-
     return tuple(FAMILY_PARTS.get(family, ()))

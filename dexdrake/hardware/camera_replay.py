@@ -18,6 +18,7 @@ from __future__ import annotations
 import dataclasses as dc
 from pathlib import Path
 
+import cv2
 import numpy as np
 import yaml
 
@@ -69,7 +70,6 @@ def _camera_intrinsics(camera_config) -> CameraIntrinsics:
 def _read_depth(path: Path) -> np.ndarray:
     if path.suffix == ".npy":
         return np.load(path).astype(np.float32)
-    import cv2
 
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None or image.dtype != np.uint16:

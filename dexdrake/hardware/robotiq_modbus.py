@@ -21,6 +21,8 @@ import threading
 import time
 
 import numpy as np
+from pymodbus.client import ModbusTcpClient
+from pymodbus.exceptions import ModbusException
 
 from dexdrake.hardware.robotiq_registers import (
     IMC_DONE,
@@ -52,8 +54,6 @@ class Robotiq3FModbusClient:
         return f"{self.host}:{self.port}"
 
     def connect(self) -> None:
-        from pymodbus.client import ModbusTcpClient
-
         self.close()
         # retries=0: a failed transaction is reported at once; the link does its own reconnecting.
         client = ModbusTcpClient(self.host, port=self.port, timeout=self.timeout, retries=0, reconnect_delay=0)
@@ -81,8 +81,6 @@ class Robotiq3FModbusClient:
         return self._client is not None
 
     def _call(self, what: str, function, *args, **kwargs):
-        from pymodbus.exceptions import ModbusException
-
         if self._client is None:
             raise CommunicationError(f"{what}: not connected to {self.address}")
         try:
