@@ -295,7 +295,7 @@ def add_hand(plant, parser=None):
     ``package://dexdrake`` is registered on it. The model instance is named MODEL_NAME unless the
     parser renames it.
     """
-    from pydrake.multibody.parsing import Parser
+    from pydrake.multibody.parsing import Parser  # lazy: this module imports no pydrake (see 'Plant helpers')
 
     if parser is None:
         parser = Parser(plant)
@@ -346,7 +346,7 @@ def set_pd_gains(plant, model_instance, proportional: float, derivative: float) 
     ``plant.get_desired_state_input_port(model_instance)`` with [qd; vd] in actuator order (see
     joints_to_actuator_order). (Before Finalize, plant.GetJointActuatorIndices(instance) is empty, so
     the actuators are looked up by name here.)"""
-    from pydrake.multibody.tree import PdControllerGains
+    from pydrake.multibody.tree import PdControllerGains  # lazy: this module imports no pydrake (see 'Plant helpers')
 
     for name in MOVING_JOINT_NAMES:
         index = plant.GetJointActuatorByName(name, model_instance).index()

@@ -101,10 +101,10 @@ def trials_csv(records: list[dict]) -> str:
 
 def bar_chart(results: dict, path) -> Path:
     """A PNG bar chart: average success (%) per method, error bars = std over seeds."""
-    import matplotlib
+    import matplotlib  # lazy: matplotlib.use("Agg") must come before the figure import
 
     matplotlib.use("Agg")
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # lazy: after matplotlib.use("Agg")
 
     methods = results["methods"]
     means = [100.0 * results["average_success"][m] for m in methods]

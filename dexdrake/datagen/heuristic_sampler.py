@@ -32,6 +32,7 @@ import functools
 import itertools
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from dexdrake import hand
 from dexdrake.errors import DexdrakeError
@@ -428,8 +429,6 @@ def _probe_levels(probes_O: np.ndarray) -> list:
     """(cKDTree, probes) for the collision test: subsets of the probes (one per 2 cm, then 1 cm
     cube) and then all of them. A candidate pose hit by a subset's points is hit; only poses clear
     of every subset are tested against all probes, which gives the same answer as testing all."""
-    from scipy.spatial import cKDTree
-
     levels = []
     for voxel in (0.02, 0.01):
         subset = probes_O[_voxel_subset(probes_O, voxel)]
@@ -527,7 +526,7 @@ def sample_grasps_on_mesh(mesh, num_grasps: int, rng: np.random.Generator, X_TO:
 
 def estimate_normals(points: np.ndarray, radius: float = 0.01, max_neighbours: int = 30) -> np.ndarray:
     """Unit normals (N, 3) for a point cloud with open3d, oriented away from the cloud's centroid."""
-    import open3d as o3d
+    import open3d as o3d  # noqa: PLC0415 (heavy: one function needs it, as in perception)
 
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, dtype=float)))
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_neighbours))
