@@ -231,7 +231,7 @@ def _read_pcd(path: Path) -> np.ndarray:
 
 
 def _read_with_open3d(path: Path, expected: int) -> np.ndarray:
-    import open3d as o3d  # noqa: PLC0415
+    import open3d as o3d  # noqa: PLC0415 - `dexdrake --help` imports this module
 
     previous = o3d.utility.get_verbosity_level()
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)

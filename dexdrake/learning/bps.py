@@ -24,6 +24,7 @@ import functools
 import warnings
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from dexdrake.errors import DexdrakeError
 
@@ -207,7 +208,6 @@ def nearest_distances(points: np.ndarray, queries: np.ndarray, backend: str = "a
         query_tensor = _basis_tensor(queries32.tobytes(), queries32.shape[0])
         _, squared = search.knn_search(query_tensor, 1)
         return np.sqrt(squared.numpy()[:, 0])
-    from scipy.spatial import cKDTree  # noqa: PLC0415
 
     tree = cKDTree(points, balanced_tree=False, compact_nodes=False)
     return tree.query(queries, k=1)[0]

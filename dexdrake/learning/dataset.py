@@ -29,12 +29,14 @@ import datetime
 import os
 from pathlib import Path
 
+import h5py
 import numpy as np
 import torch
 import torch.utils.data
 
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning.grasps import NUM_JOINTS, GraspCandidates
+from dexdrake.learning.rotations import euler_to_matrix, matrix_to_euler
 
 FORMAT_NAME = "dexdrake-grasp-dataset"
 FORMAT_VERSION = 1
@@ -163,6 +165,7 @@ class ObjectRecord:
     def risen_mask(self) -> np.ndarray:
         """The paper's success criterion per grasp: the object rose more than 15 cm (held or not);
         False where the rise was not recorded."""
+        # lazy: keeps pydrake out of this module (and proposal_data's) import
         from dexdrake.datagen.lift_trial import LiftTrialConfig
 
         with np.errstate(invalid="ignore"):
@@ -252,8 +255,6 @@ class DatasetWriter:
 
         `metadata` holds extra scalar or string attributes stored on the shard (for example a worker id).
         """
-        import h5py
-
         path = self.shard_path(shard_name)
         names = [record.name for record in objects]
         if len(set(names)) != len(names):
@@ -299,8 +300,6 @@ def _shard_paths(directory: Path) -> list[Path]:
 
 
 def _read_shard(path: Path) -> tuple[dict, list[ObjectRecord]]:
-    import h5py
-
     try:
         file = h5py.File(path, "r")
     except OSError as error:
@@ -591,8 +590,6 @@ class EvaluatorMix:
 
 def hard_negatives(R_OG: np.ndarray, p_OG: np.ndarray, rng: np.random.Generator, mix: EvaluatorMix = EvaluatorMix()):
     """Perturb grasps (N, 3, 3), (N, 3): p + s_t·shift, euler(R) + s_r·euler_shift, random signs s in {-1, 1}^3."""
-    from dexdrake.learning.rotations import euler_to_matrix, matrix_to_euler
-
     count = len(p_OG)
     signs_t = rng.choice([-1.0, 1.0], size=(count, 3))
     signs_r = rng.choice([-1.0, 1.0], size=(count, 3))

@@ -49,7 +49,7 @@ def score_proposals(proposals, scorer: Callable, batch: int = 4096) -> list[np.n
     """Per ProposalRecord, the scorer's scores (G,) of its grasps, each in its scene view's centroid frame.
 
     scorer(bps (B, D) float32, rotation (B, 9) row-major R_CG, translation (B, 3) p_CG) -> (B,) scores."""
-    from dexdrake.learning.dataset import _centroid_frame
+    from dexdrake.learning.dataset import _centroid_frame  # lazy: this module is pure numpy (docstring)
 
     out = []
     for p in proposals:
@@ -120,7 +120,7 @@ def evaluator_report(proposals, scores, criterion: str = "lifted") -> dict:
 
 def evaluator_scorer(network, device: str = "cpu") -> Callable:
     """A scorer (`score_proposals`) of a DexEvaluator module: sigmoid of its logits, in eval mode."""
-    import torch
+    import torch  # lazy: this module is pure numpy (docstring)
 
     network = network.to(device).eval()
 

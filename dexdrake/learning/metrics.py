@@ -21,8 +21,10 @@ import dataclasses as dc
 
 import numpy as np
 import torch
+from scipy.stats import rankdata
 
 from dexdrake.learning.grasps import GraspCandidates
+from dexdrake.learning.rotations import rotation_6d_to_matrix
 
 
 @dc.dataclass(frozen=True)
@@ -129,7 +131,6 @@ def generate(generator, bps: np.ndarray, num_samples: int, seed: int = 0) -> Gra
     decoder = getattr(generator, "decoder", generator)
     z = torch.randn(int(num_samples), decoder.config.latent_dim, generator=noise).to(weight.device, weight.dtype)
     rows = torch.as_tensor(np.asarray(bps), dtype=weight.dtype, device=weight.device).reshape(1, -1).expand(int(num_samples), -1)
-    from dexdrake.learning.rotations import rotation_6d_to_matrix  # noqa: PLC0415
 
     rotation_6d, translation, joints = decoder(rows, z)
     rotation = rotation_6d_to_matrix(rotation_6d)
@@ -155,7 +156,6 @@ def roc_auc(scores, labels) -> float:
     positives, negatives = scores[labels], scores[~labels]
     if positives.size == 0 or negatives.size == 0:
         raise ValueError("ROC AUC needs both positive and negative examples")
-    from scipy.stats import rankdata  # noqa: PLC0415
 
     ranks = rankdata(np.concatenate([positives, negatives]))  # average ranks over ties
     positive_rank_sum = ranks[: positives.size].sum()

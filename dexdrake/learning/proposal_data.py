@@ -21,6 +21,7 @@ import dataclasses as dc
 import os
 from pathlib import Path
 
+import h5py
 import numpy as np
 
 from dexdrake.errors import DexdrakeError
@@ -90,8 +91,6 @@ def write_proposal_shard(directory, shard_name: str, proposals: ProposalRecord, 
     """Write `proposals` as shard `shard_name` of `directory`, atomically: the shard is written whole
     (DatasetWriter) into a hidden staging folder, completed with the two per-grasp arrays, synced, and
     only then moved into place, so a reader never sees a shard without them."""
-    import h5py
-
     directory = Path(directory)
     staging = directory / f"{STAGING_PREFIX}{os.getpid()}.tmp"
     writer = DatasetWriter(staging, generator_version=generator_version, seed=seed)
@@ -120,8 +119,6 @@ def write_proposal_shard(directory, shard_name: str, proposals: ProposalRecord, 
 def read_proposal_shard(path) -> tuple[dict, ProposalRecord]:
     """(the shard's attributes, its ProposalRecord); DexdrakeError for a shard that is not a proposal
     shard or lacks the per-grasp arrays."""
-    import h5py
-
     path = Path(path)
     attributes, records = _read_shard(path)
     if PROPOSAL_ATTRIBUTE not in attributes:

@@ -48,7 +48,9 @@ from typing import Callable
 import numpy as np
 import torch
 import torch.nn.functional as F
+from scipy.optimize import linear_sum_assignment
 from torch import nn
+from tqdm import tqdm
 
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning import checkpoints
@@ -269,8 +271,6 @@ def _matched_distance(config: TrainingConfig, rotation, translation, distance, b
     grasps; the samples left over go to their nearest positive. Mean over all samples of the full
     weighted distance to the grasp each was given. Unlike chamfer's positive -> nearest sample term, no
     sample is pulled by two positives at once, so none is dragged to the mean of neighbouring grasps."""
-    from scipy.optimize import linear_sum_assignment  # noqa: PLC0415 - scipy comes with osqp; GAN only
-
     mask = batch["positives_mask"] > 0.5  # (B, K)
     with torch.no_grad():
         pose = (config.translation_weight * (translation.unsqueeze(2) - batch["positives_translation"].unsqueeze(1)).pow(2).mean(-1)
@@ -450,7 +450,7 @@ class _Logger:
         self.tensorboard = None
         if out_dir is not None:
             try:
-                from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415
+                from torch.utils.tensorboard import SummaryWriter  # noqa: PLC0415 - optional: tensorboard is no dependency
 
                 self.tensorboard = SummaryWriter(log_dir=str(out_dir / "tensorboard"), purge_step=start_epoch + 1)
             except ImportError:
@@ -548,8 +548,6 @@ def fit(strategy, training_set, config: TrainingConfig, out_dir=None, resume: bo
 
 
 def _fit(strategy, training_set, config: TrainingConfig, out_dir, resume: bool, epoch_callback, metadata) -> TrainingResult:
-    from tqdm import tqdm  # noqa: PLC0415
-
     out_dir = None if out_dir is None else Path(out_dir)
     if out_dir is not None:
         out_dir.mkdir(parents=True, exist_ok=True)
