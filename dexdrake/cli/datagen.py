@@ -118,17 +118,23 @@ def run(args) -> int:
     options = DatagenOptions(out=Path(args.out), settings=settings, workers=args.workers,
                              scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty(),
                              compact=args.compact)
-    summary = run_datagen(options)
+    return _report(args, run_datagen(options), "shards")
+
+
+def _report(args, summary: dict, what: str) -> int:
+    """Print a run's summary (JSON, or its summary.md) and name the shards that failed (exit 1 then)."""
+    from pathlib import Path
+
+    from dexdrake.datagen.runner import SUMMARY_MD
+
     if args.json:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
     else:
-        from dexdrake.datagen.runner import SUMMARY_MD
-
         sys.stdout.write(Path(args.out, SUMMARY_MD).read_text())
     failed = summary["shards"]["failed"]
     if failed:
-        print(f"dexdrake datagen: {len(failed)} shards failed ({', '.join(sorted(failed))}); "
+        print(f"dexdrake datagen: {len(failed)} {what} failed ({', '.join(sorted(failed))}); "
               "rerun the same command to retry them", file=sys.stderr)
         return 1
     return 0
@@ -149,17 +155,4 @@ def _run_proposals(args, sources, view_config) -> int:
                                             poses_per_object=args.poses_per_object, view_config=view_config, **values)
     options = ProposalOptions(out=Path(args.out), settings=settings, model_dir=model_dir, workers=args.workers,
                               scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty())
-    summary = run_proposals(options)
-    if args.json:
-        json.dump(summary, sys.stdout)
-        sys.stdout.write("\n")
-    else:
-        from dexdrake.datagen.runner import SUMMARY_MD
-
-        sys.stdout.write(Path(args.out, SUMMARY_MD).read_text())
-    failed = summary["shards"]["failed"]
-    if failed:
-        print(f"dexdrake datagen: {len(failed)} proposal shards failed ({', '.join(sorted(failed))}); "
-              "rerun the same command to retry them", file=sys.stderr)
-        return 1
-    return 0
+    return _report(args, run_proposals(options), "proposal shards")
