@@ -37,15 +37,11 @@ import math
 import multiprocessing
 import os
 import shutil
-import sys
 import time
 from pathlib import Path
 
-import dask
 import numpy as np
 import torch
-from distributed import as_completed
-from tqdm import tqdm
 
 from dexdrake.datagen import runner, shards as shard_lib
 from dexdrake.datagen.lift_trial import run_lift_trial
@@ -440,56 +436,23 @@ def run_proposals(options: ProposalOptions) -> dict:
 
 
 def _run_pending(options: ProposalOptions, out: Path, pending, run: dict) -> None:
-    scratch = out / runner.SCRATCH_DIR
-    scratch.mkdir(parents=True, exist_ok=True)
-    previous = os.environ.get("DASK_TEMPORARY_DIRECTORY")
-    os.environ["DASK_TEMPORARY_DIRECTORY"] = str(scratch)
-    try:
-        with dask.config.set({"temporary-directory": str(scratch)}):
-            client, cluster = runner._start_client(options, scratch)
-            try:
-                run["workers"] = runner._worker_count(client)
-                futures = {}
-                for rank, spec in runner.interleave_by_object(pending):
-                    future = client.submit(generate_proposal_shard, spec, options.settings, str(options.model_dir),
-                                           key=f"proposals-{spec.name}-{spec.seed}", retries=options.retries,
-                                           pure=False, priority=-rank)
-                    futures[future] = spec
-                run_start = time.perf_counter()
-                bar = tqdm(total=len(pending), unit="shard", file=sys.stderr, disable=not options.progress,
-                           desc="datagen proposals", dynamic_ncols=True)
-                lifted = 0
-                try:
-                    for future in as_completed(list(futures)):
-                        spec = futures[future]
-                        try:
-                            proposals, stats = future.result()
-                        except Exception as error:  # noqa: BLE001 - a failed shard is reported, the rest continue
-                            run["failed"][spec.name] = f"{type(error).__name__}: {error}"
-                            bar.write(f"dexdrake datagen: shard {spec.name} failed after retries: {error}", file=sys.stderr)
-                            bar.update(1)
-                            continue
-                        write_proposal_shard(out, spec.name, proposals, generator_version=PROPOSAL_GENERATOR_VERSION,
-                                             seed=options.settings.seed, metadata=stats)
-                        run["trials"] += proposals.num_grasps
-                        run["shards"] += 1
-                        lifted += int(proposals.record.positive_mask.sum())
-                        elapsed = max(time.perf_counter() - run_start, 1e-9)
-                        rate = lifted / run["trials"] if run["trials"] else 0.0
-                        bar.set_postfix_str(f"{run['trials'] / elapsed:.2f} trials/s, lifted {rate:.1%}")
-                        bar.update(1)
-                finally:
-                    bar.close()
-            finally:
-                client.close()
-                if cluster is not None:
-                    cluster.close()
-    finally:
-        if previous is None:
-            os.environ.pop("DASK_TEMPORARY_DIRECTORY", None)
-        else:
-            os.environ["DASK_TEMPORARY_DIRECTORY"] = previous
-        shutil.rmtree(scratch, ignore_errors=True)
+    run_start = time.perf_counter()
+    lifted = 0
+
+    def record_shard(spec, result) -> str:
+        nonlocal lifted
+        proposals, stats = result
+        write_proposal_shard(out, spec.name, proposals, generator_version=PROPOSAL_GENERATOR_VERSION,
+                             seed=options.settings.seed, metadata=stats)
+        run["trials"] += proposals.num_grasps
+        run["shards"] += 1
+        lifted += int(proposals.record.positive_mask.sum())
+        elapsed = max(time.perf_counter() - run_start, 1e-9)
+        rate = lifted / run["trials"] if run["trials"] else 0.0
+        return f"{run['trials'] / elapsed:.2f} trials/s, lifted {rate:.1%}"
+
+    runner.run_shards(options, out, pending, generate_proposal_shard, (options.settings, str(options.model_dir)), run,
+                      key_prefix="proposals", description="datagen proposals", on_result=record_shard)
 
 
 def _rate(numerator: int, denominator: int) -> float:

@@ -147,13 +147,40 @@ def interleave_by_object(specs) -> list[tuple[int, "shard_lib.ShardSpec"]]:
 
 
 def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> None:
+    run_start = time.perf_counter()
+
+    def record_shard(spec, result) -> str:
+        record, stats = result
+        writer.write_shard(spec.name, [record], metadata=stats)
+        collisions = int((record.grasp_outcomes == OUTCOMES.index("collision")).sum())
+        run["trials"] += record.num_grasps
+        run["lifted"] += int(record.positive_mask.sum())
+        run["simulated"] += record.num_grasps - collisions
+        run["shards"] += 1
+        elapsed = max(time.perf_counter() - run_start, 1e-9)
+        rate = run["lifted"] / run["simulated"] if run["simulated"] else 0.0
+        return f"{run['trials'] / elapsed:.2f} trials/s, positive {rate:.1%}"
+
+    run_shards(options, out, pending, shard_lib.generate_shard, (settings.view_config,), run,
+               key_prefix="shard", description="datagen", on_result=record_shard)
+
+
+def run_shards(options, out: Path, pending, task, task_args: tuple, run: dict, *, key_prefix: str,
+               description: str, on_result) -> None:
+    """Run ``task(spec, *task_args)`` for every spec of `pending` on the options' Dask cluster (`options.workers`
+    local processes or `options.scheduler`), earlier per-object ranks first, with `options.retries`.
+
+    Each result is handed to ``on_result(spec, result)`` in this process as soon as it arrives (it writes
+    the shard and returns the progress bar's text); a shard that still fails after its retries is named
+    in ``run["failed"]`` and the others go on. Sets ``run["workers"]``. Dask's scratch files live under
+    ``<out>/.dask-scratch`` while it runs (SCRATCH_DIR)."""
     scratch = out / SCRATCH_DIR
     scratch.mkdir(parents=True, exist_ok=True)
     previous = os.environ.get("DASK_TEMPORARY_DIRECTORY")
     os.environ["DASK_TEMPORARY_DIRECTORY"] = str(scratch)  # inherited by the local worker processes
     try:
         with dask.config.set({"temporary-directory": str(scratch)}):
-            _run_on_cluster(options, scratch, pending, settings, writer, run)
+            _run_on_cluster(options, scratch, pending, task, task_args, run, key_prefix, description, on_result)
     finally:
         if previous is None:
             os.environ.pop("DASK_TEMPORARY_DIRECTORY", None)
@@ -162,39 +189,29 @@ def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> No
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def _run_on_cluster(options, scratch: Path, pending, settings, writer, run: dict) -> None:
+def _run_on_cluster(options, scratch: Path, pending, task, task_args, run, key_prefix, description, on_result) -> None:
     client, cluster = _start_client(options, scratch)
     try:
         run["workers"] = _worker_count(client)
         futures = {}
         for rank, spec in interleave_by_object(pending):
             # Earlier ranks first, so a run stopped part-way has covered every object, not only the first few.
-            future = client.submit(shard_lib.generate_shard, spec, settings.view_config, key=f"shard-{spec.name}-{spec.seed}",
+            future = client.submit(task, spec, *task_args, key=f"{key_prefix}-{spec.name}-{spec.seed}",
                                    retries=options.retries, pure=False, priority=-rank)
             futures[future] = spec
-        run_start = time.perf_counter()
         bar = tqdm(total=len(pending), unit="shard", file=sys.stderr, disable=not options.progress,
-                   desc="datagen", dynamic_ncols=True)
+                   desc=description, dynamic_ncols=True)
         try:
             for future in as_completed(list(futures)):
                 spec = futures[future]
                 try:
-                    record, stats = future.result()
+                    result = future.result()
                 except Exception as error:  # noqa: BLE001 - a failed shard is reported, the rest continue
                     run["failed"][spec.name] = f"{type(error).__name__}: {error}"
                     bar.write(f"dexdrake datagen: shard {spec.name} failed after retries: {error}", file=sys.stderr)
                     bar.update(1)
                     continue
-                writer.write_shard(spec.name, [record], metadata=stats)
-                positives = int(record.positive_mask.sum())
-                collisions = int((record.grasp_outcomes == OUTCOMES.index("collision")).sum())
-                run["trials"] += record.num_grasps
-                run["lifted"] += positives
-                run["simulated"] += record.num_grasps - collisions
-                run["shards"] += 1
-                elapsed = max(time.perf_counter() - run_start, 1e-9)
-                rate = run["lifted"] / run["simulated"] if run["simulated"] else 0.0
-                bar.set_postfix_str(f"{run['trials'] / elapsed:.2f} trials/s, positive {rate:.1%}")
+                bar.set_postfix_str(on_result(spec, result))
                 bar.update(1)
         finally:
             bar.close()
