@@ -223,7 +223,9 @@ def test_network_shapes_and_init():
 # -- fast inference path -----------------------------------------------------------------------------
 
 
-def _close(fast, naive, tolerance=1e-5):
+def _close(fast, naive, tolerance=5e-5):
+    # Folding BatchNorm reorders float32 sums over 4,096 inputs: 1.4e-5 apart on an AMD EPYC (under 1e-5 on
+    # the Intel machines before); a wrong fold is off by far more.
     scale = max(1.0, naive.abs().max().item())
     assert (fast - naive).abs().max().item() <= tolerance * scale
 

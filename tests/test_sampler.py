@@ -99,13 +99,18 @@ PINNED = {
 PINNED_SHIPPED_WEIGHTS = "2510deb91f453161"
 
 
+# float32 GEMMs sum in a CPU-dependent order: the same weights gave rotations 6e-6 apart on an Intel and an
+# AMD machine; any change of the code path moves these values by orders of magnitude more.
+PINNED_TOLERANCE = 3e-5
+
+
 def _assert_pinned(model, pinned):
     result = model.generate(CLOUD_F, 6, seed=11)
     grasps = result.grasps
-    np.testing.assert_allclose(grasps.translations, pinned["translations"], atol=2e-6)
-    np.testing.assert_allclose(grasps.scores, pinned["scores"], atol=2e-6)
-    np.testing.assert_allclose(grasps.joints[0], pinned["joints0"], atol=2e-6)
-    np.testing.assert_allclose(grasps.rotations[0], pinned["rotation0"], atol=2e-6)
+    np.testing.assert_allclose(grasps.translations, pinned["translations"], atol=PINNED_TOLERANCE)
+    np.testing.assert_allclose(grasps.scores, pinned["scores"], atol=PINNED_TOLERANCE)
+    np.testing.assert_allclose(grasps.joints[0], pinned["joints0"], atol=PINNED_TOLERANCE)
+    np.testing.assert_allclose(grasps.rotations[0], pinned["rotation0"], atol=PINNED_TOLERANCE)
 
 
 def test_tiny_model_outputs_are_pinned():
