@@ -146,3 +146,79 @@ def test_forward_many_is_forward_on_repeated_clouds(normalization):
             torch.testing.assert_close(b, a, atol=1e-6, rtol=1e-5)
     with pytest.raises(ValueError, match="4 clouds"):
         generator.forward_many(bps, z[:4])
+
+
+def _set_generator(slots: int = 6, **extra) -> DexGenerator:
+    torch.manual_seed(0)
+    return DexGenerator(GeneratorConfig(slots=slots, normalization="layer", **TINY, **extra))
+
+
+def test_a_set_generator_samples_only_its_existing_slots():
+    generator = _set_generator(slots=6).eval()
+    bps = torch.rand(3, TINY["bps_dim"])
+    slots = generator.slots(bps)
+    assert [tuple(t.shape) for t in slots] == [(3, 6, 6), (3, 6, 3), (3, 6, 12), (3, 6)]
+    with torch.no_grad():  # existence logits of slots 1 and 4 high, the others low, whatever the cloud
+        existence = generator.slot_head.bias.view(6, -1)[:, 9]
+        generator.slot_head.weight.view(6, -1, TINY["block_width"])[:, 9].zero_()
+        existence.copy_(torch.tensor([-5.0, 5.0, -5.0, -5.0, 3.0, -5.0]))
+    sample = generator.sample(bps, 200, torch.Generator().manual_seed(0))
+    index = sample.z.reshape(3, 200).long()
+    assert set(index.unique().tolist()) == {1, 4}
+    # Each sample is its slot's grasp.
+    slots = generator.slots(bps)
+    expected = torch.gather(slots.translation, 1, index[..., None].expand(-1, -1, 3)).reshape(-1, 3)
+    torch.testing.assert_close(sample.translation, expected)
+    with pytest.raises(ValueError, match="no z input"):
+        generator(bps, torch.randn(3, 5))
+    with pytest.raises(ValueError, match="plain module"):
+        FastGenerator(generator)
+    model = GraspModel(generator, DexEvaluator(EvaluatorConfig(**TINY)), precision="float32")
+    assert model.fast_generator is None and len(model.generate(np.zeros(TINY["bps_dim"], np.float32), 9, seed=1)) == 9
+
+
+def test_with_no_slot_above_the_threshold_every_slot_is_drawn():
+    from dexdrake.learning.networks import slot_weights
+
+    weights = slot_weights(torch.tensor([[-4.0, -3.0, -2.0], [4.0, -4.0, 0.5]]))
+    assert torch.all(weights[0] > 0) and weights[1, 1] == 0 and torch.all(weights[1, [0, 2]] > 0.5)
+
+
+def test_the_set_recipe_fits_a_group_one_slot_per_lifted_grasp():
+    """The gate's objective on a synthetic group: 8 lifted grasps, 6 views, 12 slots."""
+    record = _group(views=6, positives=8)
+    recipe = recipes.load_recipe("gan", text="{slots: 12, positives_per_item: 12, latent_samples: 2, normalization: layer, "
+                                             "adversarial_weight: 0, learning_rate: 3.0e-3, batch_size: 6, "
+                                             "hidden_width: 32, block_width: 64, threads: 1}")
+    result = gate.run_gate(record, recipe, steps=600, epochs=3)
+    assert result.scores.coverage == 1.0 and result.scores.precision >= 0.8, result.to_dict()
+    generator = DexGenerator(GeneratorConfig(slots=12, normalization="layer", bps_dim=32, hidden_width=32, block_width=64))
+    untrained = gate.gate_scores(generator, record)
+    assert untrained.coverage < 0.5 and untrained.precision < 0.1
+
+
+def test_set_recipe_keys_are_checked_with_their_names():
+    with pytest.raises(DexdrakeError, match=r"positives_per_item \(16\) must be <= slots \(8\)"):
+        recipes.load_recipe("gan", text="{slots: 8}")
+    with pytest.raises(DexdrakeError, match="needs distance_losses"):
+        recipes.load_recipe("gan", text="{slots: 8, positives_per_item: 8, distance_losses: false}")
+    with pytest.raises(DexdrakeError, match="slots must be >= 0"):
+        recipes.load_recipe("gan", text="{slots: -1}")
+    with pytest.raises(DexdrakeError, match="slots"):
+        recipes.load_recipe("evaluator", text="{slots: 8}")
+    with pytest.raises(ValueError, match="generator.slots must be 0"):
+        from dexdrake.learning.networks import FFHNetConfig
+
+        FFHNetConfig(generator=GeneratorConfig(slots=4))
+
+
+def test_a_set_generator_checkpoint_round_trips(tmp_path):
+    from dexdrake.learning import checkpoints
+
+    generator = _set_generator(slots=5).eval()
+    checkpoints.save(tmp_path / "generator", generator, metadata={"pull_back_distance": 0.0}, half=True)
+    loaded = checkpoints.load(tmp_path / "generator")
+    assert loaded.config.slots == 5
+    bps = torch.rand(2, TINY["bps_dim"])
+    for a, b in zip(generator.slots(bps), loaded.slots(bps)):  # float16 weights: about 1e-3 relative
+        torch.testing.assert_close(a, b, atol=2e-2, rtol=2e-2)

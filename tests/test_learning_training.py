@@ -481,7 +481,8 @@ def _tiny_gan_strategy(config):
 
 def test_optimised_gan_step_matches_the_plain_reference():
     """Fused Adam, the frozen discriminator weights in the generator step and the per-cloud BPS products
-    (DexGenerator.forward_many) change no loss (to rounding, which Adam amplifies to ~2e-5 in 6 steps)."""
+    (DexGenerator.forward_many) change no loss (to rounding, which Adam amplifies to ~2e-5 in 6 steps on
+    an Intel machine, 5e-5 on an AMD EPYC)."""
     config = training.TrainingConfig(learning_rate=1e-3, progress=False)
     objects = tiny_objects(count=4, views=6)
     data = dataset.GeneratorTrainingSet(objects, seed=0, samples_per_view=3, positives_per_item=4)
@@ -503,7 +504,7 @@ def test_optimised_gan_step_matches_the_plain_reference():
             assert all(p.grad is not None for p in strategy.networks["discriminator"].parameters())
             assert isinstance(strategy.optimisers["generator"], torch.optim.Adam)
     assert np.abs(runs[0][0] - runs[1][0]).max() < 1e-6  # the first step's losses precede any update
-    np.testing.assert_allclose(runs[0], runs[1], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(runs[0], runs[1], rtol=5e-4, atol=1e-4)
     assert np.abs(np.diff(runs[0], axis=0)).max() > 1e-2  # the weights did move: the test can tell
 
 
@@ -611,3 +612,23 @@ def test_matched_target_gives_each_positive_its_own_sample():
     assert samples.grad[0, 1, 0] < 0  # sample 1 is pulled towards B (+x)
     with pytest.raises(DexdrakeError, match="'matched' needs latent_samples >= 2"):
         training.TrainingConfig(distance_target="matched", latent_samples=1)
+
+
+def test_slot_loss_assigns_each_positive_one_slot_and_marks_it_existing():
+    """Three slots, two positives (A, B) and a padded one: the slots nearest A and B get them, the third
+    none; the existence target is 1 for the two assigned slots only."""
+    config = training.TrainingConfig(joints_weight=0.0, progress=False)
+    identity = torch.eye(3).reshape(1, 1, 9)
+    positives = torch.tensor([[[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [5.0, 5.0, 5.0]]])  # A, B, padding
+    batch = {"positives_translation": positives, "positives_rotation": identity.expand(1, 3, 9),
+             "positives_joints": torch.zeros(1, 3, 12), "positives_mask": torch.tensor([[1.0, 1.0, 0.0]])}
+    slots = torch.tensor([[[0.09, 0.0, 0.0], [3.0, 0.0, 0.0], [0.01, 0.0, 0.0]]], requires_grad=True)
+    existence = torch.tensor([[0.0, 0.0, 0.0]], requires_grad=True)
+    distance, bce = training._slot_loss(config, identity.expand(1, 3, 9), slots, torch.zeros(1, 3, 12), existence, batch)
+    assert distance.item() == pytest.approx(100.0 * (0.01**2 + 0.01**2) / 3 / 2, rel=1e-5)
+    distance.backward(retain_graph=True)
+    assert slots.grad[0, 1].abs().max() == 0  # the far slot gets no positive
+    bce.backward()
+    assert existence.grad[0, 0] < 0 and existence.grad[0, 2] < 0 and existence.grad[0, 1] > 0
+    with pytest.raises(DexdrakeError, match="2 positives but the generator 1 slots"):
+        training._slot_loss(config, identity.expand(1, 1, 9), slots[:, :1], torch.zeros(1, 1, 12), existence[:, :1], batch)

@@ -280,6 +280,9 @@ class FastGenerator(_FastStack):
         if not isinstance(module, networks.DexGenerator):
             raise TypeError(f"FastGenerator needs a DexGenerator, got {type(module).__name__}")
         config = module.config
+        if config.slots:
+            raise ValueError("FastGenerator folds the z-conditioned generator; a set generator (slots) runs "
+                             "once per cloud as the plain module")
         if config.normalization != "batch":
             raise ValueError(f"FastGenerator folds BatchNorm; a generator with {config.normalization!r} "
                              "normalisation runs as the plain module (GraspModel does so)")

@@ -129,6 +129,11 @@ def generate(generator, bps: np.ndarray, num_samples: int, seed: int = 0) -> Gra
     weight = next(generator.parameters())
     noise = torch.Generator().manual_seed(int(seed))
     decoder = getattr(generator, "decoder", generator)
+    if decoder.config.slots:  # a set generator draws slots, not z (DexGenerator.sample)
+        sample = decoder.sample(torch.as_tensor(np.asarray(bps), dtype=weight.dtype, device=weight.device), int(num_samples),
+                                torch.Generator(device=weight.device).manual_seed(int(seed)))
+        return GraspCandidates.unscored(sample.rotation.double().cpu().numpy(), sample.translation.double().cpu().numpy(),
+                                        sample.joints.double().cpu().numpy(), frame="centroid")
     z = torch.randn(int(num_samples), decoder.config.latent_dim, generator=noise).to(weight.device, weight.dtype)
     rows = torch.as_tensor(np.asarray(bps), dtype=weight.dtype, device=weight.device).reshape(1, -1).expand(int(num_samples), -1)
 

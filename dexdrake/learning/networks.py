@@ -61,11 +61,21 @@ class GeneratorConfig:
     # in 800 steps than the BatchNorm one (docs/training.md, "The fitting gate"); the fast inference path
     # (inference.FastGenerator) folds BatchNorm only, so a "layer" generator runs as the plain module.
     normalization: str = "batch"
+    # Grasp slots per cloud. 0: the paper's generator, one grasp per latent z. K > 0: a set generator,
+    # whose one pass per cloud predicts K grasps, each with an existence logit, from the BPS alone (no z
+    # input); sampling draws slots by existence (`DexGenerator.sample`), training assigns the cloud's
+    # lifted grasps one-to-one to slots (training.TrainingConfig, "slots"). On the fitting gate it is
+    # the objective that fits: a z-conditioned generator has to carve z-space into one plateau per
+    # grasp, a slot only has to regress one (docs/training.md, "The fitting gate").
+    slots: int = 0
 
     def __post_init__(self):
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"GeneratorConfig.normalization must be one of {', '.join(NORMALIZATIONS)}, "
                              f"got {self.normalization!r}")
+        if int(self.slots) < 0:
+            raise ValueError(f"GeneratorConfig.slots must be >= 0 (0: the paper's z-conditioned generator), got {self.slots}")
+        self.slots = int(self.slots)
 
 
 @dc.dataclass
@@ -122,6 +132,9 @@ class FFHNetConfig:
                 f"({self.generator.latent_dim}, {self.generator.bps_dim}) must equal latent_dim/bps_dim "
                 f"({self.latent_dim}, {self.bps_dim})"
             )
+        if self.generator.slots:
+            raise ValueError("FFHNetConfig: the cVAE decoder samples from z; generator.slots must be 0, "
+                             f"got {self.generator.slots}")
         if self.generator.num_joints != self.num_joints:
             raise ValueError(
                 f"FFHNetConfig: generator.num_joints ({self.generator.num_joints}) must equal "
@@ -173,25 +186,60 @@ class GeneratorSample(NamedTuple):
     z: torch.Tensor  # (M, latent_dim) the latents used
 
 
+class SlotGrasps(NamedTuple):
+    """Output of `DexGenerator.slots`: K grasp slots per cloud."""
+
+    rotation_6d: torch.Tensor  # (B, K, 6)
+    translation: torch.Tensor  # (B, K, 3) p_CG, metres
+    joints: torch.Tensor  # (B, K, J) radians
+    existence: torch.Tensor  # (B, K) logits: sigmoid is the slot's probability of holding a lifted grasp
+
+
+# A set generator samples the slots whose existence probability is at least this (all slots where none is).
+SLOT_EXISTENCE_THRESHOLD = 0.5
+_SLOT_OUTPUTS = 6 + TRANSLATION_DIM + 1  # rotation_6d, translation, existence; + joints
+
+
 class DexGenerator(nn.Module):
     """X0 = cat[z, BN(bps)]; x = rb1(X0); x = rb2(cat[X0, x]); heads for joints, 6-D rotation, translation.
-    (LayerNorm in place of every BN with `config.normalization` "layer".)"""
+    (LayerNorm in place of every BN with `config.normalization` "layer".)
+
+    With `config.slots` K > 0 (a set generator): X0 = BN(bps), the same two blocks, and one head of
+    K x (6 + 3 + J + 1) outputs, K grasps per cloud and an existence logit each (`slots`)."""
 
     def __init__(self, config: GeneratorConfig | None = None):
         super().__init__()
         self.config = config = config or GeneratorConfig()
-        input_dim = config.latent_dim + config.bps_dim
+        input_dim = (0 if config.slots else config.latent_dim) + config.bps_dim
         norm = config.normalization
         self.bn_bps = _norm_layer(config.bps_dim, norm)
         self.rb1 = ResBlock(input_dim, config.block_width, config.hidden_width, norm)
         self.rb2 = ResBlock(input_dim + config.block_width, config.block_width, config.hidden_width, norm)
-        self.joints_head = nn.Linear(config.block_width, config.num_joints)
-        self.rotation_head = nn.Linear(config.block_width, 6)
-        self.translation_head = nn.Linear(config.block_width, TRANSLATION_DIM)
+        if config.slots:
+            self.slot_head = nn.Linear(config.block_width, config.slots * (_SLOT_OUTPUTS + config.num_joints))
+        else:
+            self.joints_head = nn.Linear(config.block_width, config.num_joints)
+            self.rotation_head = nn.Linear(config.block_width, 6)
+            self.translation_head = nn.Linear(config.block_width, TRANSLATION_DIM)
         init_weights(self)
+        if config.slots:
+            # PyTorch's default for the slot head: under the 0.02 gain every slot would start on the same
+            # grasp and the one-to-one assignment would have nothing to tell them apart by.
+            self.slot_head.reset_parameters()
+
+    def slots(self, bps: torch.Tensor) -> SlotGrasps:
+        """A set generator's K slots: bps (B, bps_dim) -> SlotGrasps of (B, K, ...) tensors."""
+        if not self.config.slots:
+            raise ValueError("this DexGenerator has no slots (GeneratorConfig.slots = 0); call it with z")
+        x0 = self.bn_bps(bps)
+        x = self.rb2(torch.cat((x0, self.rb1(x0)), dim=1))
+        out = self.slot_head(x).reshape(bps.shape[0], self.config.slots, -1)
+        return SlotGrasps(out[..., 0:6], out[..., 6:9], out[..., 10:], out[..., 9])
 
     def forward(self, bps: torch.Tensor, z: torch.Tensor):
         """bps (B, bps_dim), z (B, latent_dim) -> rotation_6d (B, 6), translation (B, 3), joints (B, J)."""
+        if self.config.slots:
+            raise ValueError("a set generator (GeneratorConfig.slots > 0) has no z input: use slots() or sample()")
         x0 = torch.cat((z, self.bn_bps(bps)), dim=1)
         x = self.rb1(x0)
         x = self.rb2(torch.cat((x0, x), dim=1))
@@ -207,6 +255,8 @@ class DexGenerator(nn.Module):
         BatchNorm's running variance is updated from B rows instead of B·M copies of them (an unbiased
         factor B/(B-1) instead of B·M/(B·M-1)).
         """
+        if self.config.slots:
+            raise ValueError("a set generator (GeneratorConfig.slots > 0) has no z input: use slots() or sample()")
         count, samples, latent = z.shape
         if bps.shape[0] != count:
             raise ValueError(f"bps has {bps.shape[0]} rows but z has {count} clouds")
@@ -245,14 +295,44 @@ class DexGenerator(nn.Module):
 
         Runs without gradients in the module's current mode: call `.eval()` first for inference (in
         training mode BatchNorm would use the statistics of the repeated batch). `generator` seeds z.
+
+        A set generator (`config.slots` > 0) draws each sample's slot with probability proportional to
+        the slot's existence probability among the slots at or above SLOT_EXISTENCE_THRESHOLD (all slots
+        where none is); `z` then holds the slot indices, (M, 1) float.
         """
         bps = torch.as_tensor(bps, dtype=self.rb1.fc1.weight.dtype, device=self.rb1.fc1.weight.device)
         if bps.dim() == 1:
             bps = bps.unsqueeze(0)
+        if self.config.slots:
+            return self._sample_slots(bps, int(num_samples), generator)
         bps_rows = bps.repeat_interleave(int(num_samples), dim=0)
         z = self.sample_latent(bps_rows.shape[0], generator)
         rotation_6d, translation, joints = self(bps_rows, z)
         return GeneratorSample(rotation_6d, rotation_6d_to_matrix(rotation_6d), translation, joints, z)
+
+
+    def _sample_slots(self, bps: torch.Tensor, num_samples: int, generator) -> GeneratorSample:
+        slots = self.slots(bps)
+        weights = slot_weights(slots.existence)
+        index = torch.multinomial(weights, num_samples, replacement=True, generator=generator)  # (B, N)
+        picked = [gather_slots(value, index) for value in (slots.rotation_6d, slots.translation, slots.joints)]
+        rotation_6d, translation, joints = (value.reshape(-1, value.shape[-1]) for value in picked)
+        z = index.reshape(-1, 1).to(rotation_6d.dtype)
+        return GeneratorSample(rotation_6d, rotation_6d_to_matrix(rotation_6d), translation, joints, z)
+
+
+def slot_weights(existence: torch.Tensor) -> torch.Tensor:
+    """(B, K) existence logits -> (B, K) sampling weights: the probabilities at or above
+    SLOT_EXISTENCE_THRESHOLD, the others 0; a row with none above it keeps all its probabilities."""
+    probability = torch.sigmoid(existence.float())
+    kept = probability >= SLOT_EXISTENCE_THRESHOLD
+    kept = kept | ~kept.any(dim=1, keepdim=True)
+    return torch.where(kept, probability, torch.zeros_like(probability)).clamp_min(0.0) + kept * 1e-12
+
+
+def gather_slots(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """values (B, K, D), index (B, N) slot numbers -> (B, N, D)."""
+    return torch.gather(values, 1, index.unsqueeze(-1).expand(-1, -1, values.shape[-1]))
 
 
 class DexDiscriminator(nn.Module):

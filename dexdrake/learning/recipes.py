@@ -78,6 +78,11 @@ class TrainingRecipe:
     # gan and vae: the generator's normalisation layers, "batch" (the paper's) or "layer" (per sample;
     # networks.GeneratorConfig.normalization).
     normalization: str = "batch"
+    # gan only: grasp slots of a set generator (networks.GeneratorConfig.slots); 0: the paper's generator,
+    # z-conditioned. With slots, positives_per_item must be <= slots (all of a view's lifted grasps when it
+    # is at least the largest object-pose group) and latent_samples is how many slots per view the
+    # discriminator sees.
+    slots: int = 0
     # gan only: weight of the adversarial term in the generator's loss (the paper's 1).
     adversarial_weight: float = 1.0
     # vae only: epochs over which the KL weight rises from 0 to its value (0: constant; KL annealing).
@@ -113,6 +118,7 @@ _ONLY_FOR = {
     "normalization": (("gan", "vae"), "the recipe key normalization"),
     "kl_warmup_epochs": (("vae",), "the recipe key kl_warmup_epochs"),
     "adversarial_weight": (("gan",), "the recipe key adversarial_weight"),
+    "slots": (("gan",), "the recipe key slots"),
     "approach_negatives": (("evaluator",), "--approach-negatives"),
     "proposals": (("evaluator",), "--proposals"),
     "proposal_share": (("evaluator",), "--proposal-share"),
@@ -133,6 +139,14 @@ def check_recipe(recipe: TrainingRecipe, where: str = "recipe") -> None:
         raise DexdrakeError(f"{where}: adversarial_weight must be a finite number >= 0, got {recipe.adversarial_weight}")
     if recipe.kl_warmup_epochs < 0:
         raise DexdrakeError(f"{where}: kl_warmup_epochs must be >= 0, got {recipe.kl_warmup_epochs}")
+    if recipe.slots < 0:
+        raise DexdrakeError(f"{where}: slots must be >= 0 (0: the paper's z-conditioned generator), got {recipe.slots}")
+    if recipe.slots and recipe.positives_per_item > recipe.slots:
+        raise DexdrakeError(f"{where}: positives_per_item ({recipe.positives_per_item}) must be <= slots ({recipe.slots}): "
+                            "each positive of an item is assigned its own slot")
+    if recipe.slots and not recipe.distance_losses:
+        raise DexdrakeError(f"{where}: a set generator (slots {recipe.slots}) learns from its assignment; it needs "
+                            "distance_losses (drop --no-distance-losses or set slots: 0)")
     if recipe.batch_size is not None and recipe.batch_size < 2:
         raise DexdrakeError(f"{where}: batch_size must be >= 2 (batch norm), got {recipe.batch_size}")
     if not 0 <= recipe.seed <= MAX_SEED:

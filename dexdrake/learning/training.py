@@ -70,12 +70,16 @@ from dexdrake.learning.networks import (
     FFHGenerator,
     FFHNetConfig,
     GeneratorConfig,
+    gather_slots,
+    slot_weights,
 )
 from dexdrake.learning.rotations import rotation_6d_to_matrix
 
 STATE_FILE = "training_state.pt"
 DISTANCE_TARGETS = ("paired", "nearest", "chamfer", "matched")
 METRICS_FILE = "metrics.csv"
+# A set generator's loss: the matched distance + this x the existence BCE (the gate's runs, docs/training.md).
+SLOT_EXISTENCE_WEIGHT = 0.01
 
 
 @dc.dataclass
@@ -302,17 +306,12 @@ class GanStrategy:
         optimiser_g, optimiser_d = self.optimisers["generator"], self.optimisers["discriminator"]
         config = self.config
         bps = batch["bps"]
-        count, samples = bps.shape[0], config.latent_samples
-        # M = latent_samples grasps per BPS row, row-major: generated row b * M + m belongs to item b.
-        bps_fake = bps if samples == 1 else bps.repeat_interleave(samples, dim=0)
-        z = torch.randn(count * samples, generator.config.latent_dim, generator=noise).to(bps.device)
-        if samples == 1:
-            rotation_6d, translation, joints = generator(bps_fake, z)
-        else:  # the BPS columns once per row, not once per latent (same outputs)
-            rotation_6d, translation, joints = generator.forward_many(bps, z.reshape(count, samples, -1))
-        rotation = rotation_6d_to_matrix(rotation_6d).reshape(count * samples, 9)
-        ones_real = torch.ones(count, device=bps.device)
-        zeros_fake = torch.zeros(count * samples, device=bps.device)
+        if generator.config.slots:
+            bps_fake, (rotation, translation, joints), loss_distance, terms = self._slot_grasps(batch, noise)
+        else:
+            bps_fake, (rotation, translation, joints), loss_distance, terms = self._latent_grasps(batch, noise)
+        ones_real = torch.ones(bps.shape[0], device=bps.device)
+        zeros_fake = torch.zeros(bps_fake.shape[0], device=bps.device)
 
         optimiser_d.zero_grad(set_to_none=True)
         logits_real = discriminator(bps, batch["rotation"], batch["translation"], batch["joints"])
@@ -331,9 +330,11 @@ class GanStrategy:
         for parameter in frozen:
             parameter.requires_grad_(False)
         try:
-            loss_g, loss_adversarial, loss_distance, terms = self._generator_loss(
-                discriminator, batch, bps_fake, rotation, translation, joints, count, samples
-            )
+            logits_rescored = discriminator(bps_fake, rotation, translation, joints)
+            loss_adversarial = F.binary_cross_entropy_with_logits(logits_rescored, torch.ones_like(logits_rescored))
+            loss_g = config.adversarial_weight * loss_adversarial
+            if config.distance_losses:
+                loss_g = loss_g + loss_distance
             loss_g.backward()
         finally:
             for parameter in frozen:
@@ -349,11 +350,20 @@ class GanStrategy:
             **{name: value.item() for name, value in terms.items()},
         }
 
-    def _generator_loss(self, discriminator, batch, bps_fake, rotation, translation, joints, count, samples):
-        """L_G of the module docstring for the B * M generated grasps -> (L_G, adversarial, distance, MSE terms)."""
-        config = self.config
-        logits_rescored = discriminator(bps_fake, rotation, translation, joints)
-        loss_adversarial = F.binary_cross_entropy_with_logits(logits_rescored, torch.ones_like(logits_rescored))
+    def _latent_grasps(self, batch, noise):
+        """The paper's generator: `latent_samples` M latents per BPS row -> (BPS rows of the B·M fakes,
+        (rotation (B·M, 9), translation, joints), distance loss, paired MSE terms)."""
+        generator, config = self.networks["generator"], self.config
+        bps = batch["bps"]
+        count, samples = bps.shape[0], config.latent_samples
+        # Row-major: generated row b * M + m belongs to item b.
+        bps_fake = bps if samples == 1 else bps.repeat_interleave(samples, dim=0)
+        z = torch.randn(count * samples, generator.config.latent_dim, generator=noise).to(bps.device)
+        if samples == 1:
+            rotation_6d, translation, joints = generator(bps_fake, z)
+        else:  # the BPS columns once per row, not once per latent (same outputs)
+            rotation_6d, translation, joints = generator.forward_many(bps, z.reshape(count, samples, -1))
+        rotation = rotation_6d_to_matrix(rotation_6d).reshape(count * samples, 9)
         paired = batch if samples == 1 else {
             key: batch[key].repeat_interleave(samples, dim=0) for key in ("rotation", "translation", "joints")
         }
@@ -365,10 +375,60 @@ class GanStrategy:
                 config, rotation.reshape(count, samples, 9), translation.reshape(count, samples, 3),
                 joints.reshape(count, samples, -1), batch,
             )
-        loss_g = config.adversarial_weight * loss_adversarial
-        if config.distance_losses:
-            loss_g = loss_g + loss_distance
-        return loss_g, loss_adversarial, loss_distance, terms
+        return bps_fake, (rotation, translation, joints), loss_distance, terms
+
+    def _slot_grasps(self, batch, noise):
+        """A set generator (GeneratorConfig.slots): its K slots per BPS row, M = `latent_samples` of them
+        drawn by existence as the fakes the discriminator sees -> as `_latent_grasps`, the distance loss
+        being `_slot_loss` (its terms: the matched distance and the existence BCE)."""
+        generator, config = self.networks["generator"], self.config
+        bps = batch["bps"]
+        count, samples = bps.shape[0], config.latent_samples
+        slots = generator.slots(bps)
+        rotation = rotation_6d_to_matrix(slots.rotation_6d).reshape(count, generator.config.slots, 9)
+        distance, existence = _slot_loss(config, rotation, slots.translation, slots.joints, slots.existence, batch)
+        with torch.no_grad():
+            weights = slot_weights(slots.existence.detach()).cpu()
+            index = torch.multinomial(weights, samples, replacement=True, generator=noise).to(bps.device)
+        fakes = tuple(gather_slots(value, index).reshape(count * samples, -1)
+                      for value in (rotation, slots.translation, slots.joints))
+        loss = distance + SLOT_EXISTENCE_WEIGHT * existence
+        return bps.repeat_interleave(samples, dim=0), fakes, loss, {"slot_distance": distance, "slot_existence": existence}
+
+
+def _slot_loss(config: TrainingConfig, rotation, translation, joints, existence, batch):
+    """A set generator's objective for (B, K, 9) / (B, K, 3) / (B, K, J) slots and (B, K) existence logits.
+
+    Per row, a one-to-one assignment (Hungarian, on the pose terms only, so the joints do not decide
+    which slot a grasp goes to) of the row's real positives (batch "positives_*", mask) to distinct
+    slots. -> (mean over the assigned pairs of the weighted distance w_t |Δt|²/3 + w_R |ΔR9|²/9 +
+    w_q |Δq|²/J, BCE of the existence logits against 1 for assigned slots and 0 for the others)."""
+    mask = (batch["positives_mask"] > 0.5).cpu().numpy()
+    positives_t, positives_R = batch["positives_translation"], batch["positives_rotation"]
+    with torch.no_grad():
+        pose = (config.translation_weight * (translation.unsqueeze(2) - positives_t.unsqueeze(1)).pow(2).mean(-1)
+                + config.rotation_weight * (rotation.unsqueeze(2) - positives_R.unsqueeze(1)).pow(2).mean(-1))
+        pose = pose.cpu().numpy()
+    rows, slots, positives = [], [], []
+    for row in range(pose.shape[0]):
+        columns = np.flatnonzero(mask[row])
+        if len(columns) > pose.shape[1]:
+            raise DexdrakeError(f"an item has {len(columns)} positives but the generator {pose.shape[1]} slots; "
+                                "use positives_per_item <= slots")
+        slot, positive = linear_sum_assignment(pose[row][:, columns])
+        rows.append(np.full(len(slot), row))
+        slots.append(slot)
+        positives.append(columns[positive])
+    device = translation.device
+    rows, slots, positives = (torch.as_tensor(np.concatenate(part), device=device) for part in (rows, slots, positives))
+    distance = (
+        config.translation_weight * (translation[rows, slots] - positives_t[rows, positives]).pow(2).mean(-1)
+        + config.rotation_weight * (rotation[rows, slots] - positives_R[rows, positives]).pow(2).mean(-1)
+        + config.joints_weight * (joints[rows, slots] - batch["positives_joints"][rows, positives]).pow(2).mean(-1)
+    ).mean()
+    target = torch.zeros_like(existence)
+    target[rows, slots] = 1.0
+    return distance, F.binary_cross_entropy_with_logits(existence, target)
 
 
 class VaeStrategy:
@@ -708,7 +768,7 @@ def train_recipe(recipe, objects: list[ObjectRecord], bps_dim: int, out_dir=None
         return train_gan(
             GeneratorTrainingSet(objects, seed=recipe.seed, samples_per_view=per_view,
                                  positives_per_item=config.positives_per_item), out_dir, config,
-            GeneratorConfig(bps_dim=bps_dim, normalization=recipe.normalization, **widths),
+            GeneratorConfig(bps_dim=bps_dim, normalization=recipe.normalization, slots=recipe.slots, **widths),
             DiscriminatorConfig(bps_dim=bps_dim, **widths), resume=resume, metadata=metadata,
         )
     if recipe.model == "vae":
