@@ -202,6 +202,10 @@ def test_set_recipe_keys_are_checked_with_their_names():
         recipes.load_recipe("gan", text="{slots: 8}")
     with pytest.raises(DexdrakeError, match="needs distance_losses"):
         recipes.load_recipe("gan", text="{slots: 8, positives_per_item: 8, distance_losses: false}")
+    with pytest.raises(DexdrakeError, match="learning_rate_schedule must be one of constant, cosine"):
+        recipes.load_recipe("gan", text="{learning_rate_schedule: linear}")
+    with pytest.raises(DexdrakeError, match="weight_decay must be a finite number >= 0"):
+        recipes.load_recipe("vae", text="{weight_decay: -1.0}")
     with pytest.raises(DexdrakeError, match="slots must be >= 0"):
         recipes.load_recipe("gan", text="{slots: -1}")
     with pytest.raises(DexdrakeError, match="slots"):

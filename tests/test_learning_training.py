@@ -632,3 +632,32 @@ def test_slot_loss_assigns_each_positive_one_slot_and_marks_it_existing():
     assert existence.grad[0, 0] < 0 and existence.grad[0, 2] < 0 and existence.grad[0, 1] > 0
     with pytest.raises(DexdrakeError, match="2 positives but the generator 1 slots"):
         training._slot_loss(config, identity.expand(1, 1, 9), slots[:, :1], torch.zeros(1, 1, 12), existence[:, :1], batch)
+
+
+def test_cosine_schedule_falls_to_zero_over_the_run_and_resumes_on_its_curve(tmp_path):
+    seen = []
+
+    class Recording(training.EvaluatorStrategy):
+        def step(self, batch, noise):
+            seen.append(self.optimisers["evaluator"].param_groups[0]["lr"])
+            return super().step(batch, noise)
+
+    data = dataset.EvaluatorTrainingSet(tiny_objects(count=3, views=4), seed=0)
+    config = training.TrainingConfig(epochs=4, batch_size=4, learning_rate=1e-3, learning_rate_schedule="cosine",
+                                      progress=False, checkpoint_every=2)
+    network = lambda: training.DexEvaluator(EvaluatorConfig(bps_dim=32, hidden_width=16, block_width=24))  # noqa: E731
+    training.fit(Recording(network(), config), data, config)
+    steps = len(seen) // 4
+    assert seen[0] == pytest.approx(1e-3) and 0 < seen[-1] < 1e-3 * (1 - np.cos(np.pi / (4 * steps))) + 1e-12
+    assert all(a > b for a, b in zip(seen, seen[1:]))  # strictly falling
+    assert seen[2 * steps] == pytest.approx(0.5e-3)  # half way: half the rate
+    uninterrupted = list(seen)
+    seen.clear()
+    # Stopped after 2 of 4 epochs (the state file holds the rate of a cosine step), then resumed.
+    half = dc.replace(config, epochs=2)
+    training.fit(Recording(network(), half), data, half, out_dir=tmp_path / "run")
+    training.fit(Recording(network(), config), data, config, out_dir=tmp_path / "run", resume=True)
+    assert len(seen) == len(uninterrupted) and seen[2 * steps:] == pytest.approx(uninterrupted[2 * steps:])
+    assert seen[:2 * steps] != pytest.approx(uninterrupted[:2 * steps])  # the 2-epoch run had its own curve
+    with pytest.raises(DexdrakeError, match="learning_rate_schedule"):
+        training.TrainingConfig(learning_rate_schedule="step")

@@ -29,6 +29,7 @@ MODEL_DEFAULTS = {"gan": (60, 32), "vae": (40, 5000), "evaluator": (30, 1024)}
 DISTANCE_TARGETS = ("paired", "nearest", "chamfer", "matched")
 NORMALIZATIONS = ("batch", "layer")  # networks.NORMALIZATIONS (this module imports no torch)
 MAX_SEED = 2**32 - 1
+LEARNING_RATE_SCHEDULES = ("constant", "cosine")  # training.LEARNING_RATE_SCHEDULES
 # `dexdrake train all`: the named recipes a model folder is made of, the model each trains and the
 # checkpoint folders it contributes (the FFHNet run contributes its decoder, all that generating needs).
 MODEL_FOLDER_RECIPES = {
@@ -54,6 +55,10 @@ class TrainingRecipe:
     seed: int = 0
     # Adam's learning rate.
     learning_rate: float = 1e-4
+    # constant (the paper's) or cosine (falls to 0 over the run; training.TrainingConfig).
+    learning_rate_schedule: str = "constant"
+    # Adam's L2 weight decay (the paper's 5e-4).
+    weight_decay: float = 5e-4
     # Save the checkpoints every this many epochs (and after the last).
     checkpoint_every: int = 5
     # gan only: the distance losses on (false: the vanilla cGAN of the ablation).
@@ -139,6 +144,11 @@ def check_recipe(recipe: TrainingRecipe, where: str = "recipe") -> None:
         raise DexdrakeError(f"{where}: adversarial_weight must be a finite number >= 0, got {recipe.adversarial_weight}")
     if recipe.kl_warmup_epochs < 0:
         raise DexdrakeError(f"{where}: kl_warmup_epochs must be >= 0, got {recipe.kl_warmup_epochs}")
+    if recipe.learning_rate_schedule not in LEARNING_RATE_SCHEDULES:
+        raise DexdrakeError(f"{where}: learning_rate_schedule must be one of {', '.join(LEARNING_RATE_SCHEDULES)}, "
+                            f"got {recipe.learning_rate_schedule!r}")
+    if not (math.isfinite(recipe.weight_decay) and recipe.weight_decay >= 0):
+        raise DexdrakeError(f"{where}: weight_decay must be a finite number >= 0, got {recipe.weight_decay}")
     if recipe.slots < 0:
         raise DexdrakeError(f"{where}: slots must be >= 0 (0: the paper's z-conditioned generator), got {recipe.slots}")
     if recipe.slots and recipe.positives_per_item > recipe.slots:

@@ -40,6 +40,7 @@ from __future__ import annotations
 import csv
 import dataclasses as dc
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -78,6 +79,7 @@ from dexdrake.learning.rotations import rotation_6d_to_matrix
 STATE_FILE = "training_state.pt"
 DISTANCE_TARGETS = ("paired", "nearest", "chamfer", "matched")
 METRICS_FILE = "metrics.csv"
+LEARNING_RATE_SCHEDULES = ("constant", "cosine")
 # A set generator's loss: the matched distance + this x the existence BCE (the gate's runs, docs/training.md).
 SLOT_EXISTENCE_WEIGHT = 0.01
 
@@ -100,6 +102,11 @@ class TrainingConfig:
     learning_rate: float = 1e-4
     betas: tuple[float, float] = (0.9, 0.999)
     weight_decay: float = 5e-4
+    # "constant" (the paper's) or "cosine": every optimiser's rate falls from learning_rate to 0 along a
+    # half cosine over the run's steps (epochs x batches), set before each step, so a resumed run follows
+    # the same curve. On the fitting gate the set generator's samples settle onto the grasps only
+    # while the rate falls (docs/training.md, "The fitting gate").
+    learning_rate_schedule: str = "constant"
     # Loss weights of the distance terms (GAN generator and cVAE) and of the cVAE's KL term.
     translation_weight: float = 100.0
     rotation_weight: float = 1.0
@@ -151,6 +158,11 @@ class TrainingConfig:
             )
         if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
             raise DexdrakeError(f"training needs a finite learning rate > 0, got {self.learning_rate}")
+        if self.learning_rate_schedule not in LEARNING_RATE_SCHEDULES:
+            raise DexdrakeError(f"unknown learning_rate_schedule {self.learning_rate_schedule!r}; use one of "
+                                f"{', '.join(LEARNING_RATE_SCHEDULES)}")
+        if not (np.isfinite(self.weight_decay) and self.weight_decay >= 0):
+            raise DexdrakeError(f"weight_decay must be a finite number >= 0, got {self.weight_decay}")
         self.betas = tuple(float(b) for b in self.betas)
         if self.distance_target not in DISTANCE_TARGETS:
             raise DexdrakeError(
@@ -635,7 +647,9 @@ def _fit(strategy, training_set, config: TrainingConfig, out_dir, resume: bool, 
                 network.train()
             sums: dict[str, float] = {}
             batches = _batches(len(training_set), config.batch_size, config.seed, epoch)
-            for indices in batches:
+            for number, indices in enumerate(batches):
+                if config.learning_rate_schedule == "cosine":
+                    _set_learning_rate(strategy, config, (epoch + number / len(batches)) / max(config.epochs, 1))
                 batch = {key: value.to(device) for key, value in training_set.batch(indices).items()}
                 with torch.enable_grad():  # even when a caller switched gradients off globally
                     values = strategy.step(batch, noise)
@@ -659,6 +673,16 @@ def _fit(strategy, training_set, config: TrainingConfig, out_dir, resume: bool, 
     for network in strategy.networks.values():
         network.eval()
     return TrainingResult(strategy.networks, history, max(config.epochs, start_epoch), out_dir)
+
+
+def _set_learning_rate(strategy, config: TrainingConfig, progress: float) -> None:
+    """The cosine schedule: every optimiser's rate at `progress` (0 at the first step, 1 at the end) of the run."""
+    # A Python float: a numpy scalar in the optimiser state would make training_state.pt unloadable with
+    # weights_only (no resume).
+    rate = 0.5 * config.learning_rate * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
+    for optimiser in strategy.optimisers.values():
+        for group in optimiser.param_groups:
+            group["lr"] = rate
 
 
 def _training_set(data, kind: str, seed: int, positives_per_item: int = 0):
@@ -750,6 +774,7 @@ def config_from_recipe(recipe, device: str = "cpu", progress: bool = True) -> Tr
         distance_target=recipe.distance_target, latent_samples=recipe.latent_samples,
         positives_per_item=recipe.positives_per_item, num_threads=recipe.threads,
         kl_warmup_epochs=recipe.kl_warmup_epochs, adversarial_weight=recipe.adversarial_weight,
+        learning_rate_schedule=recipe.learning_rate_schedule, weight_decay=recipe.weight_decay,
     )
 
 
