@@ -206,6 +206,9 @@ def test_set_recipe_keys_are_checked_with_their_names():
         recipes.load_recipe("gan", text="{learning_rate_schedule: linear}")
     with pytest.raises(DexdrakeError, match="weight_decay must be a finite number >= 0"):
         recipes.load_recipe("vae", text="{weight_decay: -1.0}")
+    with pytest.raises(DexdrakeError, match="kl_weight"):
+        recipes.load_recipe("gan", text="{kl_weight: 1.0e-3}")
+    assert recipes.load_recipe("vae", text="{kl_weight: 1.0e-3}").kl_weight == 1e-3
     with pytest.raises(DexdrakeError, match="slots must be >= 0"):
         recipes.load_recipe("gan", text="{slots: -1}")
     with pytest.raises(DexdrakeError, match="slots"):

@@ -90,6 +90,8 @@ class TrainingRecipe:
     slots: int = 0
     # gan only: weight of the adversarial term in the generator's loss (the paper's 1).
     adversarial_weight: float = 1.0
+    # vae only: weight of the KL term (the paper's 5e-3).
+    kl_weight: float = 5e-3
     # vae only: epochs over which the KL weight rises from 0 to its value (0: constant; KL annealing).
     kl_warmup_epochs: int = 0
     # Residual block hidden width.
@@ -122,6 +124,7 @@ _ONLY_FOR = {
     "samples_per_view": (("gan", "vae"), "--samples-per-view"),
     "normalization": (("gan", "vae"), "the recipe key normalization"),
     "kl_warmup_epochs": (("vae",), "the recipe key kl_warmup_epochs"),
+    "kl_weight": (("vae",), "the recipe key kl_weight"),
     "adversarial_weight": (("gan",), "the recipe key adversarial_weight"),
     "slots": (("gan",), "the recipe key slots"),
     "approach_negatives": (("evaluator",), "--approach-negatives"),
@@ -149,6 +152,8 @@ def check_recipe(recipe: TrainingRecipe, where: str = "recipe") -> None:
                             f"got {recipe.learning_rate_schedule!r}")
     if not (math.isfinite(recipe.weight_decay) and recipe.weight_decay >= 0):
         raise DexdrakeError(f"{where}: weight_decay must be a finite number >= 0, got {recipe.weight_decay}")
+    if not (math.isfinite(recipe.kl_weight) and recipe.kl_weight >= 0):
+        raise DexdrakeError(f"{where}: kl_weight must be a finite number >= 0, got {recipe.kl_weight}")
     if recipe.slots < 0:
         raise DexdrakeError(f"{where}: slots must be >= 0 (0: the paper's z-conditioned generator), got {recipe.slots}")
     if recipe.slots and recipe.positives_per_item > recipe.slots:

@@ -775,6 +775,7 @@ def config_from_recipe(recipe, device: str = "cpu", progress: bool = True) -> Tr
         positives_per_item=recipe.positives_per_item, num_threads=recipe.threads,
         kl_warmup_epochs=recipe.kl_warmup_epochs, adversarial_weight=recipe.adversarial_weight,
         learning_rate_schedule=recipe.learning_rate_schedule, weight_decay=recipe.weight_decay,
+        kl_weight=recipe.kl_weight,
     )
 
 
