@@ -126,12 +126,13 @@ def test_layer_norm_generator_is_per_sample_and_runs_unfolded():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the gate is not met yet (docs/training.md, 'The fitting gate')")
-def test_the_shipped_generator_recipe_passes_the_gate():
+def test_the_next_generator_recipe_passes_the_gate():
+    """configs/sim_train_v2.yaml's generator on the default group: 6,000 steps, 33 minutes at 3.0 steps/s on
+    one thread of a 2-core machine that also ran a two-worker datagen and a training run."""
     data = REPOSITORY / "datasets" / "sim_train_v2"
-    recipe = recipes.load_recipe("gan", filename=REPOSITORY / "configs" / "pretrained.yaml", name="generator")
-    result = gate.run_gate(gate.load_group(data), recipe, steps=800)
-    assert result.scores.precision >= gate.PRECISION_TARGET and result.scores.coverage >= gate.COVERAGE_TARGET
+    recipe = recipes.load_recipe("gan", filename=REPOSITORY / "configs" / "sim_train_v2.yaml", name="generator")
+    result = gate.run_gate(gate.load_group(data), recipe, steps=6000)
+    assert result.scores.precision >= gate.PRECISION_TARGET and result.scores.coverage >= gate.COVERAGE_TARGET, result.to_dict()
 
 
 @pytest.mark.parametrize("normalization", ["batch", "layer"])
