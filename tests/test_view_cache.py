@@ -31,8 +31,14 @@ def test_compacting_keeps_the_data_and_a_lost_cache_renders_back_identically(dat
     np.testing.assert_array_equal(compact.grasp_outcomes, original.grasp_outcomes)
 
     view_cache_path(dataset / SHARD.name).unlink()
-    with pytest.raises(DexdrakeError, match="--render-views"):
+    with pytest.raises(DexdrakeError, match=r"`dexdrake datagen --out \S+ --render-views`") as error:
         open_dataset(dataset)
+    # The command the message names is one the command line accepts.
+    from dexdrake.cli.main import main
+
+    command = str(error.value).split("`")[1].split()
+    assert command[:2] == ["dexdrake", "datagen"] and main(command[1:] + ["--json"]) == 0
+    view_cache_path(dataset / SHARD.name).unlink()
     counts = view_cache.render_view_cache(dataset)
     assert counts["rendered_views"] == original.num_views
     np.testing.assert_array_equal(open_dataset(dataset).objects[0].view_bps, original.view_bps.astype(np.float32))

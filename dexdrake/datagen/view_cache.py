@@ -6,7 +6,7 @@ pose X_WCamera the shard keeps. A compact shard keeps everything else (grasps, X
 the attribute ``views_bps = "view-cache"``; its BPS lives in ``<dataset>/.view-cache/<shard>.npz``
 (`dexdrake.learning.dataset.view_cache_path`), which `open_dataset` reads. The repository commits
 compact shards (20,000 views of 4096 float32 distances are 330 MB; their poses are 2 MB) and
-`dexdrake datagen --render-views DIR` renders the cache on a fresh clone; each rendered view is
+`dexdrake datagen --out DIR --render-views` renders the cache on a fresh clone; each rendered view is
 checked against the X_CO the shard stored, so a cache never silently differs from the generated data.
 """
 

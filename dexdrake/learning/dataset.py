@@ -328,7 +328,7 @@ def _read_shard(path: Path) -> tuple[dict, list[ObjectRecord]]:
                     bps = cached[name]
                 else:
                     raise DexdrakeError(f"the view cache of shard {path} lacks object {name!r}; render it again "
-                                        f"(dexdrake datagen --render-views {path.parent})")
+                                        f"(dexdrake datagen --out {path.parent} --render-views)")
                 grasp_count, view_count = len(group["grasps/outcomes"]), len(group["views/X_CO"])
                 records.append(ObjectRecord(
                     name=str(group.attrs["name"]),
@@ -361,13 +361,13 @@ def _read_view_cache(shard_path: Path) -> dict[str, np.ndarray]:
     path = view_cache_path(shard_path)
     if not path.exists():
         raise DexdrakeError(f"shard {shard_path} keeps its views' BPS in a cache that is not rendered yet; run "
-                            f"`dexdrake datagen --render-views {shard_path.parent}` (deterministic, about 30 ms a view)")
+                            f"`dexdrake datagen --out {shard_path.parent} --render-views` (deterministic, about 30 ms a view)")
     try:
         with np.load(path, allow_pickle=False) as data:
             return {key: data[key] for key in data.files}
     except (OSError, ValueError) as error:
         raise DexdrakeError(f"view cache {path} is unreadable ({error}); delete it and run "
-                            f"`dexdrake datagen --render-views {shard_path.parent}`") from None
+                            f"`dexdrake datagen --out {shard_path.parent} --render-views`") from None
 
 
 def _plain(value):
