@@ -6,6 +6,9 @@ all inputs are expressed in the centroid frame of the object's point cloud, metr
 
     DexGenerator.forward      bps (B, 4096), z (B, 5)
                               -> rotation_6d (B, 6), translation (B, 3), joints (B, 12)
+    DexGenerator.slots        (a set generator, GeneratorConfig.slots = K > 0; no z) bps (B, 4096)
+                              -> rotation_6d (B, K, 6), translation (B, K, 3), joints (B, K, 12),
+                                 existence logits (B, K)
     DexDiscriminator.forward  bps (B, 4096), rotation (B, 9) row-major R_CG, translation (B, 3),
                               joints (B, 12) -> logits (B,)   (sigmoid gives P(real))
     DexEvaluator.forward      bps (B, 4096), rotation (B, 9), translation (B, 3)

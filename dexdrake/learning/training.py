@@ -18,7 +18,10 @@ Per batch:
   "paired"`); that objective's optimum ignores z (the conditional mean), so the default is "chamfer":
   `latent_samples` M grasps per BPS row and a two-sided nearest-neighbour distance between them and K
   positives of the same object in the same view (docs/training.md). `distance_losses=False` drops the
-  distance terms: the vanilla cGAN of the paper's ablation.
+  distance terms: the vanilla cGAN of the paper's ablation. A set generator (GeneratorConfig.slots)
+  replaces the latents by its K slots per row: the row's positives are assigned one-to-one to slots
+  (`_slot_loss`: the matched distance + SLOT_EXISTENCE_WEIGHT x the existence BCE), and the
+  discriminator sees `latent_samples` slots per row drawn by existence.
 - cVAE: L = 5e-3 KL + 100 MSE(t) + 1 MSE(R9) + 10 MSE(joints), KL = mean over the batch of
   -1/2 sum(1 + logvar - mu² - exp(logvar)).
 - Evaluator: BCE(logit, label).
