@@ -24,7 +24,6 @@ import torch
 from scipy.stats import rankdata
 
 from dexdrake.learning.grasps import GraspCandidates
-from dexdrake.learning.rotations import rotation_6d_to_matrix
 
 
 @dc.dataclass(frozen=True)
@@ -127,21 +126,12 @@ def generate(generator, bps: np.ndarray, num_samples: int, seed: int = 0) -> Gra
     in the centroid frame, z ~ N(0, I) drawn from `seed`. The network is put in eval mode."""
     generator.eval()
     weight = next(generator.parameters())
-    noise = torch.Generator().manual_seed(int(seed))
     decoder = getattr(generator, "decoder", generator)
-    if decoder.config.slots:  # a set generator draws slots, not z (DexGenerator.sample)
-        sample = decoder.sample(torch.as_tensor(np.asarray(bps), dtype=weight.dtype, device=weight.device), int(num_samples),
-                                torch.Generator(device=weight.device).manual_seed(int(seed)))
-        return GraspCandidates.unscored(sample.rotation.double().cpu().numpy(), sample.translation.double().cpu().numpy(),
-                                        sample.joints.double().cpu().numpy(), frame="centroid")
-    z = torch.randn(int(num_samples), decoder.config.latent_dim, generator=noise).to(weight.device, weight.dtype)
-    rows = torch.as_tensor(np.asarray(bps), dtype=weight.dtype, device=weight.device).reshape(1, -1).expand(int(num_samples), -1)
-
-    rotation_6d, translation, joints = decoder(rows, z)
-    rotation = rotation_6d_to_matrix(rotation_6d)
-    return GraspCandidates.unscored(
-        rotation.double().cpu().numpy(), translation.double().cpu().numpy(), joints.double().cpu().numpy(), frame="centroid"
-    )
+    bps = torch.as_tensor(np.asarray(bps), dtype=weight.dtype, device=weight.device)
+    # The network's own sampling: z for the paper's generator, slots for a set generator.
+    sample = decoder.sample(bps, int(num_samples), torch.Generator(device=weight.device).manual_seed(int(seed)))
+    return GraspCandidates.unscored(sample.rotation.double().cpu().numpy(), sample.translation.double().cpu().numpy(),
+                                    sample.joints.double().cpu().numpy(), frame="centroid")
 
 
 def evaluate_generator(generator, items, num_samples: int = 100, seed: int = 0) -> MagdResult:

@@ -284,6 +284,13 @@ def _set_distance(config: TrainingConfig, rotation, translation, joints, batch) 
     return 0.5 * (to_positive + (to_sample * mask).sum() / mask.sum())
 
 
+def _pose_cost(config: TrainingConfig, rotation, translation, batch) -> torch.Tensor:
+    """(B, M, K) pose-only assignment costs w_t |Δt|²/3 + w_R |ΔR9|²/9 between (B, M, 9) / (B, M, 3) grasps
+    and the row's K positives; the joints are left out so they do not decide which grasp is which."""
+    return (config.translation_weight * (translation.unsqueeze(2) - batch["positives_translation"].unsqueeze(1)).pow(2).mean(-1)
+            + config.rotation_weight * (rotation.unsqueeze(2) - batch["positives_rotation"].unsqueeze(1)).pow(2).mean(-1))
+
+
 def _matched_distance(config: TrainingConfig, rotation, translation, distance, batch) -> torch.Tensor:
     """The "matched" target: per row a one-to-one assignment (Hungarian, on the pose terms only, so the
     joints do not decide which grasp a sample is) of the row's real positives to distinct generated
@@ -292,9 +299,7 @@ def _matched_distance(config: TrainingConfig, rotation, translation, distance, b
     sample is pulled by two positives at once, so none is dragged to the mean of neighbouring grasps."""
     mask = batch["positives_mask"] > 0.5  # (B, K)
     with torch.no_grad():
-        pose = (config.translation_weight * (translation.unsqueeze(2) - batch["positives_translation"].unsqueeze(1)).pow(2).mean(-1)
-                + config.rotation_weight * (rotation.unsqueeze(2) - batch["positives_rotation"].unsqueeze(1)).pow(2).mean(-1))
-        pose = pose.masked_fill(~mask.unsqueeze(1), float("inf"))
+        pose = _pose_cost(config, rotation, translation, batch).masked_fill(~mask.unsqueeze(1), float("inf"))
         target = pose.argmin(dim=2)  # (B, M) nearest valid positive
         pose_np = pose.cpu().numpy()
         mask_np = mask.cpu().numpy()
@@ -421,9 +426,7 @@ def _slot_loss(config: TrainingConfig, rotation, translation, joints, existence,
     mask = (batch["positives_mask"] > 0.5).cpu().numpy()
     positives_t, positives_R = batch["positives_translation"], batch["positives_rotation"]
     with torch.no_grad():
-        pose = (config.translation_weight * (translation.unsqueeze(2) - positives_t.unsqueeze(1)).pow(2).mean(-1)
-                + config.rotation_weight * (rotation.unsqueeze(2) - positives_R.unsqueeze(1)).pow(2).mean(-1))
-        pose = pose.cpu().numpy()
+        pose = _pose_cost(config, rotation, translation, batch).cpu().numpy()
     rows, slots, positives = [], [], []
     for row in range(pose.shape[0]):
         columns = np.flatnonzero(mask[row])
