@@ -178,6 +178,19 @@ def test_a_set_generator_samples_only_its_existing_slots():
     assert model.fast_generator is None and len(model.generate(np.zeros(TINY["bps_dim"], np.float32), 9, seed=1)) == 9
 
 
+def test_set_samples_are_distinct_until_every_existing_slot_is_drawn():
+    from dexdrake.learning.networks import draw_slots
+
+    weights = torch.tensor([[0.9, 0.0, 0.6, 0.7, 0.0], [0.0, 0.0, 0.0, 0.8, 0.0]])
+    index = draw_slots(weights, 7, torch.Generator().manual_seed(3))
+    assert sorted(index[0, :3].tolist()) == [0, 2, 3] and index[0, 3:6].tolist() == index[0, :3].tolist()
+    assert index[1].tolist() == [3] * 7
+    # The order is drawn by weight: the heaviest slot comes first most often, the lightest least.
+    first = draw_slots(torch.tensor([[0.9, 0.1, 0.5]]).expand(4000, -1), 1, torch.Generator().manual_seed(0))
+    counts = torch.bincount(first[:, 0], minlength=3)
+    assert counts[0] > counts[2] > counts[1] > 0
+
+
 def test_with_no_slot_above_the_threshold_every_slot_is_drawn():
     from dexdrake.learning.networks import slot_weights
 

@@ -299,9 +299,10 @@ class DexGenerator(nn.Module):
         Runs without gradients in the module's current mode: call `.eval()` first for inference (in
         training mode BatchNorm would use the statistics of the repeated batch). `generator` seeds z.
 
-        A set generator (`config.slots` > 0) draws each sample's slot with probability proportional to
-        the slot's existence probability among the slots at or above SLOT_EXISTENCE_THRESHOLD (all slots
-        where none is); `z` then holds the slot indices, (M, 1) float.
+        A set generator (`config.slots` > 0) returns its existing slots (existence probability at or
+        above SLOT_EXISTENCE_THRESHOLD; all slots where none is) in a random order drawn by existence
+        probability (`draw_slots`): the first samples of a cloud are distinct slots, and past the number
+        of existing slots the order repeats. `z` then holds the slot indices, (M, 1) float.
         """
         bps = torch.as_tensor(bps, dtype=self.rb1.fc1.weight.dtype, device=self.rb1.fc1.weight.device)
         if bps.dim() == 1:
@@ -316,8 +317,7 @@ class DexGenerator(nn.Module):
 
     def _sample_slots(self, bps: torch.Tensor, num_samples: int, generator) -> GeneratorSample:
         slots = self.slots(bps)
-        weights = slot_weights(slots.existence)
-        index = torch.multinomial(weights, num_samples, replacement=True, generator=generator)  # (B, N)
+        index = draw_slots(slot_weights(slots.existence), num_samples, generator)  # (B, N)
         picked = [gather_slots(value, index) for value in (slots.rotation_6d, slots.translation, slots.joints)]
         rotation_6d, translation, joints = (value.reshape(-1, value.shape[-1]) for value in picked)
         z = index.reshape(-1, 1).to(rotation_6d.dtype)
@@ -332,6 +332,20 @@ def slot_weights(existence: torch.Tensor) -> torch.Tensor:
     kept = kept | ~kept.any(dim=1, keepdim=True)
     # A kept slot whose probability underflowed to 0 still gets a (tiny) weight: multinomial needs one per row.
     return torch.where(kept, probability.clamp_min(1e-12), torch.zeros_like(probability))
+
+
+def draw_slots(weights: torch.Tensor, count: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """(B, K) sampling weights (`slot_weights`) -> (B, count) slot indices: each row's slots of positive
+    weight in a random order drawn without replacement with probability proportional to the weight
+    (Gumbel top-k), repeated in that order when `count` exceeds them. So no slot repeats before every
+    existing slot has been drawn, which spares the scene check and the scorer duplicates."""
+    weights = weights.float()
+    uniform = torch.rand(weights.shape, generator=generator, device=weights.device).clamp_(1e-12, 1.0 - 1e-7)
+    keys = torch.log(weights) - torch.log(-torch.log(uniform))  # log w + Gumbel noise; -inf where w = 0
+    order = torch.argsort(keys, dim=1, descending=True)
+    existing = (weights > 0).sum(dim=1, keepdim=True)  # >= 1 per row (slot_weights keeps one at least)
+    positions = torch.arange(int(count), device=weights.device).unsqueeze(0) % existing
+    return torch.gather(order, 1, positions)
 
 
 def gather_slots(values: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
