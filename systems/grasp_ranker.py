@@ -175,10 +175,10 @@ class GraspRanker(LeafSystem):
         return self._evaluator.score(features, grasps_W, cloud.X_W_Centroid).scores
 
     def rank(self, grasps_W: GraspCandidates, cloud: SegmentedCloud) -> GraspCandidates:
-        """The grasps scored, best first, score >= threshold (what ``ranked_grasps`` outputs)."""
+        """The distinct grasps scored, best first, score >= threshold (what ``ranked_grasps`` outputs)."""
         if len(grasps_W) == 0:
             return GraspCandidates.empty(frame=WORLD_FRAME)
-        grasps_W = self.scene_checked(grasps_W, cloud)
+        grasps_W = self.scene_checked(grasps_W.distinct(), cloud)
         return grasps_W.with_scores(self.score(grasps_W, cloud)).filter(threshold=self._threshold)
 
     def scene_checked(self, grasps_W: GraspCandidates, cloud: SegmentedCloud) -> GraspCandidates:

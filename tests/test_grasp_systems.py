@@ -297,6 +297,11 @@ def test_evaluator_ranking_sorts_descending_and_applies_the_threshold(tiny_check
     assert np.all(np.diff(ranked.scores) <= 0)
     best = int(np.argmax(expected))
     np.testing.assert_allclose(ranked.translations[0], grasps.translations[best])
+    # Repeated candidates (a set generator's slots past their number) are ranked once.
+    repeated = GraspCandidates.concatenate([grasps, grasps[::-1], grasps[:5]])
+    again = system.GetOutputPort("ranked_grasps").Eval(_fixed_system(system, grasps=repeated, object_cloud=cloud))
+    np.testing.assert_allclose(again.translations, ranked.translations)
+    np.testing.assert_allclose(again.scores, ranked.scores)
 
 
 # --- the pipeline on a rendered image ---------------------------------------------------------------

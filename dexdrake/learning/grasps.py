@@ -85,6 +85,16 @@ class GraspCandidates:
             R_HF @ self.rotations, self.translations @ R_HF.T + p_HF, self.joints, self.scores, frame
         )
 
+    def distinct(self) -> "GraspCandidates":
+        """The grasps without exact repeats (same rotation, translation and joints as an earlier one), in
+        their order. A set generator repeats its slots once more grasps are asked for than it has
+        (DexGenerator.sample); checking, scoring or planning a repeat again only costs time."""
+        if len(self) < 2:
+            return self
+        rows = np.concatenate([self.rotations.reshape(len(self), -1), self.translations, self.joints], axis=1)
+        _, first = np.unique(np.ascontiguousarray(rows), axis=0, return_index=True)
+        return self if len(first) == len(self) else self[np.sort(first)]
+
     def sorted_by_score(self) -> "GraspCandidates":
         """Best first; unscored (NaN) grasps last."""
         order = np.argsort(np.where(np.isnan(self.scores), -np.inf, -self.scores), kind="stable")
