@@ -48,10 +48,11 @@ class SequencerOptions:
 
     # Finger speed while moving to the preshape (rSP*).
     preshape_speed: int = 128
-    # Finger speed while closing on the object.
-    close_speed: int = 128
+    # Finger speed while closing on the object. Full speed and force, as the lift trial that labels the
+    # training data and judges `dexdrake evaluate` closes (LiftTrialConfig.grip_speed = grip_force = 1).
+    close_speed: int = 255
     # Grip force when closing (rFR*; 0 = 15 N, 255 = 60 N per finger).
-    close_force: int = 128
+    close_force: int = 255
     # Finger position request when closing (rPR* of A, B, C; 255 = fully closed).
     close_position: int = 255
     # With a hand.state input: seconds to wait for the hand to report its preshape / its close before

@@ -311,3 +311,11 @@ def test_lift_check_phase_numbers_match_the_sequencer():
     from dexdrake.systems import lift_check
 
     assert (lift_check.LIFT_PHASE, lift_check.FAILED_PHASE) == (Phase.LIFT, Phase.FAILED)
+
+
+def test_the_sequencer_closes_as_the_lift_trial_that_labels_the_data():
+    from dexdrake.datagen.lift_trial import LiftTrialConfig
+
+    trial, options = LiftTrialConfig(), SequencerOptions()
+    assert options.close_force == round(255 * trial.grip_force)
+    assert options.close_speed == round(255 * trial.grip_speed)
