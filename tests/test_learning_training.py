@@ -589,8 +589,12 @@ def test_adversarial_weight_scales_the_generator_term():
     # Same networks and draws: the generator loss is the distance term alone at weight 0.
     assert values[0.0]["loss_g"] == pytest.approx(values[0.0]["loss_distance"], rel=1e-6)
     assert values[1.0]["loss_g"] == pytest.approx(values[1.0]["loss_distance"] + values[1.0]["loss_adversarial"], rel=1e-6)
+    # At weight 0 the term is still logged (scored without its gradient), the same figure as at weight 1.
+    assert values[0.0]["loss_adversarial"] == pytest.approx(values[1.0]["loss_adversarial"], rel=1e-6)
     with pytest.raises(DexdrakeError, match="adversarial_weight"):
         training.TrainingConfig(adversarial_weight=float("nan"))
+    with pytest.raises(DexdrakeError, match="nothing to learn"):
+        training.TrainingConfig(adversarial_weight=0.0, distance_losses=False)
 
 
 def test_matched_target_gives_each_positive_its_own_sample():

@@ -173,6 +173,9 @@ class TrainingConfig:
             )
         if not (np.isfinite(self.adversarial_weight) and self.adversarial_weight >= 0):
             raise DexdrakeError(f"adversarial_weight must be a finite number >= 0, got {self.adversarial_weight}")
+        if self.adversarial_weight == 0 and not self.distance_losses:
+            raise DexdrakeError("adversarial_weight 0 without distance_losses leaves the generator nothing to learn "
+                                "from; set adversarial_weight > 0 or keep the distance losses")
         if self.kl_warmup_epochs < 0:
             raise DexdrakeError(f"kl_warmup_epochs must be >= 0, got {self.kl_warmup_epochs}")
         if self.num_threads is not None:
@@ -350,8 +353,10 @@ class GanStrategy:
         for parameter in frozen:
             parameter.requires_grad_(False)
         try:
-            logits_rescored = discriminator(bps_fake, rotation, translation, joints)
-            loss_adversarial = F.binary_cross_entropy_with_logits(logits_rescored, torch.ones_like(logits_rescored))
+            # With the adversarial term off its gradient is zero: score the fakes for the log only.
+            with torch.set_grad_enabled(config.adversarial_weight != 0.0):
+                logits_rescored = discriminator(bps_fake, rotation, translation, joints)
+                loss_adversarial = F.binary_cross_entropy_with_logits(logits_rescored, torch.ones_like(logits_rescored))
             loss_g = config.adversarial_weight * loss_adversarial
             if config.distance_losses:
                 loss_g = loss_g + loss_distance
