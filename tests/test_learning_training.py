@@ -341,6 +341,15 @@ def test_vae_trains_and_reduces_reconstruction_error(toy_train):
     assert np.isfinite(run.history[-1]["kl"])
 
 
+def test_a_diverging_run_stops_with_a_clear_error(toy_train):
+    from dexdrake.learning.networks import FFHNetConfig
+
+    network_config = FFHNetConfig(generator=GeneratorConfig(bps_dim=TOY.bps_dim, **SMALL), bps_dim=TOY.bps_dim, **SMALL)
+    config = training.TrainingConfig(epochs=6, **{**FAST, "learning_rate": 1e12, "weight_decay": 0.0})
+    with pytest.raises(DexdrakeError, match=r"training vae diverged: .*not finite at epoch \d+, batch \d+.*lower the learning rate"):
+        training.train_vae(dataset.GeneratorTrainingSet(toy_train, seed=0), config=config, network_config=network_config)
+
+
 # ------------------------------------------------------------------------------------------------
 # (4) determinism and resume
 

@@ -664,6 +664,7 @@ def _fit(strategy, training_set, config: TrainingConfig, out_dir, resume: bool, 
                 batch = {key: value.to(device) for key, value in training_set.batch(indices).items()}
                 with torch.enable_grad():  # even when a caller switched gradients off globally
                     values = strategy.step(batch, noise)
+                _check_finite(values, strategy.kind, epoch, number, config)
                 for key, value in values.items():
                     sums[key] = sums.get(key, 0.0) + value
                 bar.update(1)
@@ -684,6 +685,16 @@ def _fit(strategy, training_set, config: TrainingConfig, out_dir, resume: bool, 
     for network in strategy.networks.values():
         network.eval()
     return TrainingResult(strategy.networks, history, max(config.epochs, start_epoch), out_dir)
+
+
+def _check_finite(values: dict, kind: str, epoch: int, number: int, config: TrainingConfig) -> None:
+    """Stops a run whose step logged a NaN or infinite figure: every later step would only spread it."""
+    bad = [key for key, value in values.items() if not math.isfinite(value)]
+    if bad:
+        raise DexdrakeError(
+            f"training {kind} diverged: {', '.join(bad)} not finite at epoch {epoch + 1}, batch {number + 1} "
+            f"(learning rate {config.learning_rate:g}, weight decay {config.weight_decay:g}); lower the learning "
+            "rate or keep some weight decay, and restart (checkpoints saved before it are kept)")
 
 
 def _set_learning_rate(strategy, config: TrainingConfig, progress: float) -> None:
