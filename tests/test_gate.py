@@ -65,6 +65,11 @@ def test_a_collapsed_generator_fails_on_coverage_and_offsets_fail_on_precision()
     R, p = gate._positives_in_views(record, views)
     collapsed = gate.gate_scores(_Replay(R[:, :1], p[:, :1]), record, views=record.num_views, samples=40)
     assert collapsed.precision == 1.0 and collapsed.coverage == pytest.approx(1 / 8) and not collapsed.passed
+    assert collapsed.spread_m == 0.0
+    spread = gate.gate_scores(_Replay(R, p), record, views=record.num_views, samples=40).spread_m
+    expected = np.median([np.median(np.linalg.norm(view[:, None] - view[None], axis=2)[np.triu_indices(40, 1)])
+                          for view in p[:, np.arange(40) % 8]])
+    assert spread == pytest.approx(expected) and spread > 0.05  # grasps spread by 5 cm per axis
     # 7 mm off every grasp: outside the 5 mm precision tolerance, inside the 1 cm coverage one.
     shifted = gate.gate_scores(_Replay(R, p + np.array([0.007, 0.0, 0.0])), record, views=record.num_views, samples=40)
     assert shifted.precision == 0.0 and shifted.coverage == 1.0

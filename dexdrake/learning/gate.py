@@ -49,6 +49,8 @@ class GateScores:
     median_angle_deg: float  # per sample: angle to that same grasp
     views: int
     samples: int
+    # Per view: the median palm distance between two of its samples (m); a collapsed generator's is ~0.
+    spread_m: float = float("nan")
 
     @property
     def passed(self) -> bool:
@@ -142,8 +144,10 @@ def gate_scores(generator, record: ObjectRecord, views: int = 10, samples: int =
     translations = sample.translation.reshape(len(chosen), samples, 3).double().cpu()
     R_CG, p_CG = _positives_in_views(record, chosen)
     precise, covered, distance, angle = match_scores(rotations, translations, R_CG, p_CG)
+    pairs = torch.triu_indices(samples, samples, offset=1)
+    spread = torch.cdist(translations, translations)[:, pairs[0], pairs[1]].median(dim=1).values
     return GateScores(float(precise.mean()), float(covered.mean()), float(np.median(distance)),
-                      float(np.median(angle)), len(chosen), int(samples))
+                      float(np.median(angle)), len(chosen), int(samples), float(spread.median()))
 
 
 def run_gate(record: ObjectRecord, recipe, steps: int = 800, epochs: int = 10, device: str = "cpu",
