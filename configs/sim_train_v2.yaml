@@ -2,8 +2,18 @@
 # shipped model: configs/pretrained.yaml holds the recipes of the shipped one. When the model trained
 # from this file is shipped, it replaces configs/pretrained.yaml.
 #
-#   dexdrake train gan --data datasets/sim_train_v2 --out runs/gan_v2 --config configs/sim_train_v2.yaml --config_name generator
 #   dexdrake bench gate --config configs/sim_train_v2.yaml --steps 6000     # the fitting gate of this recipe
+#
+# The whole model, in order (the evaluator learns from the executed proposals of the generator trained
+# first, so that generator's run is the one `train all` resumes):
+#
+#   dexdrake train gan --data datasets/sim_train_v2 --out runs/model_v2/runs/generator \
+#       --config configs/sim_train_v2.yaml --config_name generator [--resume]
+#   dexdrake datagen --proposals runs/model_v2/runs/generator --split train --out datasets/proposals_train \
+#       --workers 2                                   # 40 scenes x (8 generated + 4 heuristic) per object
+#   dexdrake datagen --proposals runs/model_v2/runs/generator --split test --out datasets/proposals_test \
+#       --workers 2 --scenes-per-object 10
+#   dexdrake train all --data datasets/sim_train_v2 --out runs/model_v2 --config configs/sim_train_v2.yaml --resume
 #
 # Keys are the fields of dexdrake.learning.recipes.TrainingRecipe; docs/training.md ("The fitting gate")
 # has the measurements behind every value.
@@ -30,4 +40,16 @@ generator:
   epochs: 30
   keep: last
   store_half: true
+  threads: 1
+
+# evaluator/: the DexEvaluator at the shipped recipe's schedule, with 30 % of every epoch's items drawn
+# from the generator's own executed proposals (and the heuristic's, on the same scenes), so that it ranks
+# what it will be shown (issue 10, part 3; docs/training.md).
+evaluator:
+  model: evaluator
+  proposals: datasets/proposals_train
+  proposal_share: 0.3
+  store_half: true
+  epochs: 30
+  batch_size: 256
   threads: 1
