@@ -53,3 +53,20 @@ evaluator:
   epochs: 30
   batch_size: 256
   threads: 1
+
+# ffhnet/: the FFHNet cVAE (its decoder is shipped), the least collapsed of the recipes measured on the
+# gate (docs/training.md, "FFHNet on the gate"): LayerNorm, the cosine fall, the KL weight 1e-4 warmed up
+# over the first half of the run. Every cVAE recipe tried stays collapsed on the gate's group (samples
+# 0.3-2.4 mm apart where its lifted grasps are 77 mm apart); this one is the fairest comparison we have.
+ffhnet:
+  model: vae
+  normalization: layer
+  learning_rate: 5.0e-4
+  learning_rate_schedule: cosine
+  kl_weight: 1.0e-4
+  kl_warmup_epochs: 15
+  batch_size: 32
+  samples_per_view: 2
+  epochs: 30
+  store_half: true
+  threads: 1
