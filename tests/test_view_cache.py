@@ -10,27 +10,44 @@ from dexdrake.datagen import view_cache
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning.dataset import open_dataset, view_cache_path
 
-SHARD = Path(__file__).resolve().parents[1] / "datasets" / "sim_test" / "baseball-p00-b000.h5"
+
+
+@pytest.fixture(scope="module")
+def made_shard(tmp_path_factory) -> Path:
+    """A datagen run of one small object, not compact: (plan.json, one shard with its BPS inline)."""
+    from dexdrake.cli.main import main
+
+    out = tmp_path_factory.mktemp("datagen")
+    assert main(["datagen", "--out", str(out), "--objects", "cylinder_00", "--grasps-per-object", "2",
+                 "--views-per-object", "3", "--poses-per-object", "1", "--grasps-per-shard", "2",
+                 "--image-size", "320", "240", "--workers", "1", "--seed", "3", "--json"]) == 0
+    (shard,) = sorted(out.glob("*.h5"))
+    return shard
 
 
 @pytest.fixture
-def dataset(tmp_path):
-    shutil.copy(SHARD, tmp_path / SHARD.name)
-    shutil.copy(SHARD.parent / "plan.json", tmp_path / "plan.json")
+def dataset(tmp_path, made_shard):
+    shutil.copy(made_shard, tmp_path / made_shard.name)
+    shutil.copy(made_shard.parent / "plan.json", tmp_path / "plan.json")
     return tmp_path
+
+
+def _shard(directory: Path) -> Path:
+    (shard,) = sorted(directory.glob("*.h5"))
+    return shard
 
 
 def test_compacting_keeps_the_data_and_a_lost_cache_renders_back_identically(dataset):
     original = open_dataset(dataset).objects[0]
-    size = (dataset / SHARD.name).stat().st_size
+    size = (_shard(dataset)).stat().st_size
     assert view_cache.compact_dataset(dataset) == 1
     assert view_cache.compact_dataset(dataset) == 0  # already compact
-    assert (dataset / SHARD.name).stat().st_size < size
+    assert (_shard(dataset)).stat().st_size < size
     compact = open_dataset(dataset).objects[0]
     np.testing.assert_array_equal(compact.view_bps, original.view_bps.astype(np.float32))
     np.testing.assert_array_equal(compact.grasp_outcomes, original.grasp_outcomes)
 
-    view_cache_path(dataset / SHARD.name).unlink()
+    view_cache_path(_shard(dataset)).unlink()
     with pytest.raises(DexdrakeError, match=r"`dexdrake datagen --out \S+ --render-views`") as error:
         open_dataset(dataset)
     # The command the message names is one the command line accepts.
@@ -38,7 +55,7 @@ def test_compacting_keeps_the_data_and_a_lost_cache_renders_back_identically(dat
 
     command = str(error.value).split("`")[1].split()
     assert command[:2] == ["dexdrake", "datagen"] and main(command[1:] + ["--json"]) == 0
-    view_cache_path(dataset / SHARD.name).unlink()
+    view_cache_path(_shard(dataset)).unlink()
     counts = view_cache.render_view_cache(dataset)
     assert counts["rendered_views"] == original.num_views
     np.testing.assert_array_equal(open_dataset(dataset).objects[0].view_bps, original.view_bps.astype(np.float32))
@@ -48,8 +65,8 @@ def test_a_view_that_renders_differently_is_refused(dataset):
     import h5py
 
     view_cache.compact_dataset(dataset)
-    view_cache_path(dataset / SHARD.name).unlink()
-    with h5py.File(dataset / SHARD.name, "r+") as file:
+    view_cache_path(_shard(dataset)).unlink()
+    with h5py.File(_shard(dataset), "r+") as file:
         group = next(iter(file["objects"].values()))
         X_CO = group["views/X_CO"][()]
         X_CO[0, 0, 3] += 0.01  # the stored centroid no longer matches the render
