@@ -18,9 +18,9 @@
 # Keys are the fields of dexdrake.learning.recipes.TrainingRecipe; docs/training.md ("The fitting gate")
 # has the measurements behind every value.
 
-# generator/ and discriminator/: the set generator (128 slots), the recipe of the fitting gate (at
-# batch 8 with 4 slots per view for the discriminator it gave 94 % precision / 93 % coverage in 6,000
-# steps on spray_bottle_00@pose0; docs/training.md has the run at these values). Every positive of a
+# generator/ and discriminator/: the set generator (128 slots), the recipe that passes the fitting gate:
+# 97.5 % precision / 99.9 % coverage in 6,000 steps on spray_bottle_00@pose0 (at batch 8 with 4
+# discriminator slots per view: 94 % / 93 %; docs/training.md). Every positive of a
 # view's resting pose is assigned a slot at every visit (positives_per_item = slots; larger groups give
 # a random 128 each epoch). Batch 32, as the pilot on 881 shards that generalised (docs/training.md): one
 # CPU thread trains a view in 15 ms at batch 32, 33-40 ms at batch 8 (measured beside datagen). The
