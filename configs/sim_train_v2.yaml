@@ -38,6 +38,8 @@ generator:
   weight_decay: 0.0
   batch_size: 32
   epochs: 30
+  # A resumable state every 2 epochs (~10 minutes on this machine): a run spans sessions.
+  checkpoint_every: 2
   keep: last
   store_half: true
   threads: 1
