@@ -64,16 +64,39 @@ def test_run_hardware_lifts_the_can_across_two_processes():
         robot.kill()
 
 
+def _wait_for_arm_motion(lcm_url: str, controller, timeout: float = 120.0) -> None:
+    """Returns once the controller's IIWA_COMMAND positions have moved 0.05 rad from its first ones (the
+    planned motion has begun), however long connecting, perception and planning took on this machine."""
+    import numpy as np
+    from drake import lcmt_iiwa_command
+    from pydrake.lcm import DrakeLcm
+
+    lcm, first, moved = DrakeLcm(lcm_url), [], []
+
+    def handle(data):
+        position = np.array(lcmt_iiwa_command.decode(data).joint_position)
+        if not first:
+            first.append(position)
+        elif np.max(np.abs(position - first[0])) > 0.05:
+            moved.append(True)
+
+    lcm.Subscribe("IIWA_COMMAND", handle)
+    deadline = time.monotonic() + timeout
+    while not moved:
+        assert controller.poll() is None, controller.communicate()[1][-2000:]
+        assert time.monotonic() < deadline, "the controller never moved the arm"
+        lcm.HandleSubscriptions(100)
+
+
 def test_killed_sim_hardware_stops_the_controller_with_the_stale_status_message():
     overrides = _overrides()
-    robot = _start_robot(overrides, duration=60.0)
+    robot = _start_robot(overrides, duration=120.0)
     try:
         controller = _dexdrake("run", "--hardware", SCENARIO, "--scenario_text", overrides, "--json")
-        # Connecting, perception, generation and planning take a few seconds; the motion lasts ~13 s.
-        time.sleep(9.0)
-        assert controller.poll() is None, controller.communicate()[1][-2000:]
+        _wait_for_arm_motion(overrides.split("'")[1], controller)
         robot.kill()
         out, err = controller.communicate(timeout=60)
+        assert out.strip(), f"no JSON result (exit {controller.returncode}): {err[-2000:]}"
         result = json.loads(out)
         assert controller.returncode == 1 and not result["success"]
         assert result["message"].startswith("stopped: iiwa: no new IIWA_STATUS for"), result["message"]
