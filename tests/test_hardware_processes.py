@@ -5,6 +5,7 @@ Every socket is on 127.0.0.1 and every LCM URL has ttl=0; each test takes its ow
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -23,6 +24,11 @@ def _overrides() -> str:
             "camera: {lcm_url: 'udpm://239.255.76.67:%d?ttl=0&recv_buf_size=4194304'}}, "
             "model_drivers: {robotiq_3f: !Robotiq3FDriver {hostname: 127.0.0.1, port: %d}}}"
             % (base, base + 1, base + 2))
+
+
+def _default_lcm_url(overrides: str) -> str:
+    """The default LCM bus URL of an `_overrides()` text (the bus IIWA_STATUS / IIWA_COMMAND use)."""
+    return re.search(r"default: \{lcm_url: '([^']+)'", overrides).group(1)
 
 
 def _dexdrake(*args, **kwargs):
@@ -93,7 +99,7 @@ def test_killed_sim_hardware_stops_the_controller_with_the_stale_status_message(
     robot = _start_robot(overrides, duration=120.0)
     try:
         controller = _dexdrake("run", "--hardware", SCENARIO, "--scenario_text", overrides, "--json")
-        _wait_for_arm_motion(overrides.split("'")[1], controller)
+        _wait_for_arm_motion(_default_lcm_url(overrides), controller)
         robot.kill()
         out, err = controller.communicate(timeout=60)
         assert out.strip(), f"no JSON result (exit {controller.returncode}): {err[-2000:]}"

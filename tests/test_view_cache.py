@@ -11,6 +11,11 @@ from dexdrake.errors import DexdrakeError
 from dexdrake.learning.dataset import open_dataset, view_cache_path
 
 
+def _shard(directory: Path) -> Path:
+    """The one shard of a test dataset directory."""
+    (shard,) = sorted(directory.glob("*.h5"))
+    return shard
+
 
 @pytest.fixture(scope="module")
 def made_shard(tmp_path_factory) -> Path:
@@ -21,8 +26,7 @@ def made_shard(tmp_path_factory) -> Path:
     assert main(["datagen", "--out", str(out), "--objects", "cylinder_00", "--grasps-per-object", "2",
                  "--views-per-object", "3", "--poses-per-object", "1", "--grasps-per-shard", "2",
                  "--image-size", "320", "240", "--workers", "1", "--seed", "3", "--json"]) == 0
-    (shard,) = sorted(out.glob("*.h5"))
-    return shard
+    return _shard(out)
 
 
 @pytest.fixture
@@ -32,17 +36,12 @@ def dataset(tmp_path, made_shard):
     return tmp_path
 
 
-def _shard(directory: Path) -> Path:
-    (shard,) = sorted(directory.glob("*.h5"))
-    return shard
-
-
 def test_compacting_keeps_the_data_and_a_lost_cache_renders_back_identically(dataset):
     original = open_dataset(dataset).objects[0]
-    size = (_shard(dataset)).stat().st_size
+    size = _shard(dataset).stat().st_size
     assert view_cache.compact_dataset(dataset) == 1
     assert view_cache.compact_dataset(dataset) == 0  # already compact
-    assert (_shard(dataset)).stat().st_size < size
+    assert _shard(dataset).stat().st_size < size
     compact = open_dataset(dataset).objects[0]
     np.testing.assert_array_equal(compact.view_bps, original.view_bps.astype(np.float32))
     np.testing.assert_array_equal(compact.grasp_outcomes, original.grasp_outcomes)
