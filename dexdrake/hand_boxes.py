@@ -107,6 +107,11 @@ class HandBoxes:
         self._entry_slots = np.array([slot[body.index()] for body, _, _ in self._entries])
         self._X_BS = np.array([X_BS.GetAsMatrix4() for _, X_BS, _ in self._entries])
 
+    @property
+    def body_names(self) -> tuple[str, ...]:
+        """The name of the hand body each box belongs to (K,), in the boxes' order."""
+        return tuple(body.name() for body, _, _ in self._entries)
+
     @functools.lru_cache(maxsize=256)
     def _boxes_cached(self, key: tuple) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         hand.set_joint_positions(self._plant, self._plant_context, self._instance, np.array(key))

@@ -10,13 +10,15 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem, ValueProducer
 from pydrake.systems.sensors import ImageLabel16I, ImageRgba8U
 
-from dexdrake.affordance.config import DEFAULT_NUM_NEAREST, PART_CROP_HALF_WIDTH, AffordanceConfig
+from dexdrake.affordance.config import DEFAULT_NUM_NEAREST, FILTERS, PART_CROP_HALF_WIDTH, AffordanceConfig
 from dexdrake.affordance.knn import filter_grasps
 from dexdrake.affordance.segmentation import PartLabels, merge_part_labels
 from dexdrake.affordance.stage import AffordanceChoice, AffordanceStage, TargetInfo
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning.grasps import GraspCandidates
 from dexdrake.perception import SegmentedCloud
+from dexdrake.scene_check import SceneCheckConfig, SceneObservation
+from dexdrake.scene_check import filter_grasps as scene_filter
 
 
 @dc.dataclass(frozen=True, eq=False)
@@ -94,8 +96,10 @@ class AffordanceFilter(LeafSystem):
     (from ``rgb_image`` for the openai namer), chooses the part and segments it from ``label_image``
     (the station's per-part render labels) or ``part_mask`` / a mask file, projecting the mask onto
     ``object_cloud``; the part points are cropped to ±0.2 m (per axis) of the cloud's centroid and the
-    ``num_nearest`` (the paper's k = 30) grasps of least cost (``method``: "contact" or the paper's
-    "palm", `dexdrake.affordance.knn`) are kept, least first. A ``part_selection`` with part points
+    ``num_nearest`` (the paper's k = 30) grasps of least cost (``method``: the paper's "palm",
+    "contact" or "closing", `dexdrake.affordance.knn`) are kept, least first. Before the k are chosen,
+    repeated candidates count once and, with ``scene_check`` enabled (the GraspRanker's check, the same
+    config), those the scene check rejects are dropped: the k are chosen among grasps the ranker keeps. A ``part_selection`` with part points
     (from outside the diagram) takes precedence over the stage. Neither: the output is the input.
     ``affordance`` is an `AffordanceResult` (the choice and why, the costs). ``part_labels_merged`` is
     ``label_image`` with every part label turned back into its body's index (what `ObjectCloud`
@@ -105,15 +109,17 @@ class AffordanceFilter(LeafSystem):
 
     def __init__(self, *, num_nearest: int = DEFAULT_NUM_NEAREST, method: str = "palm",
                  crop_half_width: float = PART_CROP_HALF_WIDTH, stage: AffordanceStage | None = None,
-                 part_labels: PartLabels | None = None, image_size: tuple[int, int] = (1, 1)):
+                 part_labels: PartLabels | None = None, image_size: tuple[int, int] = (1, 1),
+                 scene_check: SceneCheckConfig | None = None):
         super().__init__()
         if int(num_nearest) < 1:
             raise DexdrakeError(f"AffordanceFilter: num_nearest must be >= 1, got {num_nearest}")
-        if method not in ("palm", "contact"):
-            raise DexdrakeError(f"AffordanceFilter: method must be 'palm' or 'contact', got '{method}'")
+        if method not in FILTERS:
+            raise DexdrakeError(f"AffordanceFilter: method must be one of {', '.join(FILTERS)}, got '{method}'")
         self._num_nearest = int(num_nearest)
         self._method = method
         self._crop = float(crop_half_width)
+        self._scene_check = scene_check or SceneCheckConfig(enabled=False)
         self._stage = stage
         self._part_labels = part_labels or PartLabels()
         width, height = image_size
@@ -176,10 +182,11 @@ class AffordanceFilter(LeafSystem):
         cloud = self._cloud_port.Eval(context) if self._cloud_port.HasValue(context) else None
         p_W_object = cloud.X_W_Centroid[:3, 3] if cloud is not None and cloud.ok else None
         if selection is not None and selection.part_points_W is not None and len(selection.part_points_W):
-            kept, costs = filter_grasps(grasps, selection.part_points_W, method="palm", num_nearest=self._num_nearest,
-                                        p_W_object=p_W_object, crop_half_width=self._crop)
+            candidates, checked = self._checked(grasps, cloud)
+            kept, costs = filter_grasps(candidates, selection.part_points_W, method="palm",
+                                        num_nearest=self._num_nearest, p_W_object=p_W_object, crop_half_width=self._crop)
             cache_value.set_value((kept, AffordanceResult(None, costs, "palm", len(grasps), len(kept),
-                                                          "part points from the part_selection port")))
+                                                          f"part points from the part_selection port; {checked}")))
             return
         choice = self._choice_cache.Eval(context)
         if isinstance(choice, _NoChoice):
@@ -190,24 +197,35 @@ class AffordanceFilter(LeafSystem):
             cache_value.set_value((grasps, AffordanceResult(choice, np.zeros(len(grasps)), self._method, len(grasps),
                                                             len(grasps), message)))
             return
-        kept, costs = filter_grasps(grasps, choice.part_points_W, method=self._method, num_nearest=self._num_nearest,
-                                    object_points_W=cloud.points_W, part_mask=choice.part_mask,
-                                    p_W_object=p_W_object, crop_half_width=self._crop)
+        candidates, checked = self._checked(grasps, cloud)
+        kept, costs = filter_grasps(candidates, choice.part_points_W, method=self._method,
+                                    num_nearest=self._num_nearest, object_points_W=cloud.points_W,
+                                    part_mask=choice.part_mask, p_W_object=p_W_object, crop_half_width=self._crop)
         message = (f"task '{choice.task}' -> part '{choice.part}' of '{choice.object}': kept {len(kept)} of "
-                   f"{len(grasps)} grasps ({self._method} cost)")
+                   f"{len(grasps)} grasps ({checked}; {self._method} cost)")
         cache_value.set_value((kept, AffordanceResult(choice, costs, self._method, len(grasps), len(kept), message)))
+
+    def _checked(self, grasps: GraspCandidates, cloud) -> tuple[GraspCandidates, str]:
+        """The distinct candidates the scene check keeps (all distinct ones when it is off), and a phrase."""
+        distinct = grasps.distinct()
+        if not self._scene_check.enabled or cloud is None or not cloud.ok or len(distinct) == 0:
+            return distinct, f"{len(distinct)} distinct"
+        kept, _ = scene_filter(distinct, SceneObservation.from_segmented_cloud(cloud), np.linalg.inv(cloud.X_WC),
+                               self._scene_check)
+        return kept, f"{len(distinct)} distinct, {len(kept)} past the scene check"
 
     @staticmethod
     def AddToBuilder(*, builder, affordance: AffordanceConfig | None = None, grasps_port=None,
                      object_cloud_port=None, part_selection_port=None, label_image_port=None, rgb_image_port=None,
                      part_mask_port=None, stage: AffordanceStage | None = None, part_labels: PartLabels | None = None,
-                     image_size: tuple[int, int] = (1, 1), name: str = "affordance_filter") -> "AffordanceFilter":
-        """Adds an AffordanceFilter (k, cost and crop from a scenario `AffordanceConfig`) and connects the
-        ports given."""
+                     image_size: tuple[int, int] = (1, 1), scene_check: SceneCheckConfig | None = None,
+                     name: str = "affordance_filter") -> "AffordanceFilter":
+        """Adds an AffordanceFilter (k, cost and crop from a scenario `AffordanceConfig`; ``scene_check``
+        the GraspRanker's, applied before the k are chosen) and connects the ports given."""
         config = affordance or AffordanceConfig()
         system = builder.AddNamedSystem(name, AffordanceFilter(
             num_nearest=config.num_nearest, method=config.filter, crop_half_width=config.crop_half_width,
-            stage=stage, part_labels=part_labels, image_size=image_size))
+            stage=stage, part_labels=part_labels, image_size=image_size, scene_check=scene_check))
         for port, input_name in ((grasps_port, "grasps"), (object_cloud_port, "object_cloud"),
                                  (part_selection_port, "part_selection"), (label_image_port, "label_image"),
                                  (rgb_image_port, "rgb_image"), (part_mask_port, "part_mask")):

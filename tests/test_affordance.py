@@ -334,6 +334,47 @@ def test_contact_filter_prefers_grasps_closing_on_the_part_over_grasps_near_it()
     assert kept.translations[0, 0] == pytest.approx(0.065)
 
 
+def test_closing_finds_the_finger_that_reaches_a_point_cluster():
+    """A 2 cm cluster where finger_1's fingertip ends when closed: only finger_1 touches it, and the part
+    share of what it touches is the cluster's part flag."""
+    from dexdrake.affordance.closing import SOURCES, predict_contacts
+    from dexdrake.hand_boxes import hand_boxes
+
+    centers, _, _ = hand_boxes().boxes(hand.CLOSED)
+    tip = centers[hand_boxes().body_names.index("finger_1_link_3")]
+    grid = np.stack(np.meshgrid(*[np.linspace(-0.01, 0.01, 5)] * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    grasp = GraspCandidates.unscored(np.eye(3)[None], np.zeros((1, 3)), hand.OPEN[None], frame="world")
+    for on_part in (True, False):
+        touches, shares = predict_contacts(grasp, tip + grid, np.full(len(grid), on_part))
+        assert touches[0].tolist() == [name == "finger_1" for name in SOURCES], touches
+        assert shares[0, SOURCES.index("finger_1")] == float(on_part)
+    # Moved 10 cm to the side (away from the scissor fingers) the hand closes on nothing.
+    touches, _ = predict_contacts(grasp, tip + grid + [0.0, -0.1, 0.0], np.ones(len(grid), bool))
+    assert not touches.any()
+
+
+def test_closing_filter_prefers_the_grasp_whose_fingers_land_on_the_part():
+    """Two grasps with the same palm position over the hammer's head (the palm cost cannot tell them
+    apart): the scissor fingers closing along the handle land on the head, the thumb on the handle;
+    turned across, only the thumb lands on the head. The closing cost keeps the first."""
+    from dexdrake.affordance.closing import SOURCES, predict_contacts
+
+    points, on_head = _hammer_cloud()
+    along = np.column_stack([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    across = np.column_stack([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    grasps = GraspCandidates.unscored(np.stack([across, along]), np.tile([0.065, 0.0, 0.1], (2, 1)),
+                                      np.tile(hand.OPEN, (2, 1)), frame="world")
+    touches, shares = predict_contacts(grasps, points, on_head)
+    on_part = (touches & (shares >= 0.5))[:, :3].sum(axis=1)
+    assert on_part.tolist() == [1, 2], (touches, shares)
+    assert shares[1, SOURCES.index("finger_middle")] == 0.0  # the thumb of `along` lands on the handle
+    kept, costs = filter_grasps(grasps, points[on_head], method="closing", num_nearest=1, object_points_W=points,
+                                part_mask=on_head)
+    np.testing.assert_allclose(kept.rotations[0], along)
+    kept, _ = filter_grasps(grasps, points[on_head], method="palm", num_nearest=2)
+    np.testing.assert_allclose(kept.rotations[0], across)  # a tie on the palm cost: the input order
+
+
 # --- in the diagram and on the command line ---------------------------------------------------------------
 
 

@@ -234,6 +234,36 @@ def test_affordance_filter_keeps_the_k_nearest_to_the_part_points():
     assert len(keep_nearest_to_part(grasps, part_points, num_nearest=5)) == 5
 
 
+def test_affordance_filter_chooses_its_k_among_distinct_grasps_the_scene_check_keeps():
+    """With the GraspRanker's scene check, the k nearest the part are chosen among the candidates the
+    check keeps (a palm under the table is never one of the k), each repeated candidate once."""
+    from dexdrake.scene_check import SceneObservation
+    from dexdrake.scene_check import filter_grasps as scene_filter
+
+    rng = np.random.default_rng(1)
+    translations = BOX_CENTRE + rng.uniform(-0.15, 0.15, size=(60, 3))
+    grasps = _grasps_at(np.vstack([translations, translations]))  # every candidate twice
+    part_points = BOX_CENTRE + [0.0, 0.0, -0.05] + rng.uniform(-0.01, 0.01, size=(40, 3))  # at the table
+    cloud = fixed_cloud()
+    passed, result = scene_filter(_grasps_at(translations), SceneObservation.from_segmented_cloud(cloud),
+                                  np.linalg.inv(cloud.X_WC), SceneCheckConfig())
+    assert 5 < len(passed) < 50 and result.counts()["table"] > 0
+    cost = np.sum((passed.translations - part_points.mean(axis=0)) ** 2, axis=1)
+    system = AffordanceFilter(num_nearest=5, scene_check=SceneCheckConfig())
+    context = _fixed_system(system, grasps=grasps, part_selection=PartSelection(part_points_W=part_points),
+                            object_cloud=cloud)
+    kept = system.GetOutputPort("grasps").Eval(context)
+    np.testing.assert_allclose(kept.translations, passed.translations[np.argsort(cost)[:5]])
+    assert "60 distinct" in system.GetOutputPort("affordance").Eval(context).message
+    # Without the check (the default) some of the k are candidates the check rejects.
+    unchecked = AffordanceFilter(num_nearest=5)
+    context = _fixed_system(unchecked, grasps=grasps, part_selection=PartSelection(part_points_W=part_points),
+                            object_cloud=cloud)
+    rejected = [not np.any(np.all(np.isclose(p, passed.translations), axis=1))
+                for p in unchecked.GetOutputPort("grasps").Eval(context).translations]
+    assert any(rejected)
+
+
 # --- GraspRanker ------------------------------------------------------------------------------------
 
 

@@ -14,8 +14,9 @@ import typing
 
 from dexdrake.errors import DexdrakeError
 
-# The KNN filter's costs (dexdrake.affordance.knn): "palm" is the paper's, "contact" the contact-aware one.
-FILTERS = ("palm", "contact")
+# The KNN filter's costs (dexdrake.affordance.knn): "palm" is the paper's, "contact" and "closing" the
+# contact-aware ones (the hand's closing region; the fingers closed kinematically against the cloud).
+FILTERS = ("palm", "contact", "closing")
 # The paper's crop of the part points around the object centroid (m, per axis) and its k.
 PART_CROP_HALF_WIDTH = 0.2
 DEFAULT_NUM_NEAREST = 30
@@ -104,7 +105,8 @@ class AffordanceConfig:
     # Part segmentation: !LabelSegmentation {} (per-part render labels) or !MaskSegmentation {file}.
     segmentation: typing.Union[LabelSegmentation, MaskSegmentation] = dc.field(default_factory=LabelSegmentation)
     # The KNN filter's cost: "palm" (the paper's: palm position to the part points' centroid; measured
-    # the better task success, docs/affordance.md) or "contact" (the hand's closing region on the part).
+    # the better task success, docs/affordance.md), "contact" (the hand's closing region on the part) or
+    # "closing" (where the fingers, closed against the cloud, first touch).
     filter: str = "palm"
     # Part points farther than this (m, per axis) from the object cloud's centroid are dropped (the paper's crop).
     crop_half_width: float = PART_CROP_HALF_WIDTH

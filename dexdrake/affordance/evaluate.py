@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dexdrake.affordance.config import FILTERS
 from dexdrake.errors import DexdrakeError
 from dexdrake.paths import scenarios_dir
 
@@ -180,7 +181,7 @@ def main(argv=None) -> int:
                         help=f"tasks to run (default: all: {', '.join(TASK_CASES)})")
     parser.add_argument("--trials", type=int, default=10, help="trials per task (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes (default 0)")
-    parser.add_argument("--filter", dest="filters", nargs="+", default=["palm"], choices=["palm", "contact", "none"],
+    parser.add_argument("--filter", dest="filters", nargs="+", default=["palm"], choices=[*FILTERS, "none"],
                         help="KNN filter cost(s); several compare them on the same scenes; 'none' keeps every grasp "
                         "(the baseline without the filter) (default: palm, the scenario default)")
     parser.add_argument("--generator", default="heuristic", choices=["heuristic", "dexgan"],

@@ -1,6 +1,6 @@
 """The KNN filter of DexAfford-Prompt: keep the k grasps that act on the chosen part.
 
-Two costs, both on the part points cropped to ±``crop_half_width`` (per axis, the paper's 0.2 m) of
+Three costs, all on the part points cropped to ±``crop_half_width`` (per axis, the paper's 0.2 m) of
 the object centroid:
 
 - ``palm`` (the paper's): squared distance (m²) from each grasp's palm position p_WG to the centroid
@@ -12,6 +12,11 @@ the object centroid:
   the region's centre to the part centroid (a grasp with no object point in its region costs 1 + that
   distance). Without the whole object cloud it is the ``palm`` cost. (A variant that ordered the
   grasps with at least half part points by the palm cost measured worse: docs/affordance.md.)
+- ``closing`` (predicted contacts): each finger closed kinematically from its preshape against the
+  object cloud (`dexdrake.affordance.closing`); a finger lands on the part when at least half of the
+  points it first touches are part points. Cost: fewer fingers on the part first, then more touches
+  (fingers or palm) off the part, then the ``palm`` distance. Without the whole object cloud it is
+  the ``palm`` cost.
 
 The scenario default is ``palm``: it measured the better task success (docs/affordance.md).
 
@@ -23,10 +28,13 @@ from __future__ import annotations
 import numpy as np
 
 from dexdrake import hand
-from dexdrake.affordance.config import DEFAULT_NUM_NEAREST, PART_CROP_HALF_WIDTH
+from dexdrake.affordance.closing import predict_contacts
+from dexdrake.affordance.config import DEFAULT_NUM_NEAREST, FILTERS, PART_CROP_HALF_WIDTH
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning.grasps import GraspCandidates
 
+# The filter costs (the scenario's grasping.affordance.filter).
+METHODS = FILTERS
 # The closing region in the grasp frame G (m): x from the palm surface to the open fingertips
 # (hand.FINGERTIP_REACH), y across the finger pads, z across the thumb-to-scissor opening (hand.SPAN)
 # centred on hand.OPENING_CENTER's z.
@@ -92,23 +100,38 @@ def contact_costs(grasps: GraspCandidates, part_points_W: np.ndarray, object_poi
     return missing * 10.0 + np.minimum(distance, 9.0)
 
 
+def closing_costs(grasps: GraspCandidates, part_points_W: np.ndarray, object_points_W: np.ndarray,
+                  part_mask: np.ndarray) -> np.ndarray:
+    """The closing cost (N,) (module docstring): fewer fingers landing on the part first, then more touches
+    off the part, then the palm's squared distance (m²) to the part centroid."""
+    touches, shares = predict_contacts(grasps, object_points_W, part_mask)
+    fingers_on_part = np.sum(touches[:, :3] & (shares[:, :3] >= 0.5), axis=1)
+    touches_off_part = np.sum(touches & (shares < 0.5), axis=1)
+    distance = palm_costs(grasps, part_points_W)
+    # Each key dominates the next: fingers on the part (0-3), touches off it (0-4), distance (< 1 m² on a table).
+    return (3 - fingers_on_part) * 100.0 + touches_off_part * 10.0 + np.minimum(distance, 9.0)
+
+
 def filter_grasps(grasps: GraspCandidates, part_points_W, *, method: str = "palm",
                   num_nearest: int = DEFAULT_NUM_NEAREST, object_points_W=None, part_mask=None,
                   p_W_object=None, crop_half_width: float = PART_CROP_HALF_WIDTH
                   ) -> tuple[GraspCandidates, np.ndarray]:
-    """The ``num_nearest`` grasps of least cost (``method`` "palm" or "contact"), least first, and their costs.
+    """The ``num_nearest`` grasps of least cost (``method`` one of METHODS), least first, and their costs.
 
     ``object_points_W`` (P, 3) with ``part_mask`` (P,) bool is the whole object cloud and which of its
     points are the part (the contact cost needs them; without them it is the palm cost). No part points
     left after the crop: every grasp, unchanged (costs all zero).
     """
-    if method not in ("palm", "contact"):
-        raise DexdrakeError(f"affordance filter: unknown method '{method}' (palm or contact)")
+    if method not in METHODS:
+        raise DexdrakeError(f"affordance filter: unknown method '{method}' ({', '.join(METHODS)})")
     points = crop_part_points(part_points_W, p_W_object, crop_half_width)
     if len(points) == 0 or len(grasps) == 0:
         return grasps, np.zeros(len(grasps))
-    if method == "contact" and object_points_W is not None and part_mask is not None and len(object_points_W):
+    whole_cloud = object_points_W is not None and part_mask is not None and len(object_points_W)
+    if method == "contact" and whole_cloud:
         costs = contact_costs(grasps, points, object_points_W, part_mask)
+    elif method == "closing" and whole_cloud:
+        costs = closing_costs(grasps, points, object_points_W, part_mask)
     else:
         costs = palm_costs(grasps, points)
     order = np.argsort(costs, kind="stable")[: max(int(num_nearest), 0)]
