@@ -198,6 +198,7 @@ CASES = [
                                         "{d}/metrics_report"], "nosuch", "{d}/metrics_report"),
     ("evaluate-trials-zero", ["evaluate", "--objects", "mug_00", "--methods", "heuristic", "--trials", "0"], "--trials", None),
     ("evaluate-unknown-task", ["evaluate", "--tasks", "juggle"], "juggle", None),
+    ("evaluate-tasks-by-ffhnet", ["evaluate", "--tasks", "--methods", "ffhnet"], "ffhnet", None),
     ("evaluate-batch-zero", ["evaluate", "--methods", "heuristic", "--batch", "0"], "--batch", None),
     ("evaluate-seeds-negative", ["evaluate", "--methods", "heuristic", "--seeds", "0", "-1", "--json"], "--seeds", None),
     ("evaluate-workers-zero", ["evaluate", "--methods", "heuristic", "--workers", "0"], "--workers", None),

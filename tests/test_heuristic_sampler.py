@@ -214,3 +214,30 @@ def test_cloud_sampling_returns_the_requested_count_on_a_full_cloud():
     grasps = sample_grasps_on_cloud(points, normals, 100, np.random.default_rng(1), table_height=0.0)
     assert len(grasps) == 100
     assert np.allclose(grasps.rotations @ grasps.rotations.transpose(0, 2, 1), np.eye(3), atol=1e-9)
+
+
+def test_anchored_cloud_grasps_aim_at_the_anchor_points_only():
+    """Anchored on the upper fifth of a standing bottle, the grasps' opening centres lie by those points
+    (within 7 cm, the standoff and the noise); without anchors many sit lower. A mask of the wrong
+    length is refused."""
+    from scipy.spatial import cKDTree
+
+    from dexdrake.errors import DexdrakeError
+
+    obj = get_object("bottle_01")
+    X_TO = obj.stable_poses()[0][0]
+    points_O, normals_O = sample_surface(obj.surface_mesh(), 3000, np.random.default_rng(0))
+    points, normals = points_O @ X_TO[:3, :3].T + X_TO[:3, 3], normals_O @ X_TO[:3, :3].T
+    top = points[:, 2] > np.quantile(points[:, 2], 0.8)
+    anchors = cKDTree(points[top])
+
+    def distance_to_anchors(grasps):
+        return anchors.query(grasps.translations + grasps.rotations @ hand.OPENING_CENTER)[0]
+
+    anchored = sample_grasps_on_cloud(points, normals, 40, np.random.default_rng(1), table_height=0.0, anchors=top)
+    free = sample_grasps_on_cloud(points, normals, 40, np.random.default_rng(1), table_height=0.0)
+    _check_valid(anchored)
+    assert len(anchored) == 40 and np.all(distance_to_anchors(anchored) < 0.07)
+    assert np.mean(distance_to_anchors(anchored) > 0.04) < 0.15 < 0.25 < np.mean(distance_to_anchors(free) > 0.04)
+    with pytest.raises(DexdrakeError, match="one flag per point"):
+        sample_grasps_on_cloud(points, normals, 5, np.random.default_rng(1), anchors=top[:-1])

@@ -39,6 +39,24 @@ def test_good_grasp_on_a_box_is_lifted():
     assert np.max(result.final_joints[[1, 4, 7]]) > 0.3
 
 
+def test_the_trial_reports_the_hands_contacts_per_part():
+    """A bar of two halves resting on its side, grasped across from above: the two scissor fingers end
+    on one half, the thumb on the other (the halves meet in the plane between them); a grasp high
+    above touches nothing."""
+    obj = ObjectModel(name="two_part_bar", split="user", mu_static=0.9, mu_dynamic=0.8, parts=(
+        Part("lower", (box((0.06, 0.06, 0.06), xyz=(0.0, 0.0, -0.03)),), density=400.0),
+        Part("upper", (box((0.06, 0.06, 0.06), xyz=(0.0, 0.0, 0.03)),), density=400.0)))
+    X_TO = obj.stable_poses()[0][0]
+    assert abs(X_TO[1, 2]) > 0.99  # resting on its side: O's z (the bar's axis) along the table's y
+    result = run_lift_trial(obj, _top_down_grasp(obj, 0.11), hand.OPEN)
+    assert result.outcome == "lifted", result
+    scissor_side = "lower" if X_TO[1, 2] > 0 else "upper"  # G's z (thumb -> scissor fingers) is the table's -y
+    thumb_side = ({"lower", "upper"} - {scissor_side}).pop()
+    assert result.hand_contacts[scissor_side] >= 4 and result.hand_contacts[thumb_side] >= 2, result.hand_contacts
+    result = run_lift_trial(obj, _top_down_grasp(obj, 0.11, lift_above=0.2), hand.OPEN)
+    assert result.outcome == "dropped" and result.hand_contacts == {}
+
+
 def test_grasp_far_above_the_object_is_dropped():
     obj = _box()
     result = run_lift_trial(obj, _top_down_grasp(obj, 0.11, lift_above=0.2), hand.OPEN)

@@ -14,7 +14,8 @@ Reported per task, separately (fractions):
 - ``task_success``: lifted (the run's success) **and** at the end of the lift the hand's contacts are
   on the intended part (at least half of the hand-object contacts);
 plus ``lifted`` alone and ``trials``. Written to ``docs/results/task_oriented.json`` and a markdown
-table beside it (``task_oriented.md``) with the command that made them.
+table beside it (``task_oriented.md``) with the command that made them. ``--protocol floating`` runs
+the floating-hand trials of `dexdrake.affordance.floating` instead (``task_oriented_floating.*``).
 """
 
 from __future__ import annotations
@@ -70,8 +71,9 @@ def look_at(p_WC: np.ndarray, p_WT: np.ndarray) -> np.ndarray:
 
 
 def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str | None = None,
-                   generator: str = "heuristic", evaluator: bool = False, base=None):
-    """The scenario of one trial: the task's scenario with a random object pose and camera view."""
+                   generator: str = "heuristic", evaluator: bool = False, model: str | None = None, base=None):
+    """The scenario of one trial: the task's scenario with a random object pose and camera view.
+    ``model``: a model folder (generator/, evaluator/) instead of the shipped one."""
     from pydrake.common.schema import Transform  # lazy: after _worker sets OMP_NUM_THREADS (torch)
     from pydrake.math import RigidTransform, RotationMatrix  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
@@ -101,20 +103,22 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
     elif filter_method is not None:
         scenario.grasping.affordance.filter = filter_method
     if generator == "dexgan":
-        scenario.grasping.generator = DexGan()
+        scenario.grasping.generator = DexGan() if model is None else DexGan(checkpoint=str(Path(model) / "generator"))
     if evaluator:
         scenario.grasping.evaluator = RankerConfig(checkpoint="pretrained://evaluator")
+    if model is not None and scenario.grasping.evaluator.checkpoint is not None:
+        scenario.grasping.evaluator.checkpoint = str(Path(model) / "evaluator")
     return scenario
 
 
 def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = None, generator: str = "heuristic",
-              evaluator: bool = False) -> dict:
+              evaluator: bool = False, model: str | None = None) -> dict:
     """One trial: the pipeline's result reduced to the table's numbers (and the run's message)."""
     from dexdrake.pipeline import run  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
     _, expected_part = TASK_CASES[task]
     scenario = trial_scenario(task, trial, seed, filter_method=filter_method, generator=generator,
-                              evaluator=evaluator)
+                              evaluator=evaluator, model=model)
     started = time.perf_counter()
     try:
         result = run(scenario)
@@ -135,7 +139,17 @@ def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = 
 
 def _worker(args) -> dict:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    return run_trial(*args)
+    protocol, *rest = args
+    if protocol == "floating":
+        import torch  # lazy: after OMP_NUM_THREADS
+
+        from dexdrake.affordance.floating import run_floating_task_trial
+
+        torch.set_num_threads(1)
+        task, trial, seed, filter_method, generator, _, model, part_samples = rest
+        return run_floating_task_trial(task, trial, seed, filter_method, generator, model, part_samples)
+    rest = rest[:-1]
+    return run_trial(*rest)
 
 
 def summarize(records: list[dict], tasks) -> dict:
@@ -145,14 +159,19 @@ def summarize(records: list[dict], tasks) -> dict:
         rows = [r for r in records if r["task"] == task]
         if not rows:
             continue
+        ious = [r["segmentation_iou"] for r in rows if r["segmentation_iou"] is not None]
         table[task] = {
             "part_accuracy": round(float(np.mean([r["part_correct"] for r in rows])), 4),
-            "segmentation_iou": round(float(np.mean([r["segmentation_iou"] for r in rows])), 4),
+            # None where the part points are the ground truth (the floating protocol).
+            "segmentation_iou": round(float(np.mean(ious)), 4) if ious else None,
             "task_success": round(float(np.mean([r["task_success"] for r in rows])), 4),
             "lifted": round(float(np.mean([r["lifted"] for r in rows])), 4),
             "trials": len(rows),
         }
-    average = {key: round(float(np.mean([row[key] for row in table.values()])), 4) for key in METRICS} if table else {}
+    average = {}
+    for key in METRICS if table else ():
+        values = [row[key] for row in table.values() if row[key] is not None]
+        average[key] = round(float(np.mean(values)), 4) if values else None
     return {"tasks": table, "average": average}
 
 
@@ -165,6 +184,9 @@ def markdown_table(summary: dict, command: str, title: str) -> str:
     labels = {"part_accuracy": "part selection", "segmentation_iou": "segmentation IoU",
               "task_success": "task success (lifted, contacts on the part)", "lifted": "lifted (any part)"}
     for key in METRICS:
+        if summary["average"][key] is None:
+            lines.append(f"| {labels[key]} | " + " | ".join("truth" for _ in tasks) + " | (ground-truth part points) |")
+            continue
         cells = [f"{100 * summary['tasks'][t][key]:.0f} %" for t in tasks]
         lines.append(f"| {labels[key]} | " + " | ".join(cells) + f" | **{100 * summary['average'][key]:.1f} %** |")
     trials = sorted({summary["tasks"][t]["trials"] for t in tasks})
@@ -187,30 +209,47 @@ def main(argv=None) -> int:
     parser.add_argument("--generator", default="heuristic", choices=["heuristic", "dexgan"],
                         help="grasp generator: the heuristic sampler or the shipped DexGAN (default heuristic)")
     parser.add_argument("--evaluator", action="store_true", help="rank with the shipped DexEvaluator")
+    parser.add_argument("--model", default=None, metavar="DIR",
+                        help="a model folder (generator/, evaluator/, as `dexdrake train all` writes) instead of the "
+                        "shipped model, for the DexGAN generator and the ranking evaluator")
+    parser.add_argument("--protocol", default="diagram", choices=["diagram", "floating"],
+                        help="diagram: the whole Drake diagram per trial (camera, segmentation, IK, the arm; ~50 s); "
+                        "floating: the success protocol's floating-hand lift trial on the evaluator's best kept "
+                        "grasp, ground-truth part points (dexdrake.affordance.floating; ~1 s) (default diagram)")
+    parser.add_argument("--part-samples", type=int, default=0,
+                        help="floating protocol: heuristic grasps aimed at the part's points added to the candidates "
+                        "(default 0)")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     parser.add_argument("--out", default=None, help="write task_oriented.json / .md here (e.g. docs/results)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     args = parser.parse_args(argv)
     if args.trials < 1 or args.workers < 1:
         parser.error("--trials and --workers must be >= 1")
+    if args.model is not None:
+        missing = [name for name in ("generator", "evaluator") if not (Path(args.model) / name).is_dir()]
+        if missing:
+            parser.error(f"--model {args.model} has no {' or '.join(missing)} folder (a model folder as "
+                         "`dexdrake train all` writes)")
     command = shlex.join(["python", "-m", "dexdrake.affordance.evaluate",
                           *(argv if argv is not None else sys.argv[1:])])
-    jobs = [(task, trial, args.seed, method, args.generator, args.evaluator)
+    jobs = [(args.protocol, task, trial, args.seed, method, args.generator, args.evaluator, args.model, args.part_samples)
             for method in args.filters for task in args.tasks for trial in range(args.trials)]
     records = {method: [] for method in args.filters}
     started = time.perf_counter()
     with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
         for job, record in zip(jobs, pool.map(_worker, jobs)):
-            record["filter"] = job[3]
-            records[job[3]].append(record)
-            print(f"[{sum(map(len, records.values()))}/{len(jobs)}] {job[3]} {record['task']} #{record['trial']}: "
-                  f"part {record['part']}, iou {record['segmentation_iou']:.2f}, lifted {record['lifted']}, "
+            record["filter"] = job[4]
+            records[job[4]].append(record)
+            iou = "truth" if record["segmentation_iou"] is None else f"{record['segmentation_iou']:.2f}"
+            print(f"[{sum(map(len, records.values()))}/{len(jobs)}] {job[4]} {record['task']} #{record['trial']}: "
+                  f"part {record['part']}, iou {iou}, lifted {record['lifted']}, "
                   f"on part {record['on_part']} ({record['seconds']:.1f} s) {record['message'][:90]}",
                   file=sys.stderr, flush=True)
     output = {}
     for method in args.filters:
         summary = summarize(records[method], args.tasks)
-        summary.update({"filter": method, "generator": args.generator, "evaluator": args.evaluator,
+        summary.update({"filter": method, "generator": args.generator, "evaluator": args.evaluator, "model": args.model,
+                        "protocol": args.protocol,
                         "seed": args.seed, "command": command, "records": records[method]})
         output[method] = summary
     elapsed = time.perf_counter() - started
@@ -218,18 +257,21 @@ def main(argv=None) -> int:
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        result = {key: first[key] for key in ("tasks", "average", "filter", "generator", "evaluator", "seed", "command")}
+        keys = ("tasks", "average", "filter", "generator", "evaluator", "model", "protocol", "seed", "command")
+        result = {key: first[key] for key in keys}
         if len(args.filters) > 1:
             result["comparison"] = {m: {"tasks": output[m]["tasks"], "average": output[m]["average"]}
                                     for m in args.filters}
-        (out / "task_oriented.json").write_text(json.dumps(result, indent=2) + "\n")
+        # The diagram's table is the task table; the floating protocol's sits beside it.
+        stem = "task_oriented" if args.protocol == "diagram" else "task_oriented_floating"
+        (out / f"{stem}.json").write_text(json.dumps(result, indent=2) + "\n")
         trials = {m: output[m]["records"] for m in args.filters}
-        (out / "task_oriented_trials.json").write_text(json.dumps(trials, indent=1) + "\n")
+        (out / f"{stem}_trials.json").write_text(json.dumps(trials, indent=1) + "\n")
         text = ["# Task-oriented grasping in simulation (DexAfford-Prompt)", "",
                 f"Generated by `{command}` in {elapsed / 60:.1f} min. The first table is the default filter.", ""]
         for method in args.filters:
             text.append(markdown_table(output[method], command, f"KNN filter: {method}"))
-        (out / "task_oriented.md").write_text("\n".join(text))
+        (out / f"{stem}.md").write_text("\n".join(text))
     if args.json:
         print(json.dumps({m: {k: v for k, v in output[m].items() if k != "records"} for m in output}, indent=2))
     else:

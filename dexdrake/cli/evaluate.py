@@ -60,7 +60,8 @@ def register(subparsers) -> None:
     parser.add_argument("--tasks", nargs="*", default=None, metavar="TASK",
                         help="instead: the paper's task-oriented table (DexAfford-Prompt) over these tasks of "
                              "scenarios/tasks.yaml (none named: all), --trials per task (use 10), --seed, "
-                             "--workers; --report DIR writes task_oriented.json / .md")
+                             "--workers, --methods heuristic|dexgan (the grasp source), --model DIR; --report DIR "
+                             "writes task_oriented.json / .md")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     parser.add_argument("--json", action="store_true", help="print the results document as JSON on stdout")
     parser.set_defaults(handler=run)
@@ -78,6 +79,14 @@ def _run_tasks(args) -> int:
             "--workers", str(args.workers)]
     if args.tasks:
         argv += ["--tasks", *args.tasks]
+    methods = args.methods or []
+    if any(method not in ("heuristic", "dexgan") for method in methods) or len(methods) > 1:
+        raise DexdrakeError(f"--tasks takes one grasp source as --methods: heuristic or dexgan (the task "
+                            f"scenarios rank with the evaluator themselves), got {' '.join(methods)}")
+    if methods:
+        argv += ["--generator", methods[0]]
+    if args.model is not None:
+        argv += ["--model", str(args.model)]
     if args.report is not None:
         check_output_dir(args.report, what="--report", allow_existing=True)
         argv += ["--out", args.report]

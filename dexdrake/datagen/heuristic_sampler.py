@@ -439,8 +439,10 @@ def _probe_levels(probes_O: np.ndarray) -> list:
 
 
 def _sample(points_O, normals_O, probes_O, num_grasps: int, rng: np.random.Generator, table: _Table | None,
-            frame: str, config: HeuristicSamplerConfig, diagnostics: dict | None = None) -> GraspCandidates:
+            frame: str, config: HeuristicSamplerConfig, diagnostics: dict | None = None,
+            anchors: np.ndarray | None = None) -> GraspCandidates:
     """Draw candidates in vectorised rounds until ``num_grasps`` are accepted or the attempts run out.
+    ``anchors`` (bool, one per point): draw the grasped surface point among these only.
 
     Candidates are decided in draw order, so the result is what a one-by-one loop over the same draws
     would keep; only the draws up to the last grasp kept count as attempts (and in ``diagnostics``).
@@ -452,9 +454,9 @@ def _sample(points_O, normals_O, probes_O, num_grasps: int, rng: np.random.Gener
     rejected = diagnostics if diagnostics is not None else {}
     for reason in _REASONS[1:]:
         rejected.setdefault(reason, 0)
-    candidates = np.arange(len(points_O))
+    candidates = np.arange(len(points_O)) if anchors is None else np.flatnonzero(anchors)
     if table is not None:
-        facing_down = normals_O @ table.up_O < -config.bottom_face_cos
+        facing_down = normals_O[candidates] @ table.up_O < -config.bottom_face_cos
         candidates = candidates[~facing_down]
     if len(candidates) == 0:
         return GraspCandidates.empty(frame)
@@ -538,12 +540,14 @@ def estimate_normals(points: np.ndarray, radius: float = 0.01, max_neighbours: i
 
 def sample_grasps_on_cloud(points: np.ndarray, normals: np.ndarray | None = None, num_grasps: int = 100,
                            rng: np.random.Generator | None = None, table_height: float | None = None,
-                           config: HeuristicSamplerConfig | None = None, diagnostics: dict | None = None
-                           ) -> GraspCandidates:
+                           config: HeuristicSamplerConfig | None = None, diagnostics: dict | None = None,
+                           anchors: np.ndarray | None = None) -> GraspCandidates:
     """Heuristic grasps on an object point cloud (N, 3) with outward normals -> frame "cloud".
 
     The cloud's frame must have z up when ``table_height`` (the table surface's z, m) is given.
-    Normals are estimated with open3d (oriented away from the centroid) when not given.
+    Normals are estimated with open3d (oriented away from the centroid) when not given. ``anchors``
+    (N,) bool: every grasp is aimed at one of these points (e.g. an object part's), while the whole
+    cloud still decides the hand's width and clearance.
     """
     config = config or HeuristicSamplerConfig()
     rng = rng if rng is not None else np.random.default_rng(0)
@@ -558,8 +562,12 @@ def sample_grasps_on_cloud(points: np.ndarray, normals: np.ndarray | None = None
     if normals.shape != points.shape:
         raise DexdrakeError(f"normals must match the points' shape {points.shape}, got {normals.shape}")
     normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    if anchors is not None:
+        anchors = np.asarray(anchors, dtype=bool).reshape(-1)
+        if anchors.shape != (len(points),):
+            raise DexdrakeError(f"anchors must be one flag per point ({len(points)}), got shape {anchors.shape}")
     table = None if table_height is None else _Table(up_O=np.array([0.0, 0.0, 1.0]), height=float(table_height))
-    return _sample(points, normals, points, num_grasps, rng, table, "cloud", config, diagnostics)
+    return _sample(points, normals, points, num_grasps, rng, table, "cloud", config, diagnostics, anchors)
 
 
 @dc.dataclass(frozen=True)

@@ -207,6 +207,9 @@ class TrialResult:
     # The paper's success criterion: the object rose more than LiftTrialConfig.min_rise (held in the
     # hand or not); False for collisions.
     risen: bool = False
+    # The hand's contacts with the object at the end of the trial, counted per object part ({part:
+    # count}; empty for collisions and when nothing touches).
+    hand_contacts: dict = dc.field(default_factory=dict)
 
     @property
     def success(self) -> bool:
@@ -476,13 +479,14 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     scene, context, plant_context = prepare(X_WG)
     approach_offset = 0.0
 
-    def result(outcome, final_joints, rise=0.0, translation=0.0, rotation=0.0, sim_time=0.0, note=""):
+    def result(outcome, final_joints, rise=0.0, translation=0.0, rotation=0.0, sim_time=0.0, note="", contacts=None):
         return TrialResult(outcome=outcome, X_OG=X_OG.copy(), joints=joints.copy(),
                            final_joints=np.asarray(final_joints, dtype=float), object_rise=float(rise),
                            relative_motion_translation=float(translation),
                            relative_motion_rotation=float(rotation), sim_time=float(sim_time),
                            wall_time=time.perf_counter() - start, note=note, approach_offset=approach_offset,
-                           risen=outcome != "collision" and float(rise) > config.min_rise)
+                           risen=outcome != "collision" and float(rise) > config.min_rise,
+                           hand_contacts=dict(contacts or {}))
 
     if config.approach_distance > 0.0:
         approach_offset, depth, pair = _guarded_approach(scene, plant_context, X_WG, config)
@@ -591,15 +595,16 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     final_joints = _hand_joint_vector(plant, plant_context, scene.hand_instance)
     p_WO_end = plant.EvalBodyPoseInWorld(plant_context, object_body).translation()
     rise = float(p_WO_end[2] - p_WO_start[2])
+    contacts = _hand_contacts_by_part(scene, plant_context, obj)
     if ended:
         return result("dropped", final_joints, rise, sim_time=sim_time,
-                      note=f"object {ended} at t = {sim_time:.2f} s")
+                      note=f"object {ended} at t = {sim_time:.2f} s", contacts=contacts)
     X_GO_end = X_GO_now()
     translation = float(np.linalg.norm(X_GO_end.translation() - X_GO_closed.translation()))
     rotation = _rotation_angle(X_GO_closed.rotation().matrix().T @ X_GO_end.rotation().matrix())
     if early:
         return result(early, final_joints, rise, translation, rotation, sim_time,
-                      note=f"decided at t = {sim_time:.2f} s (settled before the end of the hold)")
+                      note=f"decided at t = {sim_time:.2f} s (settled before the end of the hold)", contacts=contacts)
     held = translation < config.max_translation and rotation < config.max_rotation
     if rise >= config.min_rise and held:
         outcome = "lifted"
@@ -607,7 +612,27 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
         outcome = "slipped"
     else:
         outcome = "dropped"
-    return result(outcome, final_joints, rise, translation, rotation, sim_time)
+    return result(outcome, final_joints, rise, translation, rotation, sim_time, contacts=contacts)
+
+
+def _hand_contacts_by_part(scene, plant_context, obj) -> dict:
+    """The hand's contacts with the object now, counted per object part ({part: count})."""
+    plant = scene.plant
+    inspector = plant.get_geometry_query_input_port().Eval(plant_context).inspector()
+    object_geometries = set(plant.GetCollisionGeometriesForBody(scene.object_body))
+    results = plant.get_contact_results_output_port().Eval(plant_context)
+    pairs = [(results.point_pair_contact_info(i).point_pair().id_A, results.point_pair_contact_info(i).point_pair().id_B)
+             for i in range(results.num_point_pair_contacts())]
+    for i in range(results.num_hydroelastic_contacts()):
+        surface = results.hydroelastic_contact_info(i).contact_surface()
+        pairs.append((surface.id_M(), surface.id_N()))
+    counts: dict = {}
+    for id_a, id_b in pairs:
+        for mine, other in ((id_a, id_b), (id_b, id_a)):
+            if mine in object_geometries and other in scene.hand_geometries:
+                part = obj.part_of_geometry(inspector.GetName(mine))
+                counts[part] = counts.get(part, 0) + 1
+    return counts
 
 
 def summarize(results: list[TrialResult]) -> dict:

@@ -1,0 +1,149 @@
+"""Task-oriented trials with the floating hand: the success protocol of `dexdrake evaluate`, per task.
+
+One trial of a task (`dexdrake.affordance.evaluate.TASK_CASES`) on its scenario's object: the scene of
+`dexdrake.evaluation.sample_scene` (a resting pose drawn by probability, a random yaw, a camera view
+as in the success protocol), the part the offline table chooses for the task, the candidates of one
+grasp source (the heuristic sampler or DexGAN, `candidates` of them) after the scene check, each
+distinct candidate once, the KNN filter (`dexdrake.affordance.knn`, k = 30) on the part's cloud points,
+the DexEvaluator's best of the k executed by the floating-hand lift trial, and the hand's contacts
+per part read at its end.
+
+The part's cloud points here are the ground truth (each point's nearest part, `truth.true_point_parts`),
+not the label-image segmentation of the diagram (which `python -m dexdrake.affordance.evaluate`
+measures, IoU 99.7 %): this protocol measures the filter, the ranking and the grasp, ~100 times faster
+than the whole diagram (no arm, no IK, no 15 s of station simulation).
+
+Frames: the camera C of the view, the evaluator's centroid frame, the world W; metres.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+
+import numpy as np
+
+from dexdrake.affordance import knn
+from dexdrake.affordance.config import DEFAULT_NUM_NEAREST
+from dexdrake.affordance.parts import table_part
+from dexdrake.affordance.truth import true_point_parts
+
+# Candidates drawn per trial before the scene check (the task scenarios' num_samples).
+CANDIDATES = 400
+# The grasp sources and the MethodSuite method that loads what each needs (the evaluator ranks both).
+SOURCES = {"heuristic": "heuristic+evaluator", "dexgan": "dexgan+evaluator"}
+
+
+@functools.lru_cache(maxsize=2)
+def _suite(generator: str, model: str | None):
+    from dexdrake.evaluation import EvaluationConfig, MethodSuite
+
+    return MethodSuite([SOURCES[generator]], model, EvaluationConfig(batch=CANDIDATES))
+
+
+@functools.lru_cache(maxsize=16)
+def _task_setup(task: str) -> tuple[str, str]:
+    """(the task's object name, the task verb) from its scenario in scenarios/tasks.yaml."""
+    from dexdrake.affordance.evaluate import TASK_CASES, tasks_file
+    from dexdrake.scenario import LoadScenario
+
+    scenario = LoadScenario(filename=tasks_file(), scenario_name=TASK_CASES[task][0])
+    return scenario.objects[0].name, scenario.grasping.affordance.task
+
+
+def on_part(contacts: dict, part: str) -> bool:
+    """At least half of the hand's contacts are on ``part`` (and there is one): the diagram's rule."""
+    total = sum(contacts.values())
+    return bool(total and 2 * contacts.get(part, 0) >= total)
+
+
+def part_heuristic_grasps(points_W, part_mask, X_WC, count: int, rng: np.random.Generator):
+    """Up to ``count`` heuristic grasps aimed at the part's points of the object cloud (world frame,
+    the table at z = 0), the whole cloud deciding width and clearance; normals face the camera at X_WC."""
+    from dexdrake.datagen.heuristic_sampler import estimate_normals, sample_grasps_on_cloud
+    from dexdrake.learning.grasps import GraspCandidates
+
+    if count <= 0 or part_mask.sum() < 1 or len(points_W) < 10:
+        return GraspCandidates.empty(frame="world")
+    normals_W = estimate_normals(points_W)
+    away = np.einsum("ij,ij->i", normals_W, X_WC[:3, 3] - points_W) < 0
+    normals_W[away] *= -1
+    grasps = sample_grasps_on_cloud(points_W, normals_W, count, rng, table_height=0.0, anchors=part_mask)
+    return GraspCandidates(grasps.rotations, grasps.translations, grasps.joints, grasps.scores, "world")
+
+
+def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method: str = "palm",
+                            generator: str = "heuristic", model: str | None = None, part_samples: int = 0) -> dict:
+    """One trial (module docstring) -> the record `dexdrake.affordance.evaluate.summarize` reads.
+    ``filter_method`` "none" keeps every candidate (the baseline without the filter); ``part_samples``
+    heuristic grasps aimed at the part's points join the candidates (`part_heuristic_grasps`)."""
+    from dexdrake.datagen.lift_trial import run_lift_trial
+    from dexdrake.evaluation import grasps_camera_to_object, sample_scene, trial_rng, trial_seed_sequence
+    from dexdrake.learning.bps import PointCloudError
+    from dexdrake.learning.grasps import GraspCandidates
+    from dexdrake.objects import get_object
+
+    from dexdrake.affordance.evaluate import TASK_CASES
+
+    started = time.perf_counter()
+    object_name, verb = _task_setup(task)
+    expected = TASK_CASES[task][1]
+    obj = get_object(object_name)
+    suite = _suite(generator, model)
+    config = suite.config
+    scene = sample_scene(obj, seed, trial, config)
+    part = table_part(verb, obj.family, obj.part_names, obj.family).part
+    record = {"task": task, "trial": trial, "part": part, "part_correct": part == expected,
+              "segmentation_iou": None, "lifted": False, "on_part": False, "task_success": False,
+              "hand_contacts": {}, "stable_pose_index": scene.stable_pose_index, "message": ""}
+
+    def done(message: str) -> dict:
+        record["message"] = message
+        record["seconds"] = round(time.perf_counter() - started, 2)
+        return record
+
+    if scene.X_WCamera is None:
+        return done("no view showed enough of the object")
+    X_WC = scene.X_WCamera
+    points_W = scene.points_Camera @ X_WC[:3, :3].T + X_WC[:3, 3]
+    part_mask = true_point_parts(obj, scene.X_WO, points_W) == obj.part_names.index(part)
+    if not part_mask.any():
+        return done(f"the camera sees no point of part '{part}'")
+    try:
+        bps_vector, X_CameraCentroid = suite.encode(scene.points_Camera)
+    except PointCloudError as error:
+        return done(str(error))
+    if generator == "heuristic":
+        grasps_C = suite._heuristic(scene, CANDIDATES, trial_rng(seed, obj.name, trial, 1))
+        grasps_C = suite._checked(grasps_C, scene, None, {}) if grasps_C is not None else None
+    else:
+        latent_seed = int(trial_seed_sequence(seed, obj.name, trial, 2).generate_state(1)[0])
+        grasps_Centroid = suite.sampler("generator").sample(bps_vector, CANDIDATES, seed=latent_seed)
+        grasps_Centroid = suite._checked(grasps_Centroid, scene, X_CameraCentroid, {})
+        grasps_C = grasps_Centroid.transformed(X_CameraCentroid, "camera")
+    if part_samples > 0:
+        aimed_W = part_heuristic_grasps(points_W, part_mask, X_WC, part_samples, trial_rng(seed, obj.name, trial, 3))
+        aimed_C = suite._checked(aimed_W.transformed(np.linalg.inv(X_WC), "camera"), scene, None, {})
+        grasps_C = aimed_C if grasps_C is None or len(grasps_C) == 0 else GraspCandidates.concatenate([grasps_C, aimed_C])
+    if grasps_C is None or len(grasps_C) == 0:
+        return done("no candidate passed the scene check")
+    grasps_W = grasps_C.distinct().transformed(X_WC, "world")
+    if filter_method == "none":
+        kept_W = grasps_W
+    else:
+        kept_W, _ = knn.filter_grasps(grasps_W, points_W[part_mask], method=filter_method,
+                                      num_nearest=DEFAULT_NUM_NEAREST, object_points_W=points_W, part_mask=part_mask,
+                                      p_W_object=points_W.mean(axis=0))
+    X_CentroidW = np.linalg.inv(X_WC @ X_CameraCentroid)
+    kept_Centroid = kept_W.transformed(X_CentroidW, "centroid")
+    scores = suite.sampler(None, "evaluator").scores(bps_vector, kept_Centroid)
+    best = kept_W.with_scores(scores).sorted_by_score()[:1]
+    grasp_O = grasps_camera_to_object(best.transformed(np.linalg.inv(X_WC), "camera"), scene.X_WO, X_WC)
+    result = run_lift_trial(obj, grasp_O.poses[0], grasp_O.joints[0], stable_pose_index=scene.stable_pose_index,
+                            yaw=scene.yaw, config=config.lift_config())
+    touching = on_part(result.hand_contacts, part)
+    record.update(lifted=bool(result.success), on_part=touching, task_success=bool(result.success) and touching,
+                  hand_contacts=result.hand_contacts, risen=bool(result.risen))
+    return done(f"{result.outcome} (rose {100 * result.object_rise:.1f} cm), contacts {result.hand_contacts}, "
+                f"{len(grasps_W)} distinct candidates past the scene check, best of {len(kept_W)} kept "
+                f"(score {float(best.scores[0]):.2f}); {result.note}")
