@@ -164,7 +164,8 @@ def BuildPipeline(scenario, *, meshcat=None, hardware: bool = False) -> Pipeline
     affordance = AffordanceFilter.AddToBuilder(
         builder=builder, affordance=grasping.affordance, grasps_port=generator.GetOutputPort("grasps"),
         object_cloud_port=cloud_port, stage=stage, part_labels=part_labels, image_size=(camera.width, camera.height),
-        scene_check=grasping.scene_check, **_affordance_image_ports(station, grasping.camera, stage))
+        scene_check=grasping.scene_check, seed=scenario.random_seed,
+        **_affordance_image_ports(station, grasping.camera, stage))
     if relabelled:
         # ObjectCloud segments the target by its body label: give it the part labels merged back.
         builder.Connect(affordance.GetOutputPort("part_labels_merged"), object_cloud.GetInputPort("label_image"))

@@ -12,6 +12,7 @@ from pydrake.systems.sensors import ImageLabel16I, ImageRgba8U
 
 from dexdrake.affordance.config import DEFAULT_NUM_NEAREST, FILTERS, PART_CROP_HALF_WIDTH, AffordanceConfig
 from dexdrake.affordance.knn import filter_grasps
+from dexdrake.affordance.part_grasps import part_grasps
 from dexdrake.affordance.segmentation import PartLabels, merge_part_labels
 from dexdrake.affordance.stage import AffordanceChoice, AffordanceStage, TargetInfo
 from dexdrake.errors import DexdrakeError
@@ -99,7 +100,9 @@ class AffordanceFilter(LeafSystem):
     ``num_nearest`` (the paper's k = 30) grasps of least cost (``method``: the paper's "palm",
     "contact" or "closing", `dexdrake.affordance.knn`) are kept, least first. Before the k are chosen,
     repeated candidates count once and, with ``scene_check`` enabled (the GraspRanker's check, the same
-    config), those the scene check rejects are dropped: the k are chosen among grasps the ranker keeps. A ``part_selection`` with part points
+    config), those the scene check rejects are dropped: the k are chosen among grasps the ranker keeps.
+    With ``part_samples``, that many heuristic grasps aimed at the part's cloud points (seeded by
+    ``seed``; `dexdrake.affordance.part_grasps`) join the input's candidates first. A ``part_selection`` with part points
     (from outside the diagram) takes precedence over the stage. Neither: the output is the input.
     ``affordance`` is an `AffordanceResult` (the choice and why, the costs). ``part_labels_merged`` is
     ``label_image`` with every part label turned back into its body's index (what `ObjectCloud`
@@ -110,7 +113,7 @@ class AffordanceFilter(LeafSystem):
     def __init__(self, *, num_nearest: int = DEFAULT_NUM_NEAREST, method: str = "palm",
                  crop_half_width: float = PART_CROP_HALF_WIDTH, stage: AffordanceStage | None = None,
                  part_labels: PartLabels | None = None, image_size: tuple[int, int] = (1, 1),
-                 scene_check: SceneCheckConfig | None = None):
+                 scene_check: SceneCheckConfig | None = None, part_samples: int = 0, seed: int = 0):
         super().__init__()
         if int(num_nearest) < 1:
             raise DexdrakeError(f"AffordanceFilter: num_nearest must be >= 1, got {num_nearest}")
@@ -120,6 +123,10 @@ class AffordanceFilter(LeafSystem):
         self._method = method
         self._crop = float(crop_half_width)
         self._scene_check = scene_check or SceneCheckConfig(enabled=False)
+        if int(part_samples) < 0:
+            raise DexdrakeError(f"AffordanceFilter: part_samples must be >= 0, got {part_samples}")
+        self._part_samples = int(part_samples)
+        self._seed = int(seed)
         self._stage = stage
         self._part_labels = part_labels or PartLabels()
         width, height = image_size
@@ -197,6 +204,11 @@ class AffordanceFilter(LeafSystem):
             cache_value.set_value((grasps, AffordanceResult(choice, np.zeros(len(grasps)), self._method, len(grasps),
                                                             len(grasps), message)))
             return
+        if self._part_samples:
+            aimed = part_grasps(cloud.points_W, choice.part_mask, self._part_samples,
+                                np.random.default_rng(self._seed), normals_W=cloud.normals_W,
+                                table_height=cloud.table_height)
+            grasps = GraspCandidates.concatenate([grasps, aimed]) if len(aimed) else grasps
         candidates, checked = self._checked(grasps, cloud)
         kept, costs = filter_grasps(candidates, choice.part_points_W, method=self._method,
                                     num_nearest=self._num_nearest, object_points_W=cloud.points_W,
@@ -219,13 +231,15 @@ class AffordanceFilter(LeafSystem):
                      object_cloud_port=None, part_selection_port=None, label_image_port=None, rgb_image_port=None,
                      part_mask_port=None, stage: AffordanceStage | None = None, part_labels: PartLabels | None = None,
                      image_size: tuple[int, int] = (1, 1), scene_check: SceneCheckConfig | None = None,
-                     name: str = "affordance_filter") -> "AffordanceFilter":
-        """Adds an AffordanceFilter (k, cost and crop from a scenario `AffordanceConfig`; ``scene_check``
-        the GraspRanker's, applied before the k are chosen) and connects the ports given."""
+                     seed: int = 0, name: str = "affordance_filter") -> "AffordanceFilter":
+        """Adds an AffordanceFilter (k, cost, crop and part-aimed samples from a scenario `AffordanceConfig`;
+        ``scene_check`` the GraspRanker's, applied before the k are chosen; ``seed`` that of the part-aimed
+        grasps) and connects the ports given."""
         config = affordance or AffordanceConfig()
         system = builder.AddNamedSystem(name, AffordanceFilter(
             num_nearest=config.num_nearest, method=config.filter, crop_half_width=config.crop_half_width,
-            stage=stage, part_labels=part_labels, image_size=image_size, scene_check=scene_check))
+            stage=stage, part_labels=part_labels, image_size=image_size, scene_check=scene_check,
+            part_samples=config.part_samples, seed=seed))
         for port, input_name in ((grasps_port, "grasps"), (object_cloud_port, "object_cloud"),
                                  (part_selection_port, "part_selection"), (label_image_port, "label_image"),
                                  (rgb_image_port, "rgb_image"), (part_mask_port, "part_mask")):

@@ -251,6 +251,30 @@ def test_label_image_separates_the_parts_and_masks_project_onto_the_cloud():
     assert 0 < on_head.sum() < len(on_head)
 
 
+def test_part_aimed_grasps_bring_the_kept_grasps_onto_the_part():
+    """Spray use (the trigger head): with heuristic grasps aimed at the trigger head's points among the
+    candidates, the 30 kept grasps' fingers land on it (by the kinematic closing) about twice as often as
+    with the generator's alone (measured: 1.8 against 0.9 fingers a grasp)."""
+    from dexdrake.affordance.closing import predict_contacts
+    from dexdrake.pipeline import BuildPipeline
+
+    landed = {}
+    for part_samples in (0, 200):
+        scenario = LoadScenario(filename="scenarios/tasks.yaml", scenario_name="SprayUse")
+        scenario.grasping.num_samples = 100
+        scenario.grasping.affordance.part_samples = part_samples
+        built = BuildPipeline(scenario)
+        context = built.diagram.CreateDefaultContext()
+        affordance_context = built.affordance.GetMyContextFromRoot(context)
+        kept = built.affordance.GetOutputPort("grasps").Eval(affordance_context)
+        result = built.affordance.GetOutputPort("affordance").Eval(affordance_context)
+        cloud = built.object_cloud.GetOutputPort("object_cloud").Eval(built.object_cloud.GetMyContextFromRoot(context))
+        assert len(kept) == 30 and result.choice.part == "trigger_head"
+        touches, shares = predict_contacts(kept, cloud.points_W, result.choice.part_mask)
+        landed[part_samples] = float(np.mean((touches & (shares >= 0.5))[:, :3].sum(axis=1)))
+    assert landed[200] > landed[0] + 0.5, landed
+
+
 def test_merged_labels_and_pixel_projection():
     image = np.array([[5, 1032, 1033], [32766, 1032, 7]], dtype=np.int16)
     merged = merge_part_labels(image, PartLabels({1032: (1, "handle"), 1033: (1, "head")}))

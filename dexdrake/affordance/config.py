@@ -110,6 +110,9 @@ class AffordanceConfig:
     filter: str = "palm"
     # Part points farther than this (m, per axis) from the object cloud's centroid are dropped (the paper's crop).
     crop_half_width: float = PART_CROP_HALF_WIDTH
+    # Heuristic grasps aimed at the chosen part's cloud points, added to the generator's candidates
+    # before the scene check and the KNN step (dexdrake.affordance.part_grasps); 0: the generator's only.
+    part_samples: int = 0
 
     @property
     def enabled(self) -> bool:
@@ -122,6 +125,8 @@ class AffordanceConfig:
         if self.filter not in FILTERS:
             raise DexdrakeError(f"scenario: grasping.affordance.filter must be one of {', '.join(FILTERS)}, "
                                 f"got '{self.filter}'")
+        if self.part_samples < 0:
+            raise DexdrakeError(f"scenario: grasping.affordance.part_samples must be >= 0, got {self.part_samples}")
         if not (math.isfinite(self.crop_half_width) and self.crop_half_width > 0):
             raise DexdrakeError(f"scenario: grasping.affordance.crop_half_width must be > 0 m, got "
                                 f"{self.crop_half_width}")

@@ -25,6 +25,7 @@ import numpy as np
 
 from dexdrake.affordance import knn
 from dexdrake.affordance.config import DEFAULT_NUM_NEAREST
+from dexdrake.affordance.part_grasps import part_grasps
 from dexdrake.affordance.parts import table_part
 from dexdrake.affordance.truth import true_point_parts
 
@@ -57,26 +58,11 @@ def on_part(contacts: dict, part: str) -> bool:
     return bool(total and 2 * contacts.get(part, 0) >= total)
 
 
-def part_heuristic_grasps(points_W, part_mask, X_WC, count: int, rng: np.random.Generator):
-    """Up to ``count`` heuristic grasps aimed at the part's points of the object cloud (world frame,
-    the table at z = 0), the whole cloud deciding width and clearance; normals face the camera at X_WC."""
-    from dexdrake.datagen.heuristic_sampler import estimate_normals, sample_grasps_on_cloud
-    from dexdrake.learning.grasps import GraspCandidates
-
-    if count <= 0 or part_mask.sum() < 1 or len(points_W) < 10:
-        return GraspCandidates.empty(frame="world")
-    normals_W = estimate_normals(points_W)
-    away = np.einsum("ij,ij->i", normals_W, X_WC[:3, 3] - points_W) < 0
-    normals_W[away] *= -1
-    grasps = sample_grasps_on_cloud(points_W, normals_W, count, rng, table_height=0.0, anchors=part_mask)
-    return GraspCandidates(grasps.rotations, grasps.translations, grasps.joints, grasps.scores, "world")
-
-
 def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method: str = "palm",
                             generator: str = "heuristic", model: str | None = None, part_samples: int = 0) -> dict:
     """One trial (module docstring) -> the record `dexdrake.affordance.evaluate.summarize` reads.
     ``filter_method`` "none" keeps every candidate (the baseline without the filter); ``part_samples``
-    heuristic grasps aimed at the part's points join the candidates (`part_heuristic_grasps`)."""
+    heuristic grasps aimed at the part's points join the candidates (`dexdrake.affordance.part_grasps`)."""
     from dexdrake.datagen.lift_trial import run_lift_trial
     from dexdrake.evaluation import grasps_camera_to_object, sample_scene, trial_rng, trial_seed_sequence
     from dexdrake.learning.bps import PointCloudError
@@ -122,7 +108,8 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
         grasps_Centroid = suite._checked(grasps_Centroid, scene, X_CameraCentroid, {})
         grasps_C = grasps_Centroid.transformed(X_CameraCentroid, "camera")
     if part_samples > 0:
-        aimed_W = part_heuristic_grasps(points_W, part_mask, X_WC, part_samples, trial_rng(seed, obj.name, trial, 3))
+        aimed_W = part_grasps(points_W, part_mask, part_samples, trial_rng(seed, obj.name, trial, 3),
+                              p_W_camera=X_WC[:3, 3], table_height=0.0)
         aimed_C = suite._checked(aimed_W.transformed(np.linalg.inv(X_WC), "camera"), scene, None, {})
         grasps_C = aimed_C if grasps_C is None or len(grasps_C) == 0 else GraspCandidates.concatenate([grasps_C, aimed_C])
     if grasps_C is None or len(grasps_C) == 0:
