@@ -191,7 +191,8 @@ class AffordanceFilter(LeafSystem):
         if selection is not None and selection.part_points_W is not None and len(selection.part_points_W):
             candidates, checked = self._checked(grasps, cloud)
             kept, costs = filter_grasps(candidates, selection.part_points_W, method="palm",
-                                        num_nearest=self._num_nearest, p_W_object=p_W_object, crop_half_width=self._crop)
+                                        num_nearest=self._num_nearest, p_W_object=p_W_object,
+                                        crop_half_width=self._crop)
             cache_value.set_value((kept, AffordanceResult(None, costs, "palm", len(grasps), len(kept),
                                                           f"part points from the part_selection port; {checked}")))
             return

@@ -427,6 +427,19 @@ def test_no_task_passes_every_grasp_and_reports_nothing():
     assert built.affordance.GetOutputPort("affordance").Eval(affordance_context).summary() is None
 
 
+def test_a_floating_task_trial_lifts_the_drill_by_its_handle():
+    """The floating protocol (dexdrake.affordance.floating): heuristic candidates plus grasps aimed at
+    the handle, the closing filter, the shipped evaluator's pick, the lift trial's contacts per part."""
+    from dexdrake.affordance.floating import run_floating_task_trial
+    from dexdrake.objects import get_object
+
+    record = run_floating_task_trial("drill use", 0, 0, "closing", "heuristic", None, part_samples=200)
+    assert record["part"] == "handle" and record["part_correct"] and record["segmentation_iou"] is None
+    assert set(record["hand_contacts"]) <= set(get_object("power_drill").part_names)
+    assert record["lifted"] and record["on_part"] and record["task_success"], record["message"]
+    assert 2 * record["hand_contacts"]["handle"] >= sum(record["hand_contacts"].values())
+
+
 @pytest.mark.slow
 def test_a_task_scenario_end_to_end_lifts_by_the_part():
     """Hammer hand over from evaluation scenes that lifted it by its head in the measured runs: every

@@ -48,7 +48,7 @@ TASK_CASES = {
     "drill use": ("DrillUse", "handle"),
     "bottle open": ("BottleOpen", "cap"),
 }
-METRICS = ("part_accuracy", "segmentation_iou", "task_success", "lifted")
+METRICS = ("part_accuracy", "segmentation_iou", "task_success", "task_success_rise", "lifted", "on_part")
 # The scene's randomisation (m, deg).
 POSITION_JITTER = 0.03
 CAMERA_AZIMUTH_DEG = 35.0
@@ -153,7 +153,8 @@ def _worker(args) -> dict:
 
 
 def summarize(records: list[dict], tasks) -> dict:
-    """{"tasks": {task: {part_accuracy, segmentation_iou, task_success, lifted, trials}}, "average": {...}}."""
+    """{"tasks": {task: {part_accuracy, segmentation_iou, task_success, task_success_rise, lifted, on_part,
+    trials}}, "average": {...}} (fractions; None where a trial kind does not measure it)."""
     table = {}
     for task in tasks:
         rows = [r for r in records if r["task"] == task]
@@ -165,7 +166,12 @@ def summarize(records: list[dict], tasks) -> dict:
             # None where the part points are the ground truth (the floating protocol).
             "segmentation_iou": round(float(np.mean(ious)), 4) if ious else None,
             "task_success": round(float(np.mean([r["task_success"] for r in rows])), 4),
+            # The paper's criterion (rose > 15 cm, held or not) with the contacts on the part; None where
+            # the trial does not say (the diagram's lift check reports held lifts only).
+            "task_success_rise": (round(float(np.mean([r["risen"] and r["on_part"] for r in rows])), 4)
+                                  if all("risen" in r for r in rows) else None),
             "lifted": round(float(np.mean([r["lifted"] for r in rows])), 4),
+            "on_part": round(float(np.mean([r["on_part"] for r in rows])), 4),
             "trials": len(rows),
         }
     average = {}
@@ -182,10 +188,14 @@ def markdown_table(summary: dict, command: str, title: str) -> str:
     rule = "|---|" + "---|" * (len(tasks) + 1)
     lines = [f"## {title}", "", f"`{command}`", "", head, rule]
     labels = {"part_accuracy": "part selection", "segmentation_iou": "segmentation IoU",
-              "task_success": "task success (lifted, contacts on the part)", "lifted": "lifted (any part)"}
+              "task_success": "task success (lifted, contacts on the part)",
+              "task_success_rise": "task success, rose > 15 cm (the paper's criterion)", "lifted": "lifted (any part)",
+              "on_part": "contacts on the part (lifted or not)"}
     for key in METRICS:
         if summary["average"][key] is None:
-            lines.append(f"| {labels[key]} | " + " | ".join("truth" for _ in tasks) + " | (ground-truth part points) |")
+            if key == "segmentation_iou":
+                cells = " | ".join("truth" for _ in tasks)
+                lines.append(f"| {labels[key]} | {cells} | (ground-truth part points) |")
             continue
         cells = [f"{100 * summary['tasks'][t][key]:.0f} %" for t in tasks]
         lines.append(f"| {labels[key]} | " + " | ".join(cells) + f" | **{100 * summary['average'][key]:.1f} %** |")
@@ -232,7 +242,8 @@ def main(argv=None) -> int:
                          "`dexdrake train all` writes)")
     command = shlex.join(["python", "-m", "dexdrake.affordance.evaluate",
                           *(argv if argv is not None else sys.argv[1:])])
-    jobs = [(args.protocol, task, trial, args.seed, method, args.generator, args.evaluator, args.model, args.part_samples)
+    jobs = [(args.protocol, task, trial, args.seed, method, args.generator, args.evaluator, args.model,
+             args.part_samples)
             for method in args.filters for task in args.tasks for trial in range(args.trials)]
     records = {method: [] for method in args.filters}
     started = time.perf_counter()

@@ -80,7 +80,7 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
     scene = sample_scene(obj, seed, trial, config)
     part = table_part(verb, obj.family, obj.part_names, obj.family).part
     record = {"task": task, "trial": trial, "part": part, "part_correct": part == expected,
-              "segmentation_iou": None, "lifted": False, "on_part": False, "task_success": False,
+              "segmentation_iou": None, "lifted": False, "risen": False, "on_part": False, "task_success": False,
               "hand_contacts": {}, "stable_pose_index": scene.stable_pose_index, "message": ""}
 
     def done(message: str) -> dict:
@@ -111,7 +111,8 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
         aimed_W = part_grasps(points_W, part_mask, part_samples, trial_rng(seed, obj.name, trial, 3),
                               p_W_camera=X_WC[:3, 3], table_height=0.0)
         aimed_C = suite._checked(aimed_W.transformed(np.linalg.inv(X_WC), "camera"), scene, None, {})
-        grasps_C = aimed_C if grasps_C is None or len(grasps_C) == 0 else GraspCandidates.concatenate([grasps_C, aimed_C])
+        empty = grasps_C is None or len(grasps_C) == 0
+        grasps_C = aimed_C if empty else GraspCandidates.concatenate([grasps_C, aimed_C])
     if grasps_C is None or len(grasps_C) == 0:
         return done("no candidate passed the scene check")
     grasps_W = grasps_C.distinct().transformed(X_WC, "world")

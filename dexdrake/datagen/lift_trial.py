@@ -621,8 +621,10 @@ def _hand_contacts_by_part(scene, plant_context, obj) -> dict:
     inspector = plant.get_geometry_query_input_port().Eval(plant_context).inspector()
     object_geometries = set(plant.GetCollisionGeometriesForBody(scene.object_body))
     results = plant.get_contact_results_output_port().Eval(plant_context)
-    pairs = [(results.point_pair_contact_info(i).point_pair().id_A, results.point_pair_contact_info(i).point_pair().id_B)
-             for i in range(results.num_point_pair_contacts())]
+    pairs = []
+    for i in range(results.num_point_pair_contacts()):
+        pair = results.point_pair_contact_info(i).point_pair()
+        pairs.append((pair.id_A, pair.id_B))
     for i in range(results.num_hydroelastic_contacts()):
         surface = results.hydroelastic_contact_info(i).contact_surface()
         pairs.append((surface.id_M(), surface.id_N()))
