@@ -20,6 +20,8 @@ FILTERS = ("palm", "contact", "closing")
 # The paper's crop of the part points around the object centroid (m, per axis) and its k.
 PART_CROP_HALF_WIDTH = 0.2
 DEFAULT_NUM_NEAREST = 30
+# Heuristic grasps aimed at the chosen part per view (grasping.affordance.part_samples).
+DEFAULT_PART_SAMPLES = 400
 
 
 @dc.dataclass
@@ -104,15 +106,16 @@ class AffordanceConfig:
     reasoning: typing.Union[TableReasoning, OpenAIReasoning] = dc.field(default_factory=TableReasoning)
     # Part segmentation: !LabelSegmentation {} (per-part render labels) or !MaskSegmentation {file}.
     segmentation: typing.Union[LabelSegmentation, MaskSegmentation] = dc.field(default_factory=LabelSegmentation)
-    # The KNN filter's cost: "palm" (the paper's: palm position to the part points' centroid; measured
-    # the better task success, docs/affordance.md), "contact" (the hand's closing region on the part) or
-    # "closing" (where the fingers, closed against the cloud, first touch).
-    filter: str = "palm"
+    # The KNN filter's cost: "closing" (where the fingers, closed against the cloud, first touch; the
+    # default: measured the better task success, docs/affordance.md), "palm" (the paper's: palm position
+    # to the part points' centroid) or "contact" (the hand's closing region on the part).
+    filter: str = "closing"
     # Part points farther than this (m, per axis) from the object cloud's centroid are dropped (the paper's crop).
     crop_half_width: float = PART_CROP_HALF_WIDTH
     # Heuristic grasps aimed at the chosen part's cloud points, added to the generator's candidates
-    # before the scene check and the KNN step (dexdrake.affordance.part_grasps); 0: the generator's only.
-    part_samples: int = 0
+    # before the scene check and the KNN step (dexdrake.affordance.part_grasps; task success 10 % -> 30 %
+    # with 400 in docs/affordance.md); 0: the generator's only.
+    part_samples: int = DEFAULT_PART_SAMPLES
 
     @property
     def enabled(self) -> bool:

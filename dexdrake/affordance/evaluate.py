@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dexdrake.affordance.config import FILTERS
+from dexdrake.affordance.config import DEFAULT_PART_SAMPLES, FILTERS
 from dexdrake.errors import DexdrakeError
 from dexdrake.paths import scenarios_dir
 
@@ -71,9 +71,11 @@ def look_at(p_WC: np.ndarray, p_WT: np.ndarray) -> np.ndarray:
 
 
 def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str | None = None,
-                   generator: str = "heuristic", evaluator: bool = False, model: str | None = None, base=None):
+                   generator: str = "heuristic", evaluator: bool = False, model: str | None = None,
+                   part_samples: int | None = None, base=None):
     """The scenario of one trial: the task's scenario with a random object pose and camera view.
-    ``model``: a model folder (generator/, evaluator/) instead of the shipped one."""
+    ``model``: a model folder (generator/, evaluator/) instead of the shipped one; ``part_samples``
+    instead of the scenario's grasping.affordance.part_samples."""
     from pydrake.common.schema import Transform  # lazy: after _worker sets OMP_NUM_THREADS (torch)
     from pydrake.math import RigidTransform, RotationMatrix  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
@@ -96,10 +98,14 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
     p_WC = p_WT + [distance * math.cos(azimuth), distance * math.sin(azimuth), height]
     camera = scenario.cameras[scenario.grasping.camera]
     camera.X_PB = Transform(RigidTransform(RotationMatrix(look_at(p_WC, p_WT)), p_WC))
+    if part_samples is not None:
+        scenario.grasping.affordance.part_samples = int(part_samples)
     if filter_method == "none":
-        # The baseline: the stage still chooses the part (and the contacts are read), but every grasp passes.
+        # The baseline: the stage still chooses the part (and the contacts are read), but every grasp of
+        # the generator passes (no part-aimed grasps either).
         scenario.grasping.affordance.num_nearest = scenario.grasping.num_samples
         scenario.grasping.affordance.filter = "palm"
+        scenario.grasping.affordance.part_samples = 0
     elif filter_method is not None:
         scenario.grasping.affordance.filter = filter_method
     if generator == "dexgan":
@@ -112,13 +118,13 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
 
 
 def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = None, generator: str = "heuristic",
-              evaluator: bool = False, model: str | None = None) -> dict:
+              evaluator: bool = False, model: str | None = None, part_samples: int | None = None) -> dict:
     """One trial: the pipeline's result reduced to the table's numbers (and the run's message)."""
     from dexdrake.pipeline import run  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
     _, expected_part = TASK_CASES[task]
     scenario = trial_scenario(task, trial, seed, filter_method=filter_method, generator=generator,
-                              evaluator=evaluator, model=model)
+                              evaluator=evaluator, model=model, part_samples=part_samples)
     started = time.perf_counter()
     try:
         result = run(scenario)
@@ -147,8 +153,9 @@ def _worker(args) -> dict:
 
         torch.set_num_threads(1)
         task, trial, seed, filter_method, generator, _, model, part_samples = rest
+        if part_samples is None or filter_method == "none":
+            part_samples = 0 if filter_method == "none" else DEFAULT_PART_SAMPLES
         return run_floating_task_trial(task, trial, seed, filter_method, generator, model, part_samples)
-    rest = rest[:-1]
     return run_trial(*rest)
 
 
@@ -213,9 +220,9 @@ def main(argv=None) -> int:
                         help=f"tasks to run (default: all: {', '.join(TASK_CASES)})")
     parser.add_argument("--trials", type=int, default=10, help="trials per task (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the scenes (default 0)")
-    parser.add_argument("--filter", dest="filters", nargs="+", default=["palm"], choices=[*FILTERS, "none"],
+    parser.add_argument("--filter", dest="filters", nargs="+", default=["closing"], choices=[*FILTERS, "none"],
                         help="KNN filter cost(s); several compare them on the same scenes; 'none' keeps every grasp "
-                        "(the baseline without the filter) (default: palm, the scenario default)")
+                        "of the generator (the baseline without the filter) (default: closing, the scenario default)")
     parser.add_argument("--generator", default="heuristic", choices=["heuristic", "dexgan"],
                         help="grasp generator: the heuristic sampler or the shipped DexGAN (default heuristic)")
     parser.add_argument("--evaluator", action="store_true", help="rank with the shipped DexEvaluator")
@@ -226,15 +233,17 @@ def main(argv=None) -> int:
                         help="diagram: the whole Drake diagram per trial (camera, segmentation, IK, the arm; ~50 s); "
                         "floating: the success protocol's floating-hand lift trial on the evaluator's best kept "
                         "grasp, ground-truth part points (dexdrake.affordance.floating; ~1 s) (default diagram)")
-    parser.add_argument("--part-samples", type=int, default=0,
-                        help="floating protocol: heuristic grasps aimed at the part's points added to the candidates "
-                        "(default 0)")
+    parser.add_argument("--part-samples", type=int, default=None,
+                        help="heuristic grasps aimed at the part's points added to the candidates (default: the "
+                        f"scenario's grasping.affordance.part_samples, {DEFAULT_PART_SAMPLES})")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     parser.add_argument("--out", default=None, help="write task_oriented.json / .md here (e.g. docs/results)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     args = parser.parse_args(argv)
     if args.trials < 1 or args.workers < 1:
         parser.error("--trials and --workers must be >= 1")
+    if args.part_samples is not None and args.part_samples < 0:
+        parser.error(f"--part-samples must be >= 0, got {args.part_samples}")
     if args.model is not None:
         missing = [name for name in ("generator", "evaluator") if not (Path(args.model) / name).is_dir()]
         if missing:

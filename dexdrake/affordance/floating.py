@@ -3,15 +3,17 @@
 One trial of a task (`dexdrake.affordance.evaluate.TASK_CASES`) on its scenario's object: the scene of
 `dexdrake.evaluation.sample_scene` (a resting pose drawn by probability, a random yaw, a camera view
 as in the success protocol), the part the offline table chooses for the task, the candidates of one
-grasp source (the heuristic sampler or DexGAN, `candidates` of them) after the scene check, each
-distinct candidate once, the KNN filter (`dexdrake.affordance.knn`, k = 30) on the part's cloud points,
-the DexEvaluator's best of the k executed by the floating-hand lift trial, and the hand's contacts
-per part read at its end.
+grasp source (the heuristic sampler or DexGAN, CANDIDATES of them) plus, when asked, heuristic grasps
+aimed at the part (`dexdrake.affordance.part_grasps`), after the scene check, each distinct candidate
+once, the KNN filter (`dexdrake.affordance.knn`, k = 30) on the part's cloud points, the
+DexEvaluator's best of the k executed by the floating-hand lift trial, and the hand's contacts per
+part read at its end.
 
 The part's cloud points here are the ground truth (each point's nearest part, `truth.true_point_parts`),
-not the label-image segmentation of the diagram (which `python -m dexdrake.affordance.evaluate`
-measures, IoU 99.7 %): this protocol measures the filter, the ranking and the grasp, ~100 times faster
-than the whole diagram (no arm, no IK, no 15 s of station simulation).
+not the label-image segmentation of the diagram (which the diagram protocol of
+`python -m dexdrake.affordance.evaluate` measures, IoU 99.7 %): this protocol measures the filter,
+the ranking and the grasp, 10-25 times faster than the whole diagram (no arm, no IK, no 15 s of
+station simulation).
 
 Frames: the camera C of the view, the evaluator's centroid frame, the world W; metres.
 """

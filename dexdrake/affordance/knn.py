@@ -18,7 +18,7 @@ the object centroid:
   (fingers or palm) off the part, then the ``palm`` distance. Without the whole object cloud it is
   the ``palm`` cost.
 
-The scenario default is ``palm``: it measured the better task success (docs/affordance.md).
+The scenario default is ``closing``: it measured the better task success (docs/affordance.md).
 
 Frames: everything in the world frame W (m); grasps are `GraspCandidates` X_WG.
 """

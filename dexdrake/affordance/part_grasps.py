@@ -16,9 +16,6 @@ import numpy as np
 
 from dexdrake.learning.grasps import GraspCandidates
 
-# Heuristic grasps aimed at the part per view (the affordance config's default).
-DEFAULT_PART_SAMPLES = 200
-
 
 def part_grasps(points_W, part_mask, count: int, rng: np.random.Generator, *, normals_W=None, p_W_camera=None,
                 table_height: float | None = 0.0) -> GraspCandidates:
