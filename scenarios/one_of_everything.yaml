@@ -99,7 +99,7 @@ OneOfEverything:
         stiffness: 20.0
         damping: 1.0
         min_force_fraction: 0.25
-      stopped_speed: 0.05
+      stopped_rate: 5.0
       settle_time: 0.05
       position_tolerance: 4.0
       hostname: 192.168.1.11

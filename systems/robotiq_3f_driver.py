@@ -73,8 +73,12 @@ class Robotiq3FDriver:
     # The driver sets its force, closing speed and update period itself from the requests.
     controller: AdaptiveHandControllerConfig = dc.field(
         default_factory=lambda: AdaptiveHandControllerConfig(damping=1.0))
-    # A finger counts as stopped when all its joint speeds are below this (rad/s).
-    stopped_speed: float = 0.05
+    # A finger (or the scissor) counts as stopped when its actuator position (the encoder's counts, as
+    # gPO* reports them) moves slower than this (counts/s; the slowest close, speed byte 0, is ~25).
+    # The actuator's rate, not the joints': on an object that rolls in the grip the joints keep
+    # trembling at 0.05-0.5 rad/s while the actuator creeps at ~3 counts/s, and the real hand reports
+    # that as stopped on the object.
+    stopped_rate: float = 5.0
     # After a new request, a finger reports "moving" for at least this long (s) unless already there.
     settle_time: float = 0.05
     # A finger is "at request" when its position is within this many counts of the request.
@@ -146,6 +150,17 @@ def actuator_positions(q) -> np.ndarray:
         positions[a] = split * phase_1 + (hand.COMMAND_MAX - split) * phase_2
     positions[3] = hand.joints_to_command(q)[3]
     return np.clip(positions, 0.0, 255.0)
+
+
+# The time step (s) of the finite difference of `actuator_rates`.
+_RATE_STEP = 1e-4
+
+
+def actuator_rates(q, v) -> np.ndarray:
+    """How fast (counts/s) the actuator positions [A, B, C, S] of `actuator_positions` move at joints q
+    (12,) with joint velocities v (12,) (rad/s); a finite difference over _RATE_STEP."""
+    q, v = np.asarray(q, dtype=float), np.asarray(v, dtype=float)
+    return (actuator_positions(q + _RATE_STEP * v) - actuator_positions(q)) / _RATE_STEP
 
 
 class Robotiq3FSimInterface(LeafSystem):
@@ -287,6 +302,7 @@ class Robotiq3FSimInterface(LeafSystem):
         request = command[[0, 3, 6, 9]]
         q, v = self._joints(context)
         position = actuator_positions(q)
+        rate = actuator_rates(q, v)
         changed = context.get_discrete_state(self._changed_index).get_value()
         last = context.get_discrete_state(self._request_index).get_value()
         time = context.get_time()
@@ -305,7 +321,7 @@ class Robotiq3FSimInterface(LeafSystem):
                 continue
             # A request that the driver has not seen yet, or saw only just now, means the finger is starting.
             settling = abs(request[a] - last[a]) > 0.5 or time - changed[a] < c.settle_time
-            moving = np.max(np.abs(v[self._rows[a]])) > c.stopped_speed
+            moving = abs(rate[a]) > c.stopped_rate
             if settling or moving:
                 detection[a] = MOVING
             else:

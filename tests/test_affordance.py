@@ -442,22 +442,24 @@ def test_a_floating_task_trial_lifts_the_drill_by_its_handle():
 
 @pytest.mark.slow
 def test_a_task_scenario_end_to_end_lifts_by_the_part():
-    """Hammer hand over from evaluation scenes that lifted it by its head in the measured runs: every
-    run grasps the head's points, and at least one lifts the hammer with the hand's contacts on the head."""
+    """Spray use from evaluation scenes that lifted the bottle by its trigger head in the measured runs
+    (the default closing filter with part-aimed grasps): every run segments the trigger head, and at
+    least one lifts the bottle with the hand's contacts on it."""
     from dexdrake.affordance.evaluate import trial_scenario
     from dexdrake.pipeline import run
 
     results = []
-    for trial in (2, 5, 7, 8):
+    for trial in (0, 2):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            result = run(trial_scenario("hammer hand over", trial, 0))
+            result = run(trial_scenario("spray use", trial, 0))
         affordance = result.affordance
-        assert affordance["part"] == "head" and affordance["kept"] == 30 and affordance["segmentation_iou"] > 0.95
+        assert affordance["part"] == "trigger_head" and affordance["kept"] == 30
+        assert affordance["segmentation_iou"] > 0.95
         results.append(result)
         if result.success and affordance["contacts_on_part"]:
             return
-    pytest.fail("no scene lifted the hammer by its head: " + "; ".join(r.message[:80] for r in results))
+    pytest.fail("no scene lifted the spray bottle by its trigger head: " + "; ".join(r.message[:80] for r in results))
 
 
 def test_meshcat_shows_the_part_points_and_the_kept_grasps_by_score():

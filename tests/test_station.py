@@ -200,3 +200,20 @@ def test_camera_sees_the_object(default_scenario):
     distance = np.linalg.norm(target.X_WO[:3, 3] - X_WC.translation())
     assert np.all(np.abs(depth[mask] - distance) < 0.15)  # depth along the optical axis, near the object
     assert np.isfinite(depth).mean() > 0.5
+
+
+def test_a_finger_counts_as_moving_by_its_actuator_not_by_trembling_joints():
+    """The status reads the actuator's rate (counts/s): a finger closing on the contact-free path at 30
+    counts/s moves at 30; its distal joint trembling alone (0.5 rad/s) does not move the actuator, so the
+    hand can report a finger stopped on an object that rolls in the grip (the drill of the task table)."""
+    from dexdrake import hand
+    from dexdrake.systems.robotiq_3f_driver import actuator_rates
+
+    step = 1e-3
+    q0 = hand.command_to_joints(100.0, 0.0, 0.0, 0.0)
+    q1 = hand.command_to_joints(100.0 + 30.0 * step, 0.0, 0.0, 0.0)
+    rates = actuator_rates(q0, (q1 - q0) / step)
+    np.testing.assert_allclose(rates, [30.0, 0.0, 0.0, 0.0], atol=1e-6)
+    trembling = np.zeros(hand.NUM_JOINTS)
+    trembling[hand.JOINT_NAMES.index(hand.FINGER_JOINTS["finger_middle"][2])] = 0.5
+    np.testing.assert_allclose(actuator_rates(q0, trembling), 0.0, atol=1e-9)
