@@ -330,7 +330,8 @@ def slot_weights(existence: torch.Tensor) -> torch.Tensor:
     probability = torch.sigmoid(existence.float())
     kept = probability >= SLOT_EXISTENCE_THRESHOLD
     kept = kept | ~kept.any(dim=1, keepdim=True)
-    # A kept slot whose probability underflowed to 0 still gets a (tiny) weight: multinomial needs one per row.
+    # A kept slot whose probability underflowed to 0 still gets a (tiny) weight: `draw_slots` (and the
+    # training's torch.multinomial) need at least one positive weight per row.
     return torch.where(kept, probability.clamp_min(1e-12), torch.zeros_like(probability))
 
 
