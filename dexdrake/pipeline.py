@@ -33,7 +33,7 @@ from dexdrake.errors import DexdrakeError
 from dexdrake.hardware.interface import close, connect
 from dexdrake.hardware.realtime import RealTimeClock
 from dexdrake.objects import get_object
-from dexdrake.objects.plant import assign_part_render_labels
+from dexdrake.objects.plant import assign_part_render_labels, contacts_by_part
 from dexdrake.perception import CameraIntrinsics
 from dexdrake.planning import PlanningScene
 from dexdrake.scenario import HAND_MODEL_NAME
@@ -248,29 +248,11 @@ def _hand_contacts_by_part(pipeline, context) -> dict:
     plant = pipeline.station_parts.plant
     if not plant.HasModelInstanceNamed(HAND_MODEL_NAME):
         return {}
-    plant_context = plant.GetMyContextFromRoot(context)
-    inspector = pipeline.station.GetOutputPort("query_object").Eval(
-        pipeline.station.GetMyContextFromRoot(context)).inspector()
-    hand_bodies = set(int(i) for i in plant.GetBodyIndices(plant.GetModelInstanceByName(HAND_MODEL_NAME)))
+    hand_geometries = {geometry for index in plant.GetBodyIndices(plant.GetModelInstanceByName(HAND_MODEL_NAME))
+                       for geometry in plant.GetCollisionGeometriesForBody(plant.get_body(index))}
     target = plant.GetBodyByName(pipeline.target.body_name, plant.GetModelInstanceByName(pipeline.target.model_name))
-    model = get_object(pipeline.target.name)
-    results = plant.get_contact_results_output_port().Eval(plant_context)
-    pairs = []
-    for i in range(results.num_point_pair_contacts()):
-        info = results.point_pair_contact_info(i)
-        pairs.append((int(info.bodyA_index()), int(info.bodyB_index()), info.point_pair().id_A, info.point_pair().id_B))
-    for i in range(results.num_hydroelastic_contacts()):
-        surface = results.hydroelastic_contact_info(i).contact_surface()
-        ids = (surface.id_M(), surface.id_N())
-        bodies = [int(plant.GetBodyFromFrameId(inspector.GetFrameId(g)).index()) for g in ids]
-        pairs.append((bodies[0], bodies[1], ids[0], ids[1]))
-    counts: dict[str, int] = {}
-    for body_a, body_b, id_a, id_b in pairs:
-        for mine, other, geometry in ((body_a, body_b, id_a), (body_b, body_a, id_b)):
-            if mine == int(target.index()) and other in hand_bodies:
-                part = model.part_of_geometry(inspector.GetName(geometry))
-                counts[part] = counts.get(part, 0) + 1
-    return counts
+    return contacts_by_part(plant, plant.GetMyContextFromRoot(context), get_object(pipeline.target.name), target,
+                            hand_geometries)
 
 
 def _affordance_report(pipeline, context, result, cloud, hardware: bool) -> dict | None:

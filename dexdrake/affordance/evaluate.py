@@ -153,8 +153,6 @@ def _worker(args) -> dict:
 
         torch.set_num_threads(1)
         task, trial, seed, filter_method, generator, _, model, part_samples = rest
-        if part_samples is None or filter_method == "none":
-            part_samples = 0 if filter_method == "none" else DEFAULT_PART_SAMPLES
         return run_floating_task_trial(task, trial, seed, filter_method, generator, model, part_samples)
     return run_trial(*rest)
 

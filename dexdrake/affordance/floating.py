@@ -26,7 +26,7 @@ import time
 import numpy as np
 
 from dexdrake.affordance import knn
-from dexdrake.affordance.config import DEFAULT_NUM_NEAREST
+from dexdrake.affordance.config import DEFAULT_NUM_NEAREST, DEFAULT_PART_SAMPLES
 from dexdrake.affordance.part_grasps import part_grasps
 from dexdrake.affordance.parts import table_part
 from dexdrake.affordance.truth import true_point_parts
@@ -61,10 +61,13 @@ def on_part(contacts: dict, part: str) -> bool:
 
 
 def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method: str = "palm",
-                            generator: str = "heuristic", model: str | None = None, part_samples: int = 0) -> dict:
+                            generator: str = "heuristic", model: str | None = None,
+                            part_samples: int | None = None) -> dict:
     """One trial (module docstring) -> the record `dexdrake.affordance.evaluate.summarize` reads.
-    ``filter_method`` "none" keeps every candidate (the baseline without the filter); ``part_samples``
-    heuristic grasps aimed at the part's points join the candidates (`dexdrake.affordance.part_grasps`)."""
+    ``part_samples`` heuristic grasps aimed at the part's points join the candidates
+    (`dexdrake.affordance.part_grasps`; None: the scenario default, DEFAULT_PART_SAMPLES).
+    ``filter_method`` "none" is the baseline without the filter: every candidate of the generator
+    passes, none aimed at the part."""
     from dexdrake.datagen.lift_trial import run_lift_trial
     from dexdrake.evaluation import grasps_camera_to_object, sample_scene, trial_rng, trial_seed_sequence
     from dexdrake.learning.bps import PointCloudError
@@ -74,6 +77,10 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
     from dexdrake.affordance.evaluate import TASK_CASES
 
     started = time.perf_counter()
+    if filter_method == "none":
+        part_samples = 0
+    elif part_samples is None:
+        part_samples = DEFAULT_PART_SAMPLES
     object_name, verb = _task_setup(task)
     expected = TASK_CASES[task][1]
     obj = get_object(object_name)

@@ -33,8 +33,6 @@ from dexdrake.affordance.config import DEFAULT_NUM_NEAREST, FILTERS, PART_CROP_H
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning.grasps import GraspCandidates
 
-# The filter costs (the scenario's grasping.affordance.filter).
-METHODS = FILTERS
 # The closing region in the grasp frame G (m): x from the palm surface to the open fingertips
 # (hand.FINGERTIP_REACH), y across the finger pads, z across the thumb-to-scissor opening (hand.SPAN)
 # centred on hand.OPENING_CENTER's z.
@@ -116,14 +114,14 @@ def filter_grasps(grasps: GraspCandidates, part_points_W, *, method: str = "palm
                   num_nearest: int = DEFAULT_NUM_NEAREST, object_points_W=None, part_mask=None,
                   p_W_object=None, crop_half_width: float = PART_CROP_HALF_WIDTH
                   ) -> tuple[GraspCandidates, np.ndarray]:
-    """The ``num_nearest`` grasps of least cost (``method`` one of METHODS), least first, and their costs.
+    """The ``num_nearest`` grasps of least cost (``method`` one of config.FILTERS), least first, and their costs.
 
     ``object_points_W`` (P, 3) with ``part_mask`` (P,) bool is the whole object cloud and which of its
     points are the part (the contact cost needs them; without them it is the palm cost). No part points
     left after the crop: every grasp, unchanged (costs all zero).
     """
-    if method not in METHODS:
-        raise DexdrakeError(f"affordance filter: unknown method '{method}' ({', '.join(METHODS)})")
+    if method not in FILTERS:
+        raise DexdrakeError(f"affordance filter: unknown method '{method}' ({', '.join(FILTERS)})")
     points = crop_part_points(part_points_W, p_W_object, crop_half_width)
     if len(points) == 0 or len(grasps) == 0:
         return grasps, np.zeros(len(grasps))

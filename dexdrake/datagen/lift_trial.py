@@ -63,6 +63,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from dexdrake import hand
 from dexdrake.errors import DexdrakeError
+from dexdrake.objects.plant import contacts_by_part
 from dexdrake.paths import register_package, resolve_package_uri
 from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
 
@@ -595,7 +596,7 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     final_joints = _hand_joint_vector(plant, plant_context, scene.hand_instance)
     p_WO_end = plant.EvalBodyPoseInWorld(plant_context, object_body).translation()
     rise = float(p_WO_end[2] - p_WO_start[2])
-    contacts = _hand_contacts_by_part(scene, plant_context, obj)
+    contacts = contacts_by_part(plant, plant_context, obj, object_body, scene.hand_geometries)
     if ended:
         return result("dropped", final_joints, rise, sim_time=sim_time,
                       note=f"object {ended} at t = {sim_time:.2f} s", contacts=contacts)
@@ -613,28 +614,6 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     else:
         outcome = "dropped"
     return result(outcome, final_joints, rise, translation, rotation, sim_time, contacts=contacts)
-
-
-def _hand_contacts_by_part(scene, plant_context, obj) -> dict:
-    """The hand's contacts with the object now, counted per object part ({part: count})."""
-    plant = scene.plant
-    inspector = plant.get_geometry_query_input_port().Eval(plant_context).inspector()
-    object_geometries = set(plant.GetCollisionGeometriesForBody(scene.object_body))
-    results = plant.get_contact_results_output_port().Eval(plant_context)
-    pairs = []
-    for i in range(results.num_point_pair_contacts()):
-        pair = results.point_pair_contact_info(i).point_pair()
-        pairs.append((pair.id_A, pair.id_B))
-    for i in range(results.num_hydroelastic_contacts()):
-        surface = results.hydroelastic_contact_info(i).contact_surface()
-        pairs.append((surface.id_M(), surface.id_N()))
-    counts: dict = {}
-    for id_a, id_b in pairs:
-        for mine, other in ((id_a, id_b), (id_b, id_a)):
-            if mine in object_geometries and other in scene.hand_geometries:
-                part = obj.part_of_geometry(inspector.GetName(mine))
-                counts[part] = counts.get(part, 0) + 1
-    return counts
 
 
 def summarize(results: list[TrialResult]) -> dict:

@@ -79,3 +79,26 @@ def assign_part_render_labels(model: ObjectModel, plant, scene_graph, model_inst
         scene_graph.AssignRole(source_id, geometry_id, relabelled, RoleAssign.kNew)
         labels[label] = part
     return labels
+
+
+def contacts_by_part(plant, plant_context, model: ObjectModel, object_body, toucher_geometries) -> dict[str, int]:
+    """The contacts now between ``object_body`` (``model``'s body in ``plant``) and the geometries
+    ``toucher_geometries`` (a set of GeometryIds, e.g. the hand's collision geometries), counted per part
+    of ``model`` ({part: count}); point and hydroelastic contacts alike."""
+    inspector = plant.get_geometry_query_input_port().Eval(plant_context).inspector()
+    object_geometries = set(plant.GetCollisionGeometriesForBody(object_body))
+    results = plant.get_contact_results_output_port().Eval(plant_context)
+    pairs = []
+    for i in range(results.num_point_pair_contacts()):
+        pair = results.point_pair_contact_info(i).point_pair()
+        pairs.append((pair.id_A, pair.id_B))
+    for i in range(results.num_hydroelastic_contacts()):
+        surface = results.hydroelastic_contact_info(i).contact_surface()
+        pairs.append((surface.id_M(), surface.id_N()))
+    counts: dict[str, int] = {}
+    for id_a, id_b in pairs:
+        for mine, other in ((id_a, id_b), (id_b, id_a)):
+            if mine in object_geometries and other in toucher_geometries:
+                part = model.part_of_geometry(inspector.GetName(mine))
+                counts[part] = counts.get(part, 0) + 1
+    return counts
