@@ -449,6 +449,16 @@ def filter_grasps(grasps, scene: SceneObservation, X_CF=None, config: SceneCheck
     return grasps[np.flatnonzero(result.keep)], result
 
 
+def filter_world_grasps(grasps_W, cloud, config: SceneCheckConfig):
+    """The world-frame candidates that survive the scene a `dexdrake.perception.SegmentedCloud` saw (its
+    points, table plane and depth image), in their order; all of them when the check is off, there is
+    nothing to check or the cloud is not ok. What the GraspRanker and the AffordanceFilter apply."""
+    if not config.enabled or len(grasps_W) == 0 or cloud is None or not cloud.ok:
+        return grasps_W
+    kept, _ = filter_grasps(grasps_W, SceneObservation.from_segmented_cloud(cloud), np.linalg.inv(cloud.X_WC), config)
+    return kept
+
+
 # --- the three tests: (prepared scene, box poses (K, N, 4, 4) in C, half extents (K, 3), sweep (N, 3),
 #     config, whether the table test ran) -> hit (N,) bool, or None when the scene lacks what it needs -
 

@@ -18,8 +18,7 @@ from dexdrake.affordance.stage import AffordanceChoice, AffordanceStage, TargetI
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning.grasps import GraspCandidates
 from dexdrake.perception import SegmentedCloud
-from dexdrake.scene_check import SceneCheckConfig, SceneObservation
-from dexdrake.scene_check import filter_grasps as scene_filter
+from dexdrake.scene_check import SceneCheckConfig, filter_world_grasps
 
 
 @dc.dataclass(frozen=True, eq=False)
@@ -101,9 +100,10 @@ class AffordanceFilter(LeafSystem):
     "contact" or "closing", `dexdrake.affordance.knn`) are kept, least first. Before the k are chosen,
     repeated candidates count once and, with ``scene_check`` enabled (the GraspRanker's check, the same
     config), those the scene check rejects are dropped: the k are chosen among grasps the ranker keeps.
-    With ``part_samples``, that many heuristic grasps aimed at the part's cloud points (seeded by
-    ``seed``; `dexdrake.affordance.part_grasps`) join the input's candidates first. A ``part_selection`` with part points
-    (from outside the diagram) takes precedence over the stage. Neither: the output is the input.
+    With ``part_samples``, that many heuristic grasps aimed at the stage's part points (seeded by
+    ``seed``; `dexdrake.affordance.part_grasps`) join the input's candidates first. A ``part_selection``
+    with part points (from outside the diagram, without a mask over the cloud, so no part-aimed grasps)
+    takes precedence over the stage. Neither: the output is the input.
     ``affordance`` is an `AffordanceResult` (the choice and why, the costs). ``part_labels_merged`` is
     ``label_image`` with every part label turned back into its body's index (what `ObjectCloud`
     segments by). The stage's answer lives in a cache entry that depends on the cloud and the images
@@ -221,10 +221,9 @@ class AffordanceFilter(LeafSystem):
     def _checked(self, grasps: GraspCandidates, cloud) -> tuple[GraspCandidates, str]:
         """The distinct candidates the scene check keeps (all distinct ones when it is off), and a phrase."""
         distinct = grasps.distinct()
-        if not self._scene_check.enabled or cloud is None or not cloud.ok or len(distinct) == 0:
+        if not self._scene_check.enabled:
             return distinct, f"{len(distinct)} distinct"
-        kept, _ = scene_filter(distinct, SceneObservation.from_segmented_cloud(cloud), np.linalg.inv(cloud.X_WC),
-                               self._scene_check)
+        kept = filter_world_grasps(distinct, cloud, self._scene_check)
         return kept, f"{len(distinct)} distinct, {len(kept)} past the scene check"
 
     @staticmethod

@@ -13,7 +13,7 @@ from dexdrake.learning.grasps import GraspCandidates
 from dexdrake.learning.inference import GraspSampler
 from dexdrake.perception import SegmentedCloud
 from dexdrake.scenario import GraspingConfig
-from dexdrake.scene_check import SceneCheckConfig, SceneObservation, filter_grasps
+from dexdrake.scene_check import SceneCheckConfig, filter_world_grasps
 from dexdrake.systems.grasp_generator import resolve_checkpoint
 
 WORLD_FRAME = "world"
@@ -183,11 +183,7 @@ class GraspRanker(LeafSystem):
 
     def scene_checked(self, grasps_W: GraspCandidates, cloud: SegmentedCloud) -> GraspCandidates:
         """The world-frame candidates the scene check keeps for this cloud (all when it is off)."""
-        if not self._scene_check.enabled or len(grasps_W) == 0 or not cloud.ok:
-            return grasps_W
-        kept, _ = filter_grasps(grasps_W, SceneObservation.from_segmented_cloud(cloud),
-                                np.linalg.inv(cloud.X_WC), self._scene_check)
-        return kept
+        return filter_world_grasps(grasps_W, cloud, self._scene_check)
 
     @staticmethod
     def AddToBuilder(*, builder, grasping=None, grasps_port=None, object_cloud_port=None, p_W_base=(0.0, 0.0, 0.0),
