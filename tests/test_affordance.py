@@ -475,3 +475,63 @@ def test_meshcat_shows_the_part_points_and_the_kept_grasps_by_score():
     grasps = _top_grasps_at([0.05, 0.06, 0.07]).with_scores([0.9, 0.7, 0.5])
     assert draw_affordance(meshcat, AffordanceResult(choice), grasps) == 3
     assert meshcat.HasPath(f"{PATH}/part_points") and meshcat.HasPath(f"{PATH}/kept/2/approach")
+
+
+def _task_record(task, *, lifted, on_part, risen=None, height=10.0, oracle=None):
+    record = {"task": task, "trial": 0, "part": "handle", "part_correct": True, "segmentation_iou": None,
+              "lifted": lifted, "on_part": on_part, "task_success": lifted and on_part,
+              "risen": lifted if risen is None else risen, "resting_height_cm": height}
+    if oracle is not None:
+        record["oracle"] = oracle
+    return record
+
+
+def test_the_task_summary_reports_the_oracle_ceiling_and_the_flat_poses():
+    """summarize: the share of trials where any kept grasp did the task, the mean share of kept grasps
+    that did, the trials whose object lay flat; a trial that stopped before its grasp counts as 0."""
+    from dexdrake.affordance.evaluate import markdown_table, summarize
+
+    oracle = lambda done, kept=30: {"kept": kept, "task_success": done, "task_success_rise": done,  # noqa: E731
+                                    "lifted": done, "first_success_rank": 0 if done else None}
+    records = [
+        _task_record("hammer use", lifted=False, on_part=False, height=3.0, oracle=oracle(0)),
+        _task_record("hammer use", lifted=True, on_part=True, height=12.0, oracle=oracle(15)),
+        _task_record("hammer use", lifted=False, on_part=True, risen=True, height=12.0, oracle=oracle(3)),
+        _task_record("hammer use", lifted=False, on_part=False, height=3.0, oracle=None),  # no candidate left
+    ]
+    records[3]["oracle"] = None
+    row = summarize(records, ["hammer use"])["tasks"]["hammer use"]
+    assert row["task_success"] == 0.25 and row["task_success_rise"] == 0.5
+    assert row["oracle_task_success"] == 0.5
+    assert row["kept_task_success"] == round((0 + 0.5 + 0.1 + 0) / 4, 4)
+    assert row["lying_flat"] == 0.5
+    table = markdown_table(summarize(records, ["hammer use"]), "cmd", "t")
+    assert "any kept grasp does the task (oracle) | 50 %" in table
+
+    # Without --oracle (and from the diagram, which records no resting height) the rows are absent.
+    plain = [{k: v for k, v in r.items() if k not in ("oracle", "resting_height_cm")} for r in records]
+    summary = summarize(plain, ["hammer use"])
+    assert summary["tasks"]["hammer use"]["oracle_task_success"] is None
+    assert summary["average"]["lying_flat"] is None
+    assert "oracle" not in markdown_table(summary, "cmd", "t")
+
+
+def test_no_kept_grasp_lifts_a_hammer_lying_flat():
+    """The oracle of the floating protocol executes every kept grasp: on a hammer lying on its side
+    (3 cm high) none of them raises it (docs/dataset.md: the fingertips rise over a flat object)."""
+    from dexdrake.affordance.floating import run_floating_task_trial
+
+    record = run_floating_task_trial("hammer use", 1, 0, "closing", "heuristic", None, part_samples=100,
+                                     oracle=True, num_nearest=3)
+    assert record["resting_height_cm"] < 4.0
+    assert record["oracle"]["kept"] == 3
+    assert record["oracle"]["lifted"] == 0 and record["oracle"]["first_success_rank"] is None
+    assert not record["task_success"]
+
+
+def test_the_oracle_needs_the_floating_protocol(capsys):
+    from dexdrake.affordance.evaluate import main
+
+    with pytest.raises(SystemExit):
+        main(["--oracle", "--trials", "1"])
+    assert "--oracle needs --protocol floating" in capsys.readouterr().err

@@ -48,7 +48,11 @@ TASK_CASES = {
     "drill use": ("DrillUse", "handle"),
     "bottle open": ("BottleOpen", "cap"),
 }
-METRICS = ("part_accuracy", "segmentation_iou", "task_success", "task_success_rise", "lifted", "on_part")
+METRICS = ("part_accuracy", "segmentation_iou", "task_success", "task_success_rise", "lifted", "on_part",
+           "lying_flat", "oracle_task_success", "kept_task_success")
+# An object whose resting pose is lower than this (m) lies flat: the dataset card (docs/dataset.md) finds
+# no lifted grasp of the floating hand on objects 1.6-3.8 cm high.
+FLAT_HEIGHT = 0.04
 # The scene's randomisation (m, deg).
 POSITION_JITTER = 0.03
 CAMERA_AZIMUTH_DEG = 35.0
@@ -152,9 +156,9 @@ def _worker(args) -> dict:
         from dexdrake.affordance.floating import run_floating_task_trial
 
         torch.set_num_threads(1)
-        task, trial, seed, filter_method, generator, _, model, part_samples = rest
-        return run_floating_task_trial(task, trial, seed, filter_method, generator, model, part_samples)
-    return run_trial(*rest)
+        task, trial, seed, filter_method, generator, _, model, part_samples, oracle = rest
+        return run_floating_task_trial(task, trial, seed, filter_method, generator, model, part_samples, oracle)
+    return run_trial(*rest[:-1])
 
 
 def summarize(records: list[dict], tasks) -> dict:
@@ -177,6 +181,13 @@ def summarize(records: list[dict], tasks) -> dict:
                                   if all("risen" in r for r in rows) else None),
             "lifted": round(float(np.mean([r["lifted"] for r in rows])), 4),
             "on_part": round(float(np.mean([r["on_part"] for r in rows])), 4),
+            # The floating protocol's: the object's resting pose under FLAT_HEIGHT, and with --oracle the
+            # share of trials where any kept grasp does the task, and of the kept grasps that do.
+            "lying_flat": _mean_or_none(rows, lambda r: r["resting_height_cm"] < 100 * FLAT_HEIGHT,
+                                        "resting_height_cm"),
+            "oracle_task_success": _mean_or_none(rows, lambda r: r["oracle"]["task_success"] > 0, "oracle"),
+            "kept_task_success": _mean_or_none(
+                rows, lambda r: r["oracle"]["task_success"] / max(r["oracle"]["kept"], 1), "oracle"),
             "trials": len(rows),
         }
     average = {}
@@ -184,6 +195,14 @@ def summarize(records: list[dict], tasks) -> dict:
         values = [row[key] for row in table.values() if row[key] is not None]
         average[key] = round(float(np.mean(values)), 4) if values else None
     return {"tasks": table, "average": average}
+
+
+def _mean_or_none(rows: list[dict], value, key: str) -> float | None:
+    """The mean of value(row) over rows, or None when a row lacks ``key`` (or holds None there); a trial
+    that stopped before its grasp (no view, no candidate) counts as 0 where ``key`` is "oracle"."""
+    if not rows or not all(key in r for r in rows):
+        return None
+    return round(float(np.mean([bool(r[key] is not None) and float(value(r)) for r in rows])), 4)
 
 
 def markdown_table(summary: dict, command: str, title: str) -> str:
@@ -195,7 +214,10 @@ def markdown_table(summary: dict, command: str, title: str) -> str:
     labels = {"part_accuracy": "part selection", "segmentation_iou": "segmentation IoU",
               "task_success": "task success (lifted, contacts on the part)",
               "task_success_rise": "task success, rose > 15 cm (the paper's criterion)", "lifted": "lifted (any part)",
-              "on_part": "contacts on the part (lifted or not)"}
+              "on_part": "contacts on the part (lifted or not)",
+              "lying_flat": f"object lying flat (< {100 * FLAT_HEIGHT:.0f} cm high)",
+              "oracle_task_success": "any kept grasp does the task (oracle)",
+              "kept_task_success": "kept grasps that do the task"}
     for key in METRICS:
         if summary["average"][key] is None:
             if key == "segmentation_iou":
@@ -234,6 +256,9 @@ def main(argv=None) -> int:
     parser.add_argument("--part-samples", type=int, default=None,
                         help="heuristic grasps aimed at the part's points added to the candidates (default: the "
                         f"scenario's grasping.affordance.part_samples, {DEFAULT_PART_SAMPLES})")
+    parser.add_argument("--oracle", action="store_true",
+                        help="floating protocol only: execute every kept grasp, not only the evaluator's best (about "
+                        "k = 30 times the cost), and report how often any of them does the task: the stage's ceiling")
     parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     parser.add_argument("--out", default=None, help="write task_oriented.json / .md here (e.g. docs/results)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -242,6 +267,8 @@ def main(argv=None) -> int:
         parser.error("--trials and --workers must be >= 1")
     if args.part_samples is not None and args.part_samples < 0:
         parser.error(f"--part-samples must be >= 0, got {args.part_samples}")
+    if args.oracle and args.protocol != "floating":
+        parser.error("--oracle needs --protocol floating (the diagram runs one grasp per trial)")
     if args.model is not None:
         missing = [name for name in ("generator", "evaluator") if not (Path(args.model) / name).is_dir()]
         if missing:
@@ -250,7 +277,7 @@ def main(argv=None) -> int:
     command = shlex.join(["python", "-m", "dexdrake.affordance.evaluate",
                           *(argv if argv is not None else sys.argv[1:])])
     jobs = [(args.protocol, task, trial, args.seed, method, args.generator, args.evaluator, args.model,
-             args.part_samples)
+             args.part_samples, args.oracle)
             for method in args.filters for task in args.tasks for trial in range(args.trials)]
     records = {method: [] for method in args.filters}
     started = time.perf_counter()

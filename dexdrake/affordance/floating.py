@@ -7,7 +7,8 @@ grasp source (the heuristic sampler or DexGAN, CANDIDATES of them) plus, when as
 aimed at the part (`dexdrake.affordance.part_grasps`), after the scene check, each distinct candidate
 once, the KNN filter (`dexdrake.affordance.knn`, k = 30) on the part's cloud points, the
 DexEvaluator's best of the k executed by the floating-hand lift trial, and the hand's contacts per
-part read at its end.
+part read at its end. With ``oracle`` every one of the k is executed, in the evaluator's order, which
+measures the ceiling of the stage: whether any grasp it kept would have done the task.
 
 The part's cloud points here are the ground truth (each point's nearest part, `truth.true_point_parts`),
 not the label-image segmentation of the diagram (which the diagram protocol of
@@ -62,12 +63,17 @@ def on_part(contacts: dict, part: str) -> bool:
 
 def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method: str = "palm",
                             generator: str = "heuristic", model: str | None = None,
-                            part_samples: int | None = None) -> dict:
+                            part_samples: int | None = None, oracle: bool = False,
+                            num_nearest: int = DEFAULT_NUM_NEAREST) -> dict:
     """One trial (module docstring) -> the record `dexdrake.affordance.evaluate.summarize` reads.
     ``part_samples`` heuristic grasps aimed at the part's points join the candidates
     (`dexdrake.affordance.part_grasps`; None: the scenario default, DEFAULT_PART_SAMPLES).
     ``filter_method`` "none" is the baseline without the filter: every candidate of the generator
-    passes, none aimed at the part."""
+    passes, none aimed at the part. ``num_nearest``: the filter's k (the paper's 30). ``oracle``: execute
+    every kept grasp, not only the evaluator's best (about k times the cost), and add
+    ``record["oracle"]``: the number kept, and how many of them lift with the contacts on the part
+    (``task_success``; ``task_success_rise`` with the paper's criterion), lift at all, and the rank of
+    the evaluator's first that does the task (None: none does)."""
     from dexdrake.datagen.lift_trial import run_lift_trial
     from dexdrake.evaluation import grasps_camera_to_object, sample_scene, trial_rng, trial_seed_sequence
     from dexdrake.learning.bps import PointCloudError
@@ -90,7 +96,8 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
     part = table_part(verb, obj.family, obj.part_names, obj.family).part
     record = {"task": task, "trial": trial, "part": part, "part_correct": part == expected,
               "segmentation_iou": None, "lifted": False, "risen": False, "on_part": False, "task_success": False,
-              "hand_contacts": {}, "stable_pose_index": scene.stable_pose_index, "message": ""}
+              "hand_contacts": {}, "stable_pose_index": scene.stable_pose_index,
+              "resting_height_cm": round(100 * resting_height(obj, scene.X_WO), 2), "message": ""}
 
     def done(message: str) -> dict:
         record["message"] = message
@@ -129,18 +136,35 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
         kept_W = grasps_W
     else:
         kept_W, _ = knn.filter_grasps(grasps_W, points_W[part_mask], method=filter_method,
-                                      num_nearest=DEFAULT_NUM_NEAREST, object_points_W=points_W, part_mask=part_mask,
+                                      num_nearest=num_nearest, object_points_W=points_W, part_mask=part_mask,
                                       p_W_object=points_W.mean(axis=0))
     X_CentroidW = np.linalg.inv(X_WC @ X_CameraCentroid)
     kept_Centroid = kept_W.transformed(X_CentroidW, "centroid")
     scores = suite.sampler(None, "evaluator").scores(bps_vector, kept_Centroid)
-    best = kept_W.with_scores(scores).sorted_by_score()[:1]
-    grasp_O = grasps_camera_to_object(best.transformed(np.linalg.inv(X_WC), "camera"), scene.X_WO, X_WC)
-    result = run_lift_trial(obj, grasp_O.poses[0], grasp_O.joints[0], stable_pose_index=scene.stable_pose_index,
-                            yaw=scene.yaw, config=config.lift_config())
-    touching = on_part(result.hand_contacts, part)
+    ranked = kept_W.with_scores(scores).sorted_by_score()
+    outcomes = []
+    for rank in range(len(ranked) if oracle else 1):
+        grasp = ranked[rank:rank + 1]
+        grasp_O = grasps_camera_to_object(grasp.transformed(np.linalg.inv(X_WC), "camera"), scene.X_WO, X_WC)
+        result = run_lift_trial(obj, grasp_O.poses[0], grasp_O.joints[0], stable_pose_index=scene.stable_pose_index,
+                                yaw=scene.yaw, config=config.lift_config())
+        outcomes.append((result, on_part(result.hand_contacts, part)))
+    result, touching = outcomes[0]
     record.update(lifted=bool(result.success), on_part=touching, task_success=bool(result.success) and touching,
                   hand_contacts=result.hand_contacts, risen=bool(result.risen))
+    if oracle:
+        done_task = [bool(r.success) and t for r, t in outcomes]
+        record["oracle"] = {"kept": len(outcomes), "task_success": sum(done_task),
+                            "task_success_rise": sum(bool(r.risen) and t for r, t in outcomes),
+                            "lifted": sum(bool(r.success) for r, _ in outcomes),
+                            "first_success_rank": done_task.index(True) if any(done_task) else None}
     return done(f"{result.outcome} (rose {100 * result.object_rise:.1f} cm), contacts {result.hand_contacts}, "
                 f"{len(grasps_W)} distinct candidates past the scene check, best of {len(kept_W)} kept "
-                f"(score {float(best.scores[0]):.2f}); {result.note}")
+                f"(score {float(ranked.scores[0]):.2f}); {result.note}")
+
+
+def resting_height(obj, X_WO) -> float:
+    """Height (m) of ``obj`` at pose X_WO: the extent of its surface along world z."""
+    vertices_O = obj.surface_mesh().vertices
+    z_W = vertices_O @ np.asarray(X_WO)[2, :3] + np.asarray(X_WO)[2, 3]
+    return float(z_W.max() - z_W.min())
