@@ -514,6 +514,10 @@ def test_the_task_summary_reports_the_oracle_ceiling_and_the_flat_poses():
     assert summary["tasks"]["hammer use"]["oracle_task_success"] is None
     assert summary["average"]["lying_flat"] is None
     assert "oracle" not in markdown_table(summary, "cmd", "t")
+    # A task where some trial lacks the key gets a dash, the others their figure.
+    mixed = summarize([*records, {**plain[0], "task": "pan grab"}], ["hammer use", "pan grab"])
+    assert mixed["tasks"]["pan grab"]["oracle_task_success"] is None
+    assert "| any kept grasp does the task (oracle) | 50 % | - |" in markdown_table(mixed, "cmd", "t")
 
 
 def test_no_kept_grasp_lifts_a_hammer_lying_flat():

@@ -224,7 +224,8 @@ def markdown_table(summary: dict, command: str, title: str) -> str:
                 cells = " | ".join("truth" for _ in tasks)
                 lines.append(f"| {labels[key]} | {cells} | (ground-truth part points) |")
             continue
-        cells = [f"{100 * summary['tasks'][t][key]:.0f} %" for t in tasks]
+        cells = ["-" if summary["tasks"][t][key] is None else f"{100 * summary['tasks'][t][key]:.0f} %"
+                 for t in tasks]
         lines.append(f"| {labels[key]} | " + " | ".join(cells) + f" | **{100 * summary['average'][key]:.1f} %** |")
     trials = sorted({summary["tasks"][t]["trials"] for t in tasks})
     lines += ["", f"Trials per task: {', '.join(map(str, trials))}."]

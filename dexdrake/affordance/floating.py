@@ -98,6 +98,8 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
               "segmentation_iou": None, "lifted": False, "risen": False, "on_part": False, "task_success": False,
               "hand_contacts": {}, "stable_pose_index": scene.stable_pose_index,
               "resting_height_cm": round(100 * resting_height(obj, scene.X_WO), 2), "message": ""}
+    if oracle:
+        record["oracle"] = None  # a trial that stops before its grasps executes none
 
     def done(message: str) -> dict:
         record["message"] = message
