@@ -15,6 +15,13 @@
 #       --workers 2 --scenes-per-object 10
 #   dexdrake train all --data datasets/sim_train_v2 --out runs/model_v2 --config configs/sim_train_v2.yaml --resume
 #
+# Optional, for the task-oriented ranking (docs/affordance.md, "The stage's ceiling"): part-aimed proposals
+# labelled before the evaluator trains, and named beside the generator's in the evaluator's `proposals`
+# ("datasets/proposals_train,datasets/proposals_parts_train"; docs/dataset.md):
+#
+#   dexdrake datagen --proposals runs/model_v2/runs/generator --split train --out datasets/proposals_parts_train \
+#       --workers 2 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 20
+#
 # Keys are the fields of dexdrake.learning.recipes.TrainingRecipe; docs/training.md ("The fitting gate")
 # has the measurements behind every value.
 

@@ -188,6 +188,17 @@ def test_proposal_shards_read_back_with_their_scenes_and_proposers(tmp_path):
     with pytest.raises(DexdrakeError, match="no objects in split 'test'"):
         read_proposals(tmp_path, split="test")
 
+    # Several proposal datasets (the generator's, the part-aimed ones) read as one: an object's records merge.
+    other = tmp_path.parent / f"{tmp_path.name}_parts"
+    write_proposal_shard(other, "a_00-p00-s000", _proposals("a_00", 1, 2, rng), generator_version="test", seed=0)
+    write_proposal_shard(other, "b_00-p00-s000", _proposals("b_00", 2, 2, rng), generator_version="test", seed=0)
+    both = read_proposals(f"{tmp_path}, {other}")
+    assert [p.name for p in both] == ["a_00", "b_00"]
+    assert both[0].num_scenes == 6 and both[0].num_grasps == 14 and both[0].grasp_view.max() == 5
+    assert [p.num_grasps for p in read_proposals([other])] == [2, 4]
+    with pytest.raises(DexdrakeError, match="does not exist"):
+        read_proposals(f"{tmp_path},{tmp_path}_missing")
+
 
 # --- the proposal run ---------------------------------------------------------------------------
 
@@ -267,3 +278,35 @@ def test_a_proposal_run_on_two_local_worker_processes(tmp_path, capsys):
     assert summary["complete"] and summary["timing"]["workers"] == 2 and summary["shards"]["done"] == 2
     (proposals,) = read_proposals(out)
     assert proposals.num_scenes == 2 and proposals.num_grasps == summary["totals"]["trials"]
+
+
+def test_part_aimed_proposals_on_an_object_with_parts_and_none_on_one_without():
+    """--part-aimed-per-scene: heuristic grasps aimed at one named part the view sees, stored with the
+    proposer "part"; an object of one part gets none. A plan without them keeps its old plan.json form."""
+    from dexdrake.datagen import proposals as proposal_lib
+    from dexdrake.learning.proposal_data import PROPOSERS
+    from dexdrake.objects import get_object
+
+    model_dir = str(proposal_lib.resolve_model("pretrained"))
+    common = dict(poses_per_object=1, scenes_per_object=2, scenes_per_shard=2, generated_per_scene=0,
+                  heuristic_per_scene=0, part_aimed_per_scene=2, candidates=60, view_config=SMALL_VIEWS)
+    records, stats = {}, {}
+    for name in ("mug_00", "cylinder_00"):
+        settings, _ = proposal_lib.proposal_settings("pretrained", objects=(name,), **common)
+        (spec,) = proposal_lib.plan_proposals([get_object(name)], settings).shards
+        assert spec.num_grasps == 4 and settings.to_json()["part_aimed_per_scene"] == 2
+        records[name], stats[name] = proposal_lib.generate_proposal_shard(spec, settings, model_dir)
+    mug = records["mug_00"]
+    assert 1 <= mug.num_grasps <= 4 and set(mug.grasp_proposer) == {PROPOSERS.index("part")}
+    assert stats["mug_00"]["part_passed_check"] >= mug.num_grasps and stats["mug_00"]["heuristic_candidates"] == 0
+    # Stored in the object frame like every proposal: the palm within a hand's reach of the mug's surface.
+    surface = get_object("mug_00").surface_mesh()
+    distances = np.linalg.norm(surface.vertices[None] - mug.record.grasp_translations[:, None], axis=2).min(axis=1)
+    assert np.all(distances < 0.15), distances
+    assert records["cylinder_00"].num_grasps == 0 and stats["cylinder_00"]["part_candidates"] == 0  # one part
+
+    plain, _ = proposal_lib.proposal_settings("pretrained", objects=("mug_00",), generated_per_scene=1)
+    assert "part_aimed_per_scene" not in plain.to_json()
+    with pytest.raises(DexdrakeError, match="--part-aimed-per-scene"):
+        proposal_lib.plan_proposals([get_object("mug_00")], proposal_lib.ProposalSettings(
+            objects=("mug_00",), generated_per_scene=0, heuristic_per_scene=0))

@@ -11,7 +11,7 @@ from dexdrake.cli.arguments import MAX_SEED, float_range, int_range, positive_in
 
 # Flags only a proposal run reads (argparse dest), and their defaults (dexdrake.datagen.proposals.ProposalSettings).
 PROPOSAL_FLAGS = {"scenes_per_object": 40, "scenes_per_shard": 4, "generated_per_scene": 8, "heuristic_per_scene": 4,
-                  "candidates": 200, "approach_distance": 0.025}
+                  "part_aimed_per_scene": 0, "candidates": 200, "approach_distance": 0.025}
 
 
 def register(subparsers) -> None:
@@ -68,6 +68,11 @@ def register(subparsers) -> None:
     proposals.add_argument("--heuristic-per-scene", type=int_range(0, 10_000), default=None, metavar="N",
                            help=f"heuristic grasps kept after the scene check and executed per scene "
                                 f"(default {PROPOSAL_FLAGS['heuristic_per_scene']})")
+    proposals.add_argument("--part-aimed-per-scene", type=int_range(0, 10_000), default=None, metavar="N",
+                           help="heuristic grasps aimed at one named part of the object (a random part the view "
+                                "sees), kept after the scene check and executed per scene, as the task-oriented stage "
+                                "adds them; objects with one part get none (default "
+                                f"{PROPOSAL_FLAGS['part_aimed_per_scene']})")
     proposals.add_argument("--candidates", type=int_range(1, 100_000), default=None, metavar="N",
                            help=f"candidates drawn per scene and method before the scene check "
                                 f"(default {PROPOSAL_FLAGS['candidates']}, dexdrake evaluate's batch)")

@@ -23,7 +23,8 @@ def register(subparsers) -> None:
                         help="generator (default): MAGD and coverage; evaluator: ROC AUC and, per scene, the evaluator's "
                              "pick against the best of the same candidates, on a proposal dataset "
                              "(dexdrake datagen --proposals) of held-out objects")
-    parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards; a proposal dataset for evaluator)")
+    parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards; for evaluator a proposal "
+                        "dataset, or several separated by commas)")
     parser.add_argument("--model", default=None,
                         help="a generator/ffhnet checkpoint, or a training --out directory (required for generator); "
                              "evaluator: an evaluator checkpoint or a model folder with evaluator/ (default: the shipped model)")

@@ -78,8 +78,9 @@ def register(subparsers) -> None:
                         help="evaluator only: share of the hard negatives made by pushing a lifted grasp 2-5 cm "
                              "into the object along its approach axis (default 0, the paper's mix)")
     parser.add_argument("--proposals", default=None, metavar="DIR",
-                        help="evaluator only: a proposal dataset (dexdrake datagen --proposals) whose executed "
-                             "proposals of the split's objects join the mix, paired with their own scenes")
+                        help="evaluator only: a proposal dataset (dexdrake datagen --proposals; several separated by "
+                             "commas) whose executed proposals of the split's objects join the mix, paired with their "
+                             "own scenes")
     parser.add_argument("--proposal-share", type=fraction, default=None, metavar="FRACTION",
                         help="evaluator only: the share of every epoch's items that are proposals (default 0.3)")
     parser.add_argument("--mix-poses", action="store_const", const=True, default=None,

@@ -15,6 +15,10 @@ pose's scenes are cut into shards of at most ``scenes_per_shard``. One scene of 
    random subset) are kept;
 3. the heuristic sampler draws ``candidates`` grasps on the observed cloud (as the heuristic methods
    do), the same check runs, and the first ``heuristic_per_scene`` survivors are kept;
+3b. with ``part_aimed_per_scene`` and an object of several named parts: one part the view sees (at
+   least MIN_PART_POINTS of its points, chosen at random), the heuristic sampler's ``candidates`` grasps
+   aimed at its points (`dexdrake.affordance.part_grasps`, as the task-oriented stage adds them), the
+   same check, and the first ``part_aimed_per_scene`` survivors are kept;
 4. every kept grasp is executed by the lift trial at the scene's resting pose and yaw, by the guarded
    approach of `dexdrake evaluate` (``approach_distance`` behind the grasp; the labels are those of the
    benchmark's execution).
@@ -100,6 +104,9 @@ class ProposalSettings:
     generated_per_scene: int = 8
     # Heuristic grasps kept (after the scene check) and executed per scene.
     heuristic_per_scene: int = 4
+    # Heuristic grasps aimed at one named part (module docstring, step 3b) kept and executed per scene;
+    # objects with one part get none. Not stored in plan.json while 0 (plans made before it stay valid).
+    part_aimed_per_scene: int = 0
     # Candidates drawn per scene and method before the scene check (dexdrake evaluate's batch).
     candidates: int = 200
     # The guarded approach of the executing lift trial (m); dexdrake evaluate's default.
@@ -115,6 +122,8 @@ class ProposalSettings:
 
     def to_json(self) -> dict:
         data = dc.asdict(self)
+        if not data["part_aimed_per_scene"]:
+            del data["part_aimed_per_scene"]
         data["kind"] = "proposals"
         data["objects"] = list(self.objects)
         data["view_config"] = {key: list(value) if isinstance(value, tuple) else value
@@ -166,17 +175,17 @@ def plan_proposals(objects, settings: ProposalSettings) -> ProposalPlan:
                          ("view attempts", settings.max_view_attempts)):
         if value < 1:
             raise DexdrakeError(f"{label} must be at least 1 (got {value})")
-    if settings.generated_per_scene < 0 or settings.heuristic_per_scene < 0 or \
-            settings.generated_per_scene + settings.heuristic_per_scene < 1:
-        raise DexdrakeError("keep at least one grasp per scene: --generated-per-scene and --heuristic-per-scene are "
-                            f">= 0 and not both 0 (got {settings.generated_per_scene}, {settings.heuristic_per_scene})")
+    counts = (settings.generated_per_scene, settings.heuristic_per_scene, settings.part_aimed_per_scene)
+    if min(counts) < 0 or sum(counts) < 1:
+        raise DexdrakeError("keep at least one grasp per scene: --generated-per-scene, --heuristic-per-scene and "
+                            f"--part-aimed-per-scene are >= 0 and not all 0 (got {', '.join(map(str, counts))})")
     if not math.isfinite(settings.approach_distance) or settings.approach_distance < 0:
         raise DexdrakeError(f"the approach distance must be >= 0 m (got {settings.approach_distance})")
     if not objects:
         raise DexdrakeError("no objects to propose grasps for; pass --objects NAMES or a split with objects")
     if len(objects) != len(settings.objects):
         raise ValueError("plan_proposals needs one ObjectModel per entry of settings.objects")
-    per_scene = settings.generated_per_scene + settings.heuristic_per_scene
+    per_scene = sum(counts)
     shards, stems = [], {}
     for source, obj in zip(settings.objects, objects):
         stem = shard_lib._shard_stem(obj.name)
@@ -202,6 +211,10 @@ def plan_proposals(objects, settings: ProposalSettings) -> ProposalPlan:
 
 
 # --- one shard (runs on a Dask worker) ------------------------------------------------------------
+
+# A part is aimed at only when the scene's cloud holds at least this many of its points.
+MIN_PART_POINTS = 20
+
 
 # Per worker process: the loaded MethodSuite of (model directory, fingerprint, config).
 _SUITES: dict = {}
@@ -236,6 +249,30 @@ def _scene(obj, renderer, spec, rng, config, index: int):
             scene = TrialScene(obj.name, index, spec.stable_pose_index, spec.yaw, renderer.X_WO, X_WCamera, points_Camera)
             return _with_depth(scene, renderer) if config.scene_check else scene
     return None
+
+
+def _part_aimed(obj, scene, suite, settings: ProposalSettings, rng: np.random.Generator, stats: dict):
+    """The scene's part-aimed proposals in O (step 3b of the module docstring), or None when the view
+    sees no part well enough or none passes the check; counts into ``stats``."""
+    from dexdrake.affordance.part_grasps import part_grasps  # lazy: open3d, only for part-aimed runs
+    from dexdrake.affordance.truth import true_point_parts
+
+    X_WC = np.asarray(scene.X_WCamera, dtype=float)
+    points_W = scene.points_Camera @ X_WC[:3, :3].T + X_WC[:3, 3]
+    labels = true_point_parts(obj, scene.X_WO, points_W)
+    visible = [k for k in range(len(obj.part_names)) if np.count_nonzero(labels == k) >= MIN_PART_POINTS]
+    if not visible:
+        return None
+    part = int(rng.choice(visible))
+    aimed_W = part_grasps(points_W, labels == part, settings.candidates, rng, p_W_camera=X_WC[:3, 3], table_height=0.0)
+    stats["part_candidates"] += len(aimed_W)
+    if not len(aimed_W):
+        return None
+    passed = suite._checked(aimed_W.transformed(np.linalg.inv(X_WC), "camera"), scene, None, {})
+    stats["part_passed_check"] += len(passed)
+    if not len(passed):
+        return None
+    return grasps_camera_to_object(passed[:settings.part_aimed_per_scene], scene.X_WO, X_WC)
 
 
 def generate_proposal_shard(spec: shard_lib.ShardSpec, settings: ProposalSettings, model_dir: str):
@@ -282,6 +319,11 @@ def generate_proposal_shard(spec: shard_lib.ShardSpec, settings: ProposalSetting
             if passed is not None and len(passed):
                 stats["heuristic_passed_check"] += len(passed)
                 kept.append((1, grasps_camera_to_object(passed[:settings.heuristic_per_scene], X_WO, scene.X_WCamera)))
+        if settings.part_aimed_per_scene and len(obj.part_names) > 1:
+            part_seq, = sequence.spawn(1)
+            aimed = _part_aimed(obj, scene, suite, settings, np.random.default_rng(part_seq), stats)
+            if aimed is not None:
+                kept.append((PROPOSERS.index("part"), aimed))
         view = len(views["bps"])
         views["bps"].append(np.asarray(bps_vector, dtype=np.float32))
         views["X_CO"].append(X_CO)
@@ -536,8 +578,9 @@ def proposal_summary_markdown(summary: dict) -> str:
     for name, row in totals["proposers"].items():
         lines.append(f"| {name} | {row['trials']} | {row['lifted']} | {row['lifted_rate']:.1%} | {row['risen_rate']:.1%} | "
                      f"{row['check_pass_rate']:.1%} |")
-    lines += ["", "## Per object", "", "| object | split | scenes | scenes with a lift | generator lifted | heuristic lifted |",
-              "|---|---|---:|---:|---:|---:|"]
+    lines += ["", "## Per object", "",
+              "| object | split | scenes | scenes with a lift | " + " | ".join(f"{name} lifted" for name in PROPOSERS) + " |",
+              "|---|---|---:|---:|" + "---:|" * len(PROPOSERS)]
     for name, entry in summary["per_object"].items():
         cells = [f"{row['lifted']} / {row['trials']}" for row in entry["proposers"].values()]
         lines.append(f"| {name} | {entry['split']} | {entry['scenes']} | {entry['scenes_with_a_lift']} | " + " | ".join(cells) + " |")

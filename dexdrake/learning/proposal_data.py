@@ -28,7 +28,9 @@ from dexdrake.errors import DexdrakeError
 from dexdrake.learning.dataset import SHARD_SUFFIX, DatasetWriter, ObjectRecord, _merge, _read_shard, _shard_paths
 
 # The methods that propose grasps; the code stored per grasp is the index into this tuple.
-PROPOSERS = ("generator", "heuristic")
+# "part": heuristic grasps aimed at one named part of the object (`--part-aimed-per-scene`), as the
+# task-oriented stage adds them (dexdrake.affordance.part_grasps).
+PROPOSERS = ("generator", "heuristic", "part")
 VIEW_DATASET = "view"
 PROPOSER_DATASET = "proposer"
 # The shard attribute that marks a proposal shard (its value: the writer's version string).
@@ -147,20 +149,40 @@ def merge_proposals(parts: list[ProposalRecord]) -> ProposalRecord:
 
 def read_proposals(directory, split: str | None = None) -> list[ProposalRecord]:
     """The proposal dataset in `directory`: one ProposalRecord per object (its shards merged in name
-    order), sorted by object name; only `split`'s objects when given (DexdrakeError when none)."""
-    directory = Path(directory)
-    if not directory.is_dir():
-        raise DexdrakeError(f"proposal dataset {directory} does not exist; make it with `dexdrake datagen --proposals MODEL --out DIR`")
-    paths = _shard_paths(directory)
-    if not paths:
-        raise DexdrakeError(f"proposal dataset {directory} has no *{SHARD_SUFFIX} shards; run `dexdrake datagen --proposals MODEL --out {directory}`")
+    order), sorted by object name; only `split`'s objects when given (DexdrakeError when none).
+
+    `directory` may name several proposal datasets, as a list or one string separated by commas
+    ("datasets/proposals_train,datasets/proposals_parts_train"): an object's records of all of them
+    merge into one, in the order given."""
+    directories = proposal_directories(directory)
     by_name: dict[str, list[ProposalRecord]] = {}
-    for path in paths:
-        _, proposals = read_proposal_shard(path)
-        by_name.setdefault(proposals.name, []).append(proposals)
+    for folder in directories:
+        if not folder.is_dir():
+            raise DexdrakeError(f"proposal dataset {folder} does not exist; make it with `dexdrake datagen --proposals MODEL --out DIR`")
+        paths = _shard_paths(folder)
+        if not paths:
+            raise DexdrakeError(f"proposal dataset {folder} has no *{SHARD_SUFFIX} shards; run `dexdrake datagen --proposals MODEL --out {folder}`")
+        for path in paths:
+            _, proposals = read_proposal_shard(path)
+            by_name.setdefault(proposals.name, []).append(proposals)
     merged = [merge_proposals(by_name[name]) for name in sorted(by_name)]
     if split is not None:
         merged = [p for p in merged if p.split == split]
         if not merged:
-            raise DexdrakeError(f"proposal dataset {directory} has no objects in split {split!r}")
+            names = ", ".join(map(str, directories))
+            raise DexdrakeError(f"proposal dataset {names} has no objects in split {split!r}")
     return merged
+
+
+def proposal_directories(directory) -> list[Path]:
+    """The folders a proposals argument names: a path, a list of them, or a comma-separated string."""
+    if isinstance(directory, str):
+        parts = directory.split(",")
+    elif isinstance(directory, Path):
+        parts = [directory]
+    else:
+        parts = list(directory)
+    folders = [Path(str(part).strip()) for part in parts if str(part).strip()]
+    if not folders:
+        raise DexdrakeError(f"no proposal dataset named in {directory!r}")
+    return folders

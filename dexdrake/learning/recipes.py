@@ -74,7 +74,8 @@ class TrainingRecipe:
     # evaluator only: share (0-1) of the hard negatives made by pushing a lifted grasp into the object.
     approach_negatives: float = 0.0
     # evaluator only: a proposal dataset (`dexdrake datagen --proposals`, a directory relative to where the
-    # command runs) whose executed proposals of `split`'s objects join the mix; null: none.
+    # command runs; several separated by commas) whose executed proposals of `split`'s objects join the
+    # mix; null: none.
     proposals: typing.Optional[str] = None
     # evaluator only: the share (0-1, exclusive) of every epoch's items that are proposals (with `proposals`).
     proposal_share: float = 0.3
