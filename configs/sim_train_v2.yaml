@@ -20,7 +20,7 @@
 # ("datasets/proposals_train,datasets/proposals_parts_train"; docs/dataset.md):
 #
 #   dexdrake datagen --proposals runs/model_v2/runs/generator --split train --out datasets/proposals_parts_train \
-#       --workers 2 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 20
+#       --workers 2 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10
 #
 # Keys are the fields of dexdrake.learning.recipes.TrainingRecipe; docs/training.md ("The fitting gate")
 # has the measurements behind every value.
