@@ -575,14 +575,18 @@ def proposal_summary_markdown(summary: dict) -> str:
         "", "| proposer | trials | lifted | lifted rate | rose > 15 cm | candidates passing the scene check |",
         "|---|---:|---:|---:|---:|---:|",
     ]
-    for name, row in totals["proposers"].items():
+    # The proposers the run used (a part-aimed run has neither generated nor heuristic proposals).
+    shown = [name for name, row in totals["proposers"].items() if row["candidates"] or row["trials"]] or list(PROPOSERS)
+    for name in shown:
+        row = totals["proposers"][name]
         lines.append(f"| {name} | {row['trials']} | {row['lifted']} | {row['lifted_rate']:.1%} | {row['risen_rate']:.1%} | "
                      f"{row['check_pass_rate']:.1%} |")
     lines += ["", "## Per object", "",
-              "| object | split | scenes | scenes with a lift | " + " | ".join(f"{name} lifted" for name in PROPOSERS) + " |",
-              "|---|---|---:|---:|" + "---:|" * len(PROPOSERS)]
+              "| object | split | scenes | scenes with a lift | " + " | ".join(f"{name} lifted" for name in shown) + " |",
+              "|---|---|---:|---:|" + "---:|" * len(shown)]
     for name, entry in summary["per_object"].items():
-        cells = [f"{row['lifted']} / {row['trials']}" for row in entry["proposers"].values()]
+        cells = [f"{entry['proposers'][proposer]['lifted']} / {entry['proposers'][proposer]['trials']}"
+                 for proposer in shown]
         lines.append(f"| {name} | {entry['split']} | {entry['scenes']} | {entry['scenes_with_a_lift']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
