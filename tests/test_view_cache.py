@@ -72,3 +72,23 @@ def test_a_view_that_renders_differently_is_refused(dataset):
         group["views/X_CO"][...] = X_CO
     with pytest.raises(DexdrakeError, match="renders differently"):
         view_cache.render_view_cache(dataset)
+
+
+def test_a_resting_pose_this_machine_solves_another_way_renders_as_the_shard_recorded_it(dataset, monkeypatch):
+    """Another trimesh / qhull can turn a near-symmetric object's stable pose about its own axes; the
+    cache then renders the rotation the shard's views recorded, and still checks every centroid."""
+    from dexdrake.objects.model import ObjectModel
+
+    original = open_dataset(dataset).objects[0]
+    view_cache.compact_dataset(dataset)
+    view_cache_path(_shard(dataset)).unlink()
+    solved = ObjectModel.stable_poses
+    turn = np.eye(4)
+    turn[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]  # 90 deg about O's z
+
+    def turned(self, max_count=8):
+        return [(X_TO @ turn, probability) for X_TO, probability in solved(self, max_count)]
+
+    monkeypatch.setattr(ObjectModel, "stable_poses", turned)
+    assert view_cache.render_view_cache(dataset)["rendered_views"] == original.num_views
+    np.testing.assert_allclose(open_dataset(dataset).objects[0].view_bps, original.view_bps, atol=1e-6)

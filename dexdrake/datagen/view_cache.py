@@ -8,6 +8,9 @@ the attribute ``views_bps = "view-cache"``; its BPS lives in ``<dataset>/.view-c
 compact shards (20,000 views of 4096 float32 distances are 330 MB; their poses are 2 MB) and
 `dexdrake datagen --out DIR --render-views` renders the cache on a fresh clone; each rendered view is
 checked against the X_CO the shard stored, so a cache never silently differs from the generated data.
+Where this machine's stable-pose solver turns a near-symmetric object's resting pose another way than
+the generating machine's did (trimesh / qhull versions: 237 of sim_train_v2's 1,278 shards), the object
+rests as the shard's views recorded it (R_WO = R_WCamera · R_CO) and the centroid check still applies.
 """
 
 from __future__ import annotations
@@ -130,7 +133,12 @@ def render_shard_cache(path, source: str | None = None, view_config: dict | None
     for name, (X_WCameras, X_COs) in groups.items():
         obj = get_object(source or name)
         X_TO = obj.stable_poses()[int(attributes["meta_stable_pose_index"])][0]
-        renderer = ViewRenderer(obj, object_pose_on_table(X_TO, float(attributes["meta_yaw"])), config)
+        X_WO = object_pose_on_table(X_TO, float(attributes["meta_yaw"]))
+        if len(X_COs) and not np.allclose(_stored_rotation(X_WCameras[0], X_COs[0]), X_WO[:3, :3], atol=X_CO_TOLERANCE):
+            # This machine's stable-pose solver turned the pose another way (trimesh / qhull versions differ
+            # on near-symmetric hulls): rest the object as the shard recorded it instead.
+            X_WO = _recorded_pose_on_table(obj, X_WCameras, X_COs, path)
+        renderer = ViewRenderer(obj, X_WO, config)
         features = np.zeros((len(X_WCameras), bps_lib.NUM_BASIS_POINTS), dtype=np.float32)
         for k, (X_WCamera, X_CO) in enumerate(zip(X_WCameras, X_COs)):
             view, reason = renderer.view(X_WCamera, basis=basis)
@@ -141,6 +149,28 @@ def render_shard_cache(path, source: str | None = None, view_config: dict | None
         arrays[name] = features
     _write_cache(view_cache_path(path), arrays)
     return sum(len(value) for value in arrays.values())
+
+
+def _stored_rotation(X_WCamera, X_CO) -> np.ndarray:
+    """R_WO of a stored view: the centroid frame has the camera's axes, so R_WO = R_WCamera · R_CO."""
+    return np.asarray(X_WCamera, dtype=float)[:3, :3] @ np.asarray(X_CO, dtype=float)[:3, :3]
+
+
+def _recorded_pose_on_table(obj, X_WCameras, X_COs, path) -> np.ndarray:
+    """X_WO (4, 4) of the object as shard ``path`` recorded it: the views' stored rotation, placed on the
+    table as `dexdrake.objects.stable` places a resting pose (lowest hull point at z = 0, the centre
+    of mass above the table origin, which the yaw turns about)."""
+    rotations = [_stored_rotation(X_WCamera, X_CO) for X_WCamera, X_CO in zip(X_WCameras, X_COs)]
+    if any(not np.allclose(R, rotations[0], atol=X_CO_TOLERANCE) for R in rotations[1:]):
+        raise DexdrakeError(f"the views of shard {path} record different object rotations; its views cannot be "
+                            "rendered again: regenerate the shard")
+    R_WO = rotations[0]
+    X_WO = np.eye(4)
+    X_WO[:3, :3] = R_WO
+    p_WScm = R_WO @ obj.mass_properties().p_OScm
+    X_WO[:2, 3] = -p_WScm[:2]
+    X_WO[2, 3] = -(np.asarray(obj.surface_mesh().convex_hull.vertices) @ R_WO.T)[:, 2].min()
+    return X_WO
 
 
 def render_view_cache(directory, progress: bool = False) -> dict:
