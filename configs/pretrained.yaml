@@ -1,51 +1,86 @@
 # The recipes of the shipped model (dexdrake/learning/pretrained/, its README is the model card): one
-# named recipe per network folder, each the settings of one `dexdrake train` run on datasets/sim_train.
+# named recipe per network folder, each the settings of one `dexdrake train` run on datasets/sim_train_v2
+# (the datasheet lift trial's data, docs/dataset.md).
 #
-#   dexdrake train all --data datasets/sim_train --out runs/model --config configs/pretrained.yaml
+#   dexdrake datagen --out datasets/sim_train_v2 --render-views          # the view cache, ~12 min, once
+#   dexdrake train all --data datasets/sim_train_v2 --out runs/model --config configs/pretrained.yaml
 #
 # writes the whole model folder (generator/, discriminator/, evaluator/, ffhnet/; the runs under
-# runs/model/runs/NAME). One network at a time:
+# runs/model/runs/NAME; about 50 + 45 + 40 minutes on one thread each, the first two side by side). The
+# evaluator learns from executed proposals of a generator of this file's `generator` recipe, labelled
+# before it trains (the shipped evaluator's: datasets/proposals_train and datasets/proposals_parts_train):
 #
-#   dexdrake train gan --data datasets/sim_train --out runs/gan --config configs/pretrained.yaml --config_name generator
-#   dexdrake train evaluator --data datasets/sim_train --out runs/evaluator --config configs/pretrained.yaml
-#   dexdrake train vae --data datasets/sim_train --out runs/ffhnet --config configs/pretrained.yaml
+#   dexdrake train gan --data datasets/sim_train_v2 --out runs/model/runs/generator \
+#       --config configs/pretrained.yaml --config_name generator [--resume]
+#   dexdrake datagen --proposals runs/model/runs/generator --split train --out datasets/proposals_train \
+#       --workers 2                                   # 40 scenes x (8 generated + 4 heuristic) per object
+#   dexdrake datagen --proposals runs/model/runs/generator --split train --out datasets/proposals_parts_train \
+#       --workers 2 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10
+#   dexdrake train all --data datasets/sim_train_v2 --out runs/model --config configs/pretrained.yaml --resume
+#
+#   dexdrake bench gate --steps 6000                  # the fitting gate of the generator recipe (passes)
 #
 # Keys are the fields of dexdrake.learning.recipes.TrainingRecipe; --config_text and the command-line
-# flags override them. Why each value departs from the paper's: the model card and docs/training.md.
+# flags override them. docs/training.md ("The fitting gate", "The retrain on the complete data") has the
+# measurements behind every value.
 
-# generator/ and discriminator/: DexGAN. Shipped at the epoch-15 snapshot: the lowest training distance
-# loss of the snapshots saved every 5 epochs (the run was stopped after epoch 19; the loss rose after 15).
+# generator/ and discriminator/: the set generator (128 slots), the recipe that passes the fitting gate:
+# 97.5 % precision / 99.9 % coverage in 6,000 steps on spray_bottle_00@pose0 (at batch 8 with 4
+# discriminator slots per view: 94 % / 93 %; docs/training.md). Every positive of a
+# view's resting pose is assigned a slot at every visit (positives_per_item = slots; larger groups give
+# a random 128 each epoch). Batch 32, as the pilot on 881 shards that generalised (docs/training.md): one
+# CPU thread trains a view in 15 ms at batch 32, 33-40 ms at batch 8 (measured beside datagen). The
+# discriminator still trains (the `+discriminator` scorer), on two slots per view: its term is off in the
+# generator's loss, as on the gate, so it does not change the generator's updates.
 generator:
   model: gan
-  keep: lowest:loss_distance
-  store_half: true
-  distance_target: chamfer
-  latent_samples: 16
-  positives_per_item: 16
-  learning_rate: 5.0e-4
-  samples_per_view: 2
+  slots: 128
+  positives_per_item: 128
+  latent_samples: 2
+  normalization: layer
+  adversarial_weight: 0.0
+  learning_rate: 1.0e-3
+  learning_rate_schedule: cosine
+  weight_decay: 0.0
+  batch_size: 32
   epochs: 30
+  # A resumable state every 2 epochs (~10 minutes on this machine): a run spans sessions.
+  checkpoint_every: 2
+  keep: last
+  store_half: true
   threads: 1
 
-# evaluator/: the DexEvaluator, batch 256 (with the paper's 1024 it learnt only the class prior).
+# evaluator/: the DexEvaluator at the shipped recipe's schedule, with 30 % of every epoch's items drawn
+# from the generator's own executed proposals (and the heuristic's, on the same scenes), so that it ranks
+# what it will be shown (issue 10, part 3; docs/training.md).
 evaluator:
   model: evaluator
+  proposals: datasets/proposals_train,datasets/proposals_parts_train
+  proposal_share: 0.3
   store_half: true
   epochs: 30
   batch_size: 256
   threads: 1
 
-# ffhnet/: the FFHNet cVAE (its decoder is shipped, checkpoints.save_decoder).
+# ffhnet/: the FFHNet cVAE (its decoder is shipped), the least collapsed of the recipes measured on the
+# gate (docs/training.md, "FFHNet on the gate"): LayerNorm, the cosine fall, the KL weight 1e-4 warmed up
+# over the first half of the run. Every cVAE recipe tried stays collapsed on the gate's group (samples
+# 0.3-2.4 mm apart where its lifted grasps are 77 mm apart); this one is the fairest comparison we have.
 ffhnet:
   model: vae
-  store_half: true
-  batch_size: 32
+  normalization: layer
   learning_rate: 5.0e-4
+  learning_rate_schedule: cosine
+  kl_weight: 1.0e-4
+  kl_warmup_epochs: 15
+  batch_size: 32
   samples_per_view: 2
   epochs: 30
+  store_half: true
   threads: 1
 
-# The vanilla cGAN of the ablation (not shipped; `train all` skips it).
+# The vanilla cGAN of the ablation (not shipped; `train all` skips it): the paper's architecture with no
+# distance losses, the first data set's settings (not rerun on datasets/sim_train_v2).
 cgan:
   model: gan
   distance_losses: false

@@ -131,11 +131,12 @@ def test_layer_norm_generator_is_per_sample_and_runs_unfolded():
 
 
 @pytest.mark.slow
-def test_the_next_generator_recipe_passes_the_gate():
-    """configs/sim_train_v2.yaml's generator on the default group: 6,000 steps at batch 32, 37 minutes at
-    2.7 steps/s on one thread of a 2-core machine that also ran a two-worker datagen."""
+def test_the_shipped_generator_recipe_passes_the_gate():
+    """configs/pretrained.yaml's generator (the shipped one's recipe) on the default group: 6,000 steps at
+    batch 32, 37 minutes at 2.7 steps/s on one thread of a 2-core machine that also ran a two-worker
+    datagen. Needs the training split's view cache (`dexdrake datagen --out datasets/sim_train_v2 --render-views`)."""
     data = REPOSITORY / "datasets" / "sim_train_v2"
-    recipe = recipes.load_recipe("gan", filename=REPOSITORY / "configs" / "sim_train_v2.yaml", name="generator")
+    recipe = recipes.load_recipe("gan", filename=REPOSITORY / "configs" / "pretrained.yaml", name="generator")
     result = gate.run_gate(gate.load_group(data), recipe, steps=6000)
     assert result.scores.precision >= gate.PRECISION_TARGET and result.scores.coverage >= gate.COVERAGE_TARGET, result.to_dict()
 

@@ -1,6 +1,7 @@
 """The shipped model (dexdrake/learning/pretrained/): it loads by default everywhere, and it has learnt.
 
-The learnt-behaviour checks use the committed test split (datasets/sim_test/, objects never trained on):
+The learnt-behaviour checks use the committed test split (datasets/sim_test_v2/, objects never trained on;
+its compact shards' view cache is rendered into a temporary copy):
 the shipped generator must place its grasps far closer to the lifted grasps of each view than an
 untrained network does, and the shipped evaluator must rank lifted grasps above failed ones.
 """
@@ -8,6 +9,7 @@ untrained network does, and the shipped evaluator must rank lifted grasps above 
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -19,21 +21,37 @@ from dexdrake.learning.inference import FastEvaluator, GraspModel
 from dexdrake.learning.networks import DexGenerator
 from dexdrake.paths import pretrained_dir
 
-TEST_SPLIT = Path(__file__).resolve().parent.parent / "datasets" / "sim_test"
+TEST_SPLIT = Path(__file__).resolve().parent.parent / "datasets" / "sim_test_v2"
 SHIPPED = (("generator", "generator"), ("discriminator", "discriminator"), ("evaluator", "evaluator"),
            ("ffhnet", "ffhnet"))
 
 
 @pytest.fixture(scope="module")
-def test_split():
-    return dataset.open_dataset(TEST_SPLIT)
+def test_split_dir(tmp_path_factory) -> Path:
+    """A copy of the committed test split with its view cache rendered (~30 ms a view)."""
+    from dexdrake.datagen import view_cache
+
+    copy = tmp_path_factory.mktemp("sim_test_v2")
+    for path in TEST_SPLIT.iterdir():
+        if path.is_file():
+            shutil.copy(path, copy / path.name)
+    cache = TEST_SPLIT / dataset.VIEW_CACHE_DIR
+    if cache.is_dir():  # rendered here before: reuse it
+        shutil.copytree(cache, copy / dataset.VIEW_CACHE_DIR)
+    view_cache.render_view_cache(copy)
+    return copy
+
+
+@pytest.fixture(scope="module")
+def test_split(test_split_dir):
+    return dataset.open_dataset(test_split_dir)
 
 
 def test_shipped_checkpoints_load_small_and_say_how_they_were_made():
     for folder, kind in SHIPPED:
         network = checkpoints.load(pretrained_dir() / folder, expected_kind=kind)
         assert network.config.bps_dim == 4096
-        assert network.checkpoint_metadata["dataset"] == "datasets/sim_train"
+        assert network.checkpoint_metadata["dataset"] == "datasets/sim_train_v2"
         assert network.checkpoint_metadata["epoch"] >= 1
     size = sum(path.stat().st_size for path in pretrained_dir().rglob("*") if path.is_file())
     assert size < 70e6, f"the shipped model is {size / 1e6:.1f} MB"
@@ -66,14 +84,18 @@ def test_shipped_generator_places_grasps_near_lifted_ones_of_unseen_objects(test
     assert trained_result.rotation_mean < untrained_result.rotation_mean
 
 
-def test_shipped_generator_uses_its_latent():
-    """Different z, different grasps: the ranked methods choose among real alternatives."""
+def test_shipped_generator_proposes_distinct_alternatives(test_split):
+    """Many different grasps per cloud, so the ranked methods choose among real alternatives. The set
+    generator returns its existing slots, and few exist where an object has few lifted grasps (the
+    banana: 2), so the check is over the first 8 test objects' first views."""
     shipped = checkpoints.load(pretrained_dir() / "generator", "generator")
-    bps = torch.from_numpy(dataset.open_dataset(TEST_SPLIT).objects[0].view_bps[0].astype(np.float32))
-    with torch.no_grad():
-        sample = shipped.sample(bps.unsqueeze(0), 100, torch.Generator().manual_seed(0))
-    spread = sample.translation.std(dim=0).mean().item()
-    assert spread > 0.01, f"the generator ignores z: translations spread {spread * 1000:.1f} mm"
+    spreads = []
+    for record in test_split.objects[:8]:
+        bps = torch.from_numpy(record.view_bps[0].astype(np.float32))
+        with torch.no_grad():
+            sample = shipped.sample(bps.unsqueeze(0), 100, torch.Generator().manual_seed(0))
+        spreads.append(sample.translation.std(dim=0).mean().item())
+    assert np.median(spreads) > 0.01, f"translations spread {np.round(np.array(spreads) * 1000, 1)} mm"
 
 
 def test_shipped_evaluator_ranks_lifted_above_failed_grasps_of_unseen_objects(test_split):

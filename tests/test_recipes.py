@@ -20,11 +20,15 @@ def test_the_shipped_recipes_load_and_match_the_shipped_checkpoints():
     _, _, metadata = checkpoints.read_config(pretrained_dir() / "generator")
     assert (generator.distance_target, generator.latent_samples, generator.split, generator.seed) == (
         metadata["distance_target"], metadata["latent_samples"], metadata["split"], metadata["seed"])
-    assert generator.learning_rate == 5e-4 and generator.epochs == 30 and generator.batch_size == 32
+    assert (generator.slots, generator.normalization) == (metadata["recipe"]["slots"], metadata["recipe"]["normalization"])
+    assert generator.slots == 128 and generator.epochs == 30 and generator.batch_size == 32
     evaluator = load_recipe("evaluator", filename=SHIPPED)  # the file's one evaluator recipe
     assert evaluator.batch_size == 256 and evaluator.epochs == 30
+    _, _, evaluator_metadata = checkpoints.read_config(pretrained_dir() / "evaluator")
+    assert evaluator.proposals == evaluator_metadata["recipe"]["proposals"]
+    assert evaluator_metadata["proposal_grasps"] >= 30_000  # issue 10: the evaluator saw its own proposals
     ffhnet = load_recipe("vae", filename=SHIPPED)
-    assert ffhnet.batch_size == 32 and ffhnet.samples_per_view == 2
+    assert ffhnet.batch_size == 32 and ffhnet.samples_per_view == 2 and ffhnet.kl_warmup_epochs == 15
     assert not load_recipe("gan", filename=SHIPPED, name="cgan").distance_losses
 
 

@@ -6,10 +6,43 @@ config:
   block_width: 512
   dropout: 0.3
 metadata:
-  dataset: datasets/sim_train
+  dataset: datasets/sim_train_v2
   split: train
   views_paired_by_pose: true
+  proposal_grasps: 34630
+  recipe:
+    model: evaluator
+    split: train
+    epochs: 30
+    batch_size: 256
+    seed: 0
+    learning_rate: 0.0001
+    learning_rate_schedule: constant
+    weight_decay: 0.0005
+    checkpoint_every: 5
+    distance_losses: true
+    distance_target: chamfer
+    latent_samples: null
+    positives_per_item: 16
+    samples_per_view: 1
+    approach_negatives: 0.0
+    proposals: datasets/proposals_train,datasets/proposals_parts_train
+    proposal_share: 0.3
+    mix_poses: false
+    normalization: batch
+    slots: 0
+    adversarial_weight: 1.0
+    kl_weight: 0.005
+    kl_warmup_epochs: 0
+    hidden_width: 256
+    block_width: 512
+    threads: 1
+    keep: last
+    store_half: true
+  approach_negative_fraction: 0.0
   epoch: 30
   trainer: evaluator
   seed: 0
+  recipe_name: evaluator
+  kept: last
   stored_as: float16

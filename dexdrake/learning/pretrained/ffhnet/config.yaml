@@ -6,13 +6,46 @@ config:
   hidden_width: 256
   block_width: 512
   num_joints: 12
+  normalization: layer
+  slots: 0
 metadata:
   pull_back_distance: 0.0
-  dataset: datasets/sim_train
+  dataset: datasets/sim_train_v2
   split: train
   views_paired_by_pose: true
+  recipe:
+    model: vae
+    split: train
+    epochs: 30
+    batch_size: 32
+    seed: 0
+    learning_rate: 0.0005
+    learning_rate_schedule: cosine
+    weight_decay: 0.0005
+    checkpoint_every: 5
+    distance_losses: true
+    distance_target: chamfer
+    latent_samples: null
+    positives_per_item: 16
+    samples_per_view: 2
+    approach_negatives: 0.0
+    proposals: null
+    proposal_share: 0.3
+    mix_poses: false
+    normalization: layer
+    slots: 0
+    adversarial_weight: 1.0
+    kl_weight: 0.0001
+    kl_warmup_epochs: 15
+    hidden_width: 256
+    block_width: 512
+    threads: 1
+    keep: last
+    store_half: true
   epoch: 30
   trainer: vae
   seed: 0
+  recipe_name: ffhnet
+  kept: last
   stored_as: float16
   source: ffhnet-decoder

@@ -6,15 +6,48 @@ config:
   hidden_width: 256
   block_width: 512
   num_joints: 12
+  normalization: layer
+  slots: 128
 metadata:
   distance_losses: true
   distance_target: chamfer
-  latent_samples: 16
+  latent_samples: 2
   pull_back_distance: 0.0
-  dataset: datasets/sim_train
+  dataset: datasets/sim_train_v2
   split: train
   views_paired_by_pose: true
-  epoch: 15
+  recipe:
+    model: gan
+    split: train
+    epochs: 30
+    batch_size: 32
+    seed: 0
+    learning_rate: 0.001
+    learning_rate_schedule: cosine
+    weight_decay: 0.0
+    checkpoint_every: 2
+    distance_losses: true
+    distance_target: chamfer
+    latent_samples: 2
+    positives_per_item: 128
+    samples_per_view: 1
+    approach_negatives: 0.0
+    proposals: null
+    proposal_share: 0.3
+    mix_poses: false
+    normalization: layer
+    slots: 128
+    adversarial_weight: 0.0
+    kl_weight: 0.005
+    kl_warmup_epochs: 0
+    hidden_width: 256
+    block_width: 512
+    threads: 1
+    keep: last
+    store_half: true
+  epoch: 30
   trainer: gan
   seed: 0
+  recipe_name: generator
+  kept: last
   stored_as: float16
