@@ -650,7 +650,8 @@ def generator_metrics(data_dir, model_dir=None, split: str = "test", num_samples
         if network.config.bps_dim != data.bps_dim:
             raise DexdrakeError(f"{path} expects BPS length {network.config.bps_dim}, the dataset has {data.bps_dim}")
         summary = metrics.evaluate_generator(network, items, num_samples=num_samples, seed=seed).to_dict()
-        summary["checkpoint"] = str(path)
+        # The shipped model by its scenario name, so a report never holds this machine's folders.
+        summary["checkpoint"] = f"pretrained://{METRIC_GENERATORS[name][0]}" if default else str(path)
         summary["split"] = split
         summary["samples_per_item"] = int(num_samples)
         results[name] = summary

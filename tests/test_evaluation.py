@@ -278,6 +278,10 @@ def test_metrics_of_the_generators_go_into_the_same_report(tmp_path, capsys):
                                           num_samples=5)
     assert results["dexgan"]["coverage"] == pytest.approx(expected.coverage)
     assert results["cgan"]["translation_mean"] == pytest.approx(results["dexgan"]["translation_mean"])
+    # The shipped model is named as a scenario names it, never by this machine's folders.
+    shipped = evaluation.generator_metrics(tmp_path / "data", None, num_samples=2)
+    assert {name: result["checkpoint"] for name, result in shipped.items()} == {
+        "dexgan": "pretrained://generator", "ffhnet": "pretrained://ffhnet"}
     code = main(["evaluate", "--objects", "mug", "--trials", "1", "--methods", "heuristic", "--no-progress",
                  "--metrics", "--data", str(tmp_path / "data"), "--model", str(model), "--metrics-samples", "5",
                  "--report", str(tmp_path / "report")])
