@@ -29,6 +29,7 @@ from dexdrake.errors import DexdrakeError
 from dexdrake.learning import bps as bps_lib
 from dexdrake.learning.dataset import SHARD_SUFFIX, VIEWS_IN_CACHE, view_cache_path
 from dexdrake.objects import get_object
+from dexdrake.objects.stable import rest_on_table
 
 # Rendered views must reproduce the stored object pose in the centroid frame to this tolerance (m,
 # and the same number for the rotation entries): the centroid moves if the cloud does.
@@ -158,19 +159,15 @@ def _stored_rotation(X_WCamera, X_CO) -> np.ndarray:
 
 def _recorded_pose_on_table(obj, X_WCameras, X_COs, path) -> np.ndarray:
     """X_WO (4, 4) of the object as shard ``path`` recorded it: the views' stored rotation, placed on the
-    table as `dexdrake.objects.stable` places a resting pose (lowest hull point at z = 0, the centre
-    of mass above the table origin, which the yaw turns about)."""
+    table as every resting pose is (`dexdrake.objects.stable.rest_on_table`; the yaw turns about the
+    table origin, which the centre of mass stands above)."""
     rotations = [_stored_rotation(X_WCamera, X_CO) for X_WCamera, X_CO in zip(X_WCameras, X_COs)]
     if any(not np.allclose(R, rotations[0], atol=X_CO_TOLERANCE) for R in rotations[1:]):
         raise DexdrakeError(f"the views of shard {path} record different object rotations; its views cannot be "
                             "rendered again: regenerate the shard")
-    R_WO = rotations[0]
     X_WO = np.eye(4)
-    X_WO[:3, :3] = R_WO
-    p_WScm = R_WO @ obj.mass_properties().p_OScm
-    X_WO[:2, 3] = -p_WScm[:2]
-    X_WO[2, 3] = -(np.asarray(obj.surface_mesh().convex_hull.vertices) @ R_WO.T)[:, 2].min()
-    return X_WO
+    X_WO[:3, :3] = rotations[0]
+    return rest_on_table(X_WO, np.asarray(obj.surface_mesh().convex_hull.vertices), obj.mass_properties().p_OScm)
 
 
 def render_view_cache(directory, progress: bool = False) -> dict:

@@ -69,10 +69,7 @@ def compute_stable_poses(surface_O: trimesh.Trimesh, p_OScm: np.ndarray,
         up_O = X_TO[2, :3]  # T's z axis expressed in O (third row of R_TO)
         if any(np.linalg.norm(up_O - other) < _SAME_UP_TOLERANCE for other in ups):
             continue
-        p_TV = vertices_O @ X_TO[:3, :3].T + X_TO[:3, 3]
-        X_TO[:2, 3] -= (X_TO[:3, :3] @ p_OScm + X_TO[:3, 3])[:2]  # centre of mass above T's origin
-        X_TO[2, 3] -= p_TV[:, 2].min()  # lowest point on the table
-        kept.append((X_TO, float(probabilities[index])))
+        kept.append((rest_on_table(X_TO, vertices_O, p_OScm), float(probabilities[index])))
         ups.append(up_O)
         if len(kept) >= max_count:
             break
@@ -84,6 +81,17 @@ def compute_stable_poses(surface_O: trimesh.Trimesh, p_OScm: np.ndarray,
     if total > 0:
         kept = [(X_TO, probability / total) for X_TO, probability in kept]
     return kept
+
+
+def rest_on_table(X_TO: np.ndarray, vertices_O: np.ndarray, p_OScm: np.ndarray) -> np.ndarray:
+    """X_TO (4, 4) moved so the object rests on the table as every resting pose here does: its centre
+    of mass above T's origin and its lowest vertex (of ``vertices_O``, (V, 3) in O) at z = 0. The
+    rotation is kept; -> a new array."""
+    X_TO = np.array(X_TO, dtype=float)
+    p_TV = vertices_O @ X_TO[:3, :3].T + X_TO[:3, 3]
+    X_TO[:2, 3] -= (X_TO[:3, :3] @ p_OScm + X_TO[:3, 3])[:2]  # centre of mass above T's origin
+    X_TO[2, 3] -= p_TV[:, 2].min()  # lowest point on the table
+    return X_TO
 
 
 def _thinned_hull(hull: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
