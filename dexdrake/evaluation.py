@@ -15,6 +15,8 @@ One trial of object o, trial index k, seed s:
      starts; the paper's 2.5 cm for checkpoints without that record);
    - ``dexgan+evaluator`` / ``ffhnet+evaluator``: ``batch`` generated grasps, the evaluator's best;
    - ``dexgan+discriminator``: ``batch`` generated grasps, the discriminator's best;
+   - ``dexgan+existence``: ``batch`` generated grasps, the most probable slot of a set generator
+     (its own existence probability; no second network);
    - ``heuristic``: one grasp of the heuristic sampler on the observed cloud (expressed in W, normals
      estimated and turned toward the camera, table at z = 0);
    - ``heuristic+evaluator``: ``batch`` heuristic grasps, the evaluator's best;
@@ -62,6 +64,7 @@ METHODS = (
     "dexgan",
     "dexgan+evaluator",
     "dexgan+discriminator",
+    "dexgan+existence",
     "ffhnet",
     "ffhnet+evaluator",
     "heuristic",
@@ -78,6 +81,7 @@ METHOD_NEEDS = {
     "dexgan": ("generator",),
     "dexgan+evaluator": ("generator", "evaluator"),
     "dexgan+discriminator": ("generator", "discriminator"),
+    "dexgan+existence": ("generator",),
     "ffhnet": ("ffhnet",),
     "ffhnet+evaluator": ("ffhnet", "evaluator"),
     "heuristic": (),
@@ -261,11 +265,31 @@ def model_directory(model_dir=None) -> tuple[Path, bool]:
     return directory, False
 
 
+# Methods that rank by the set generator's existence probabilities (GeneratorConfig.slots > 0).
+NEEDS_SET_GENERATOR = ("dexgan+existence",)
+
+
+def generator_has_slots(directory: Path) -> bool:
+    """Whether the generator checkpoint under model directory `directory` is a set generator (slots > 0)."""
+    import yaml  # lazy: CLI start-up (see the imports)
+
+    path = directory / GENERATOR_SUBDIR / "config.yaml"
+    try:
+        document = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+        return int((document.get("config") or {}).get("slots") or 0) > 0
+    except (OSError, yaml.YAMLError, AttributeError, TypeError, ValueError):
+        return False
+
+
 def available_methods(model_dir=None) -> list[str]:
-    """The methods whose checkpoints exist in `model_dir` (default: the shipped model), in METHODS order."""
+    """The methods whose checkpoints exist in `model_dir` (default: the shipped model), in METHODS order
+    (``dexgan+existence`` only with a set generator)."""
     directory, _ = model_directory(model_dir)
-    return [m for m in METHODS
-            if all((directory / _REQUIREMENTS[need][0] / "config.yaml").is_file() for need in METHOD_NEEDS[m])]
+    methods = [m for m in METHODS
+               if all((directory / _REQUIREMENTS[need][0] / "config.yaml").is_file() for need in METHOD_NEEDS[m])]
+    if "dexgan" in methods and not generator_has_slots(directory):
+        methods = [m for m in methods if m not in NEEDS_SET_GENERATOR]
+    return methods
 
 
 def check_methods(methods, model_dir=None) -> list[str]:
@@ -281,6 +305,11 @@ def check_methods(methods, model_dir=None) -> list[str]:
         for need in METHOD_NEEDS[method]:
             if not (directory / _REQUIREMENTS[need][0] / "config.yaml").is_file():
                 raise DexdrakeError(_missing_message(method, need, directory, default))
+        if method in NEEDS_SET_GENERATOR and not generator_has_slots(directory):
+            raise DexdrakeError(
+                f"method {method!r} ranks by a set generator's existence probabilities, but the generator at "
+                f"{directory / GENERATOR_SUBDIR} samples from z (GeneratorConfig.slots 0); train a set generator "
+                f"(recipe key `slots`) or leave {method!r} out of --methods")
     return methods
 
 
@@ -378,7 +407,8 @@ class MethodSuite:
         """(`propose`'s grasp, the scene check's counts {kept, table, cloud, occluded}, empty when off).
 
         With the check on, the single-grasp methods (``dexgan``, ``ffhnet``, ``heuristic``) draw
-        ``batch`` candidates and execute the first one the check keeps (in draw order)."""
+        ``batch`` candidates and execute the first one the check keeps (in draw order); ``dexgan+existence``
+        executes the kept one of highest existence probability (the first drawn among equals)."""
         if method not in self.methods:
             raise ValueError(f"method {method!r} was not loaded; loaded: {self.methods}")
         latent_seed = int(trial_seed_sequence(seed, scene.object_name, scene.trial, 2).generate_state(1)[0])
@@ -398,17 +428,24 @@ class MethodSuite:
             grasps_Centroid = grasps_Camera.transformed(np.linalg.inv(X_CameraCentroid), "centroid")
             scores = self.sampler(None, "evaluator").scores(bps_vector, grasps_Centroid)
             return grasps_Camera.with_scores(scores).sorted_by_score()[:1], counts
+        ranking = None if single else method.split("+", 1)[1]
+        by_existence = ranking == "existence"
         sampler = self.sampler("ffhnet" if method.startswith("ffhnet") else "generator",
-                               None if single else method.split("+", 1)[1])
+                               None if by_existence else ranking)
         bps_vector, X_CameraCentroid = self.encode(scene.points_Camera)
-        grasps_Centroid = sampler.sample(bps_vector, batch if checking or not single else 1, seed=latent_seed)
+        count = batch if checking or not single else 1
+        if by_existence:  # scored by the slots' existence probabilities
+            grasps_Centroid = sampler.sample_with_existence(bps_vector, count, seed=latent_seed)
+        else:
+            grasps_Centroid = sampler.sample(bps_vector, count, seed=latent_seed)
         grasps_Centroid = self._checked(grasps_Centroid, scene, X_CameraCentroid, counts)
         if len(grasps_Centroid) == 0:
             return None, counts
         if single:
             grasps_Centroid = grasps_Centroid[:1]
         else:
-            grasps_Centroid = grasps_Centroid.with_scores(sampler.scores(bps_vector, grasps_Centroid))
+            if not by_existence:
+                grasps_Centroid = grasps_Centroid.with_scores(sampler.scores(bps_vector, grasps_Centroid))
             grasps_Centroid = grasps_Centroid.sorted_by_score()[:1]
         return grasps_Centroid.transformed(X_CameraCentroid, "camera"), counts
 

@@ -129,7 +129,10 @@ def test_learned_methods_with_tiny_random_checkpoints_run_end_to_end(tmp_path):
 
     torch.set_num_threads(1)
     model = _tiny_models(tmp_path / "model")
-    assert evaluation.available_methods(model) == list(evaluation.METHODS)
+    # A z-conditioned generator: every method but the one ranking by a set generator's existence.
+    assert evaluation.available_methods(model) == [m for m in evaluation.METHODS if m != "dexgan+existence"]
+    with pytest.raises(DexdrakeError, match=r"'dexgan\+existence'.*set generator.*slots 0"):
+        evaluation.check_methods(["dexgan+existence"], model)
     methods = ["dexgan", "dexgan+evaluator", "dexgan+discriminator", "ffhnet", "ffhnet+evaluator", "heuristic+evaluator"]
     obj = get_object("tomato_soup_can")
     # The scene check off: random weights put every palm into the cloud, and this test follows the
@@ -153,6 +156,36 @@ def test_learned_methods_with_tiny_random_checkpoints_run_end_to_end(tmp_path):
             assert 0.0 <= record["score"] <= 1.0
         else:
             assert record["score"] is None
+
+
+def test_dexgan_existence_executes_the_most_probable_slot(tmp_path):
+    import torch
+
+    from dexdrake.learning import checkpoints, networks
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    generator = networks.DexGenerator(networks.GeneratorConfig(hidden_width=8, block_width=16, slots=4,
+                                                               normalization="layer")).eval()
+    with torch.no_grad():  # fixed existence logits: slots 0, 2, 3 exist, slot 2 the most probable
+        generator.slot_head.weight.view(4, -1, 16)[:, 9].zero_()
+        generator.slot_head.bias.view(4, -1)[:, 9].copy_(torch.tensor([1.0, -5.0, 4.0, 2.0]))
+    checkpoints.save(tmp_path / "model" / "generator", generator, metadata={"pull_back_distance": 0.0})
+    assert "dexgan+existence" in evaluation.available_methods(tmp_path / "model")
+    config = small_config(trials=1, scene_check=False)
+    suite = evaluation.MethodSuite(["dexgan", "dexgan+existence"], tmp_path / "model", config)
+    scene = evaluation.sample_scene(get_object("tomato_soup_can"), 0, 0, config)
+    bps_vector, _ = suite.encode(scene.points_Camera)
+    with torch.no_grad():
+        slots = generator.slots(torch.from_numpy(bps_vector)[None])
+    first_drawn = set()
+    for seed in range(6):  # whatever the draw order, slot 2; `dexgan` executes the first drawn
+        chosen = suite.propose("dexgan+existence", scene, seed)
+        np.testing.assert_allclose(chosen.joints[0], slots.joints[0, 2].numpy(), atol=1e-5)
+        assert chosen.scores[0] == pytest.approx(1.0 / (1.0 + np.exp(-4.0)), abs=1e-6)
+        drawn = suite.propose("dexgan", scene, seed).joints[0]
+        first_drawn.add(int(np.argmin(np.linalg.norm(slots.joints[0].numpy() - drawn, axis=1))))
+    assert first_drawn - {2} and first_drawn <= {0, 2, 3}
 
 
 def test_missing_models_give_a_clear_error(tmp_path, capsys):

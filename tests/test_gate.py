@@ -184,6 +184,31 @@ def test_a_set_generator_samples_only_its_existing_slots():
     assert model.fast_generator is None and len(model.generate(np.zeros(TINY["bps_dim"], np.float32), 9, seed=1)) == 9
 
 
+def test_existence_scores_are_the_drawn_slots_probabilities():
+    from dexdrake.learning.inference import GraspSampler
+
+    generator = _set_generator(slots=6).eval()
+    with torch.no_grad():  # fixed existence logits: slots 1, 3, 4 exist, slot 3 the most probable
+        generator.slot_head.weight.view(6, -1, TINY["block_width"])[:, 9].zero_()
+        generator.slot_head.bias.view(6, -1)[:, 9].copy_(torch.tensor([-5.0, 1.0, -5.0, 4.0, 2.0, -5.0]))
+    sampler = GraspSampler(generator, pull_back_distance=0.0, precision="float32")
+    assert sampler.is_set_generator
+    bps = np.random.default_rng(0).random(TINY["bps_dim"]).astype(np.float32)
+    plain = sampler.sample(bps, 9, seed=4)
+    scored = sampler.sample_with_existence(bps, 9, seed=4)
+    np.testing.assert_array_equal(scored.translations, plain.translations)  # the same draws, in order
+    assert np.all(np.isnan(plain.scores))
+    expected = 1.0 / (1.0 + np.exp(-np.array([1.0, 4.0, 2.0])))
+    assert sorted(set(np.round(scored.scores, 6))) == sorted(np.round(expected, 6))
+    best = scored.sorted_by_score()[:1]
+    slot_translation = generator.slots(torch.from_numpy(bps)[None]).translation[0, 3].detach().numpy()
+    np.testing.assert_allclose(best.translations[0], slot_translation, atol=1e-6)
+    z_generator = GraspSampler(DexGenerator(GeneratorConfig(**TINY)).eval(), precision="float32")
+    assert not z_generator.is_set_generator
+    with pytest.raises(DexdrakeError, match="need a set generator"):
+        z_generator.sample_with_existence(bps, 3)
+
+
 def test_set_samples_are_distinct_until_every_existing_slot_is_drawn():
     from dexdrake.learning.networks import draw_slots
 

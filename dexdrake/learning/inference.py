@@ -574,13 +574,16 @@ class GraspSampler:
             return self.generator_module.sample(bps_tensor, num_samples, generator)
 
     def _sample_tensors(self, bps_tensor, num_samples: int, seed: int | None):
+        """(rotations (N, 3, 3), pulled-back translations (N, 3), joints (N, J), z) on the device; a set
+        generator's z holds the slot indices (N, 1)."""
         if self.generator_module is None:
             raise DexdrakeError("this GraspSampler has no generator; pass one to sample grasps")
         num_samples = int(num_samples)
         if num_samples < 1:
             raise DexdrakeError(f"the number of grasps must be at least 1, got {num_samples}")
         sample = self._sample(bps_tensor, num_samples, _torch_generator(seed, self.device))
-        return sample.rotation, pull_back(sample.rotation, sample.translation, self.pull_back_distance), sample.joints
+        translations = pull_back(sample.rotation, sample.translation, self.pull_back_distance)
+        return sample.rotation, translations, sample.joints, sample.z
 
     def _probabilities(self, bps_tensor, rotations, translations, joints) -> np.ndarray:
         """(N,) float32 sigmoid of the scorer's logits for centroid-frame grasps (tensors on the device)."""
@@ -600,9 +603,30 @@ class GraspSampler:
     def sample(self, bps, num_samples: int, seed: int | None = None) -> GraspCandidates:
         """`num_samples` grasps for the BPS `bps` (bps_dim,) of one cloud, in its centroid frame, pulled back
         by `pull_back_distance` along the approach axis, unscored (scores NaN). seed: seeds z (None: random)."""
-        rotations, translations, joints = self._sample_tensors(self._bps_tensor(bps), num_samples, seed)
+        rotations, translations, joints, _ = self._sample_tensors(self._bps_tensor(bps), num_samples, seed)
         return GraspCandidates.unscored(rotations.cpu().numpy(), translations.cpu().numpy(), joints.cpu().numpy(),
                                         frame="centroid")
+
+    @property
+    def is_set_generator(self) -> bool:
+        """Whether the generator is a set generator (GeneratorConfig.slots > 0: slots with existence logits)."""
+        return self.generator_module is not None and bool(self.generator_module.config.slots)
+
+    def sample_with_existence(self, bps, num_samples: int, seed: int | None = None) -> GraspCandidates:
+        """`sample`'s grasps (the same ones, in the same drawn order for the same seed), each scored by its
+        slot's existence probability in [0, 1] (sigmoid of the logit): the set generator's own belief
+        that the slot holds a lifted grasp for this cloud. Only for a set generator (`is_set_generator`)."""
+        if not self.is_set_generator:
+            raise DexdrakeError("existence probabilities need a set generator (GeneratorConfig.slots > 0); this "
+                                "generator samples from z and has none: use sample() and a scorer")
+        bps_tensor = self._bps_tensor(bps)
+        rotations, translations, joints, slot_index = self._sample_tensors(bps_tensor, num_samples, seed)
+        module = self.generator_module
+        with torch.inference_mode():
+            existence = module.slots(bps_tensor.to(module.rb1.fc1.weight.dtype)).existence
+        probability = torch.sigmoid(existence.float())[0, slot_index[:, 0].long()]
+        return GraspCandidates(rotations.cpu().numpy(), translations.cpu().numpy(), joints.cpu().numpy(),
+                               probability.cpu().numpy().astype(np.float64), "centroid")
 
     def scores(self, bps, grasps_centroid: GraspCandidates) -> np.ndarray:
         """(N,) float32 scorer probabilities of centroid-frame grasps (translations as given: no pull-back)."""
@@ -650,7 +674,7 @@ class GraspSampler:
             raise DexdrakeError("this GraspSampler has no scorer; pass score=False or load an evaluator")
         bps, X_F_Centroid, from_cloud = self._bps_and_frame(cloud_or_bps)
         bps_tensor = torch.from_numpy(bps).to(self.device).unsqueeze(0)
-        rotations, translations, joints = self._sample_tensors(bps_tensor, num_samples, seed)
+        rotations, translations, joints, _ = self._sample_tensors(bps_tensor, num_samples, seed)
         if score:
             scores = self._probabilities(bps_tensor, rotations, translations, joints)
         else:
