@@ -270,15 +270,12 @@ NEEDS_SET_GENERATOR = ("dexgan+existence",)
 
 
 def generator_has_slots(directory: Path) -> bool:
-    """Whether the generator checkpoint under model directory `directory` is a set generator (slots > 0)."""
-    import yaml  # lazy: CLI start-up (see the imports)
+    """Whether the generator checkpoint under model directory `directory` is a set generator (slots > 0),
+    from its config alone (no weights loaded)."""
+    from dexdrake.learning import checkpoints  # lazy: CLI start-up (see the imports)
 
-    path = directory / GENERATOR_SUBDIR / "config.yaml"
-    try:
-        document = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-        return int((document.get("config") or {}).get("slots") or 0) > 0
-    except (OSError, yaml.YAMLError, AttributeError, TypeError, ValueError):
-        return False
+    _, config, _ = checkpoints.read_config(directory / GENERATOR_SUBDIR)
+    return bool(getattr(config, "slots", 0))
 
 
 def available_methods(model_dir=None) -> list[str]:
