@@ -586,6 +586,7 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
     results["trials_per_object"] = config.trials
     results["batch"] = config.batch
     results["approach_distance_m"] = config.lift_config().approach_distance
+    results["press_depth_m"] = config.lift_config().press_depth
     results["scene_check"] = bool(config.check_config().enabled)
     results["scene_check_counts"] = scene_check_counts(records, methods)
     results["model"] = "dexdrake/learning/pretrained (shipped default)" if model_dir is None else str(model_dir)

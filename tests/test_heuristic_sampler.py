@@ -241,3 +241,27 @@ def test_anchored_cloud_grasps_aim_at_the_anchor_points_only():
     assert np.mean(distance_to_anchors(anchored) > 0.04) < 0.15 < 0.25 < np.mean(distance_to_anchors(free) > 0.04)
     with pytest.raises(DexdrakeError, match="one flag per point"):
         sample_grasps_on_cloud(points, normals, 5, np.random.default_rng(1), anchors=top[:-1])
+
+
+def test_table_retreat_finds_grasps_on_a_spatula_lying_flat():
+    """The spatula lying flat is 2 cm high: every candidate's open fingertips reach below the table, so
+    the default sampler finds none; with the table retreat the top-down ones move back along their
+    approach until the hand clears the table, its lowest point still below the grasped top surface."""
+    from dexdrake.datagen.heuristic_sampler import HeuristicSamplerConfig
+    from dexdrake.datagen.lift_trial import lowest_hand_height
+
+    spatula = get_object("spatula")
+    X_TO = spatula.stable_poses()[0][0]
+    mesh = spatula.surface_mesh()
+    diagnostics = {}
+    assert len(sample_grasps_on_mesh(mesh, 6, np.random.default_rng(0), X_TO=X_TO, diagnostics=diagnostics)) == 0
+    assert diagnostics["table"] > 0
+    config = HeuristicSamplerConfig(table_retreat=True)
+    grasps = sample_grasps_on_mesh(mesh, 6, np.random.default_rng(0), X_TO=X_TO, config=config)
+    _check_valid(grasps)
+    top = (X_TO[:3, :3] @ np.asarray(mesh.vertices).T)[2].max() + X_TO[2, 3]
+    for X_OG, joints in zip(grasps.poses, grasps.joints):
+        X_TG = X_TO @ X_OG
+        assert X_TG[2, 0] < -config.retreat_min_rise + 1e-9  # the approach points down
+        lowest = lowest_hand_height(X_TG, joints)
+        assert config.table_clearance - 1e-6 <= lowest < top - config.retreat_min_overlap + 1e-6

@@ -191,3 +191,62 @@ def test_early_decision_agrees_with_the_full_hold_and_saves_simulated_time():
     config = LiftTrialConfig()
     closing = full.sim_time - config.lift_duration - config.hold_duration
     assert config.min_close_duration - 0.01 <= closing <= config.close_duration + 0.01
+
+
+def test_an_object_rests_on_the_table_without_sinking():
+    """Drake's point contact between two boxes is one point pair, so a box resting on the earlier box
+    table sank 8 mm into it; on the half-space table it rests within a millimetre."""
+    bar = _box("low_bar", size=(0.2, 0.05, 0.05), density=700.0)
+    far_above = _top_down_grasp(bar, 0.11, lift_above=0.3)
+    resting = run_lift_trial(bar, far_above, hand.OPEN)
+    assert resting.outcome == "dropped" and abs(resting.object_rise) < 1e-3, resting
+    sunk = run_lift_trial(bar, far_above, hand.OPEN, config=LiftTrialConfig(table_geometry="box"))
+    assert sunk.object_rise < -5e-3, sunk
+
+
+# A heuristic top-down grasp across the test hammer's handle with the hammer lying flat (stable pose 0,
+# 3 cm high), the hand's lowest point 4 mm above the table (the sampler's, seed 0).
+_FLAT_HAMMER_X_OG = np.array([[0.1341, -0.42502, 0.89519, 0.11947],
+                              [0.07805, -0.89602, -0.43711, 0.05106],
+                              [0.98789, 0.12849, -0.08698, -0.16009],
+                              [0.0, 0.0, 0.0, 1.0]])
+_FLAT_HAMMER_JOINTS = np.array([0.10993, 0.0, -0.11258, 0.24359, 0.0, -0.24591,
+                                0.05383, 0.0, -0.05662, 0.1918, -0.1918, 0.0])
+
+
+def test_compliant_press_lifts_a_flat_hammer_the_held_hand_closes_over():
+    from dexdrake.objects.library import get_object
+
+    hammer = get_object("hammer")
+    still = run_lift_trial(hammer, _FLAT_HAMMER_X_OG, _FLAT_HAMMER_JOINTS,
+                           config=LiftTrialConfig(approach_distance=0.025))
+    assert still.outcome == "dropped" and not still.pressed, still
+    pressed = run_lift_trial(hammer, _FLAT_HAMMER_X_OG, _FLAT_HAMMER_JOINTS,
+                             config=LiftTrialConfig(approach_distance=0.025, press_depth=0.035))
+    assert pressed.pressed and pressed.outcome == "lifted", pressed
+
+
+def test_the_press_applies_only_to_grasps_near_the_table():
+    from dexdrake.datagen.lift_trial import lowest_hand_height
+
+    obj = _box()  # 6 cm high on its side; the top grasp at standoff 0.11 has the fingertips 6 mm up
+    X_TO = obj.stable_poses()[0][0]
+    near = _top_down_grasp(obj, 0.11)
+    high = _top_down_grasp(obj, 0.11, lift_above=0.03)
+    assert lowest_hand_height(X_TO @ high, hand.OPEN) == pytest.approx(lowest_hand_height(X_TO @ near, hand.OPEN) + 0.03)
+    config = LiftTrialConfig(press_depth=0.035)
+    assert lowest_hand_height(X_TO @ near, hand.OPEN) <= config.press_below < lowest_hand_height(X_TO @ high, hand.OPEN)
+    assert run_lift_trial(obj, near, hand.OPEN, config=config).pressed
+    assert not run_lift_trial(obj, high, hand.OPEN, config=config).pressed
+    assert not run_lift_trial(obj, near, hand.OPEN).pressed  # press_depth 0: never
+
+
+def test_trial_config_rejects_bad_press_and_table_settings_by_name():
+    from dexdrake.errors import DexdrakeError
+
+    with pytest.raises(DexdrakeError, match="press_depth"):
+        LiftTrialConfig(press_depth=0.2)
+    with pytest.raises(DexdrakeError, match="wrist_stiffness"):
+        LiftTrialConfig(press_depth=0.02, wrist_stiffness=0.0)
+    with pytest.raises(DexdrakeError, match="table_geometry"):
+        LiftTrialConfig(table_geometry="plate")

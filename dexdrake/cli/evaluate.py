@@ -53,6 +53,10 @@ def register(subparsers) -> None:
     parser.add_argument("--approach-distance", type=float_range(0.0, 0.1), default=0.025, metavar="M",
                         help="guarded approach: the hand starts this far behind each grasp and moves in until "
                              "just before contact (default 0.025, the paper's pull-back; 0 places it at the grasp)")
+    parser.add_argument("--press-depth", type=float_range(0.0, 0.05), default=0.0, metavar="M",
+                        help="compliant press: while the fingers close, the hand hangs on a vertical wrist "
+                             "spring whose top moves down this far (m), so fingertips that reach the table slide "
+                             "along it under a low object (default 0: the hand holds still)")
     parser.add_argument("--time-step", type=float_range(0.0, 0.01, low_open=True), default=None,
                         help="lift-trial plant time step in s, in (0, 0.01] (default 0.002)")
     parser.add_argument("--report", default=None, metavar="DIR",
@@ -116,7 +120,7 @@ def run(args) -> int:
         from dexdrake.learning import dataset
 
         dataset.open_dataset(args.data).split(args.metrics_split)
-    lift = LiftTrialConfig(approach_distance=args.approach_distance)
+    lift = LiftTrialConfig(approach_distance=args.approach_distance, press_depth=args.press_depth)
     if args.time_step is not None:
         lift = dc.replace(lift, time_step=args.time_step)
     if args.methods is None:

@@ -81,6 +81,13 @@ class HeuristicSamplerConfig:
     max_attempts_per_grasp: int = 40
     # Number of tangent directions examined for the closing axis.
     num_closing_directions: int = 12
+    # Table retreat (off by default): a pose whose hand would reach below the table clearance moves back
+    # along its approach until it clears, where the approach points down (its rise per metre of retreat
+    # is at least ``retreat_min_rise``) and the hand's lowest point stays ``retreat_min_overlap`` (m)
+    # below the grasped surface point; for flat objects and a compliant press (docs/trials.md).
+    table_retreat: bool = False
+    retreat_min_rise: float = 0.7
+    retreat_min_overlap: float = 0.008
     # The local widths are measured on one probe per cube of this side (m; 0 for all probes). The
     # object-collision test always uses every probe.
     width_probe_voxel: float = 0.005
@@ -347,7 +354,9 @@ def _evaluate(draws: _Draws, points_O, normals_O, probes_O, levels, table: _Tabl
         up_G = np.einsum("ltij,i->ltj", R_tilted, table.up_O)  # the table's up in each tilted G
         lowest_G = np.einsum("lcj,ltj->ltc", corners_G, up_G).min(axis=2)  # (L, T)
         lowest = origins @ table.up_O + lowest_G[:, :, None]
-        ok &= lowest >= table.height + config.table_clearance
+        if config.table_retreat:
+            lowest = _retreat_from_table(origins, lowest, R_tilted, target + noise, table, config)
+        ok &= lowest >= table.height + config.table_clearance - 1e-9
     ok = ok.reshape(L, T * S)
     origins = origins.reshape(L, T * S, 3)
     # Object collisions: each candidate's table-clear poses in order, in vectorised rounds; the
@@ -384,6 +393,25 @@ def _evaluate(draws: _Draws, points_O, normals_O, probes_O, levels, table: _Tabl
     R_OG[live[accepted]] = R_tilted[accepted, chosen[accepted] // S]
     p_OG[live[accepted]] = origins[accepted, chosen[accepted]]
     return code, R_OG, p_OG
+
+
+def _retreat_from_table(origins, lowest, R_tilted, targets, table: _Table, config: HeuristicSamplerConfig):
+    """Move the poses whose hand would reach below the table clearance back along their approach until
+    it clears (``origins`` (L, T, S, 3) updated in place), where the approach points down steeply enough
+    and the hand's lowest point still lies ``retreat_min_overlap`` below the grasped surface point
+    (``targets`` (L, 3)). -> the new lowest heights (L, T, S) of the hand boxes along the table's up (m);
+    the rest stay as they were.
+
+    For low, flat objects: with a compliant press (`LiftTrialConfig.press_depth`) fingertips that start
+    just above the table are pressed onto it and slide under the object's sides as the fingers close."""
+    rise_per_metre = -np.einsum("lti,i->lt", R_tilted[:, :, :, 0], table.up_O)[:, :, None]  # up per m of retreat
+    deficit = table.height + config.table_clearance - lowest
+    steep = rise_per_metre >= config.retreat_min_rise
+    retreat = np.where((deficit > 0.0) & steep, deficit / np.where(steep, rise_per_metre, 1.0), 0.0)
+    overlap = (targets @ table.up_O)[:, None, None] - (lowest + retreat * rise_per_metre)
+    retreat = np.where(overlap >= config.retreat_min_overlap, retreat, 0.0)
+    origins -= retreat[..., None] * R_tilted[:, :, None, :, 0]
+    return lowest + retreat * rise_per_metre
 
 
 def _box_corners_batch(centers, rotations, half_extents) -> np.ndarray:

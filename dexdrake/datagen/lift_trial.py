@@ -41,6 +41,7 @@ from pydrake.geometry import (
     AddRigidHydroelasticProperties,
     Box,
     CollisionFilterDeclaration,
+    HalfSpace,
     ProximityProperties,
     Role,
     RoleAssign,
@@ -52,6 +53,7 @@ from pydrake.multibody.tree import (
     FixedOffsetFrame,
     PdControllerGains,
     PrismaticJoint,
+    PrismaticSpring,
     RevoluteJoint,
     SpatialInertia,
     UnitInertia,
@@ -63,6 +65,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from dexdrake import hand
 from dexdrake.errors import DexdrakeError
+from dexdrake.hand_boxes import hand_boxes
 from dexdrake.objects.plant import contacts_by_part
 from dexdrake.paths import register_package, resolve_package_uri
 from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
@@ -146,6 +149,11 @@ class LiftTrialConfig:
     gantry_rotation_gains: tuple[float, float] = (2.0e3, 4.0e1)
     # Coulomb friction of the table top (static, dynamic).
     table_friction: tuple[float, float] = (0.9, 0.8)
+    # The table's collision geometry: "half_space" (W's z <= 0) or "box" (a 1.2 x 1.2 x 0.05 m box, the
+    # earlier trial). Drake's point contact between two boxes is one point pair: an object resting on
+    # the box table sank 7-10 mm into it (a 5 cm box 8.1 mm, at any point stiffness), hiding the lower
+    # half of a 2 cm flat object from the fingertips; on the half-space it rests within 0.1 mm.
+    table_geometry: str = "half_space"
     # Gap (m) the object starts above the table, so it does not start in contact penetration.
     drop_clearance: float = 5e-4
     # Guarded approach (m; 0 = off, the hand is placed at the grasp, as the data generator does): the
@@ -156,8 +164,24 @@ class LiftTrialConfig:
     # 2.5 cm pull-back distance for this, for every method alike.
     approach_distance: float = 0.0
     approach_step: float = 0.002
+    # Compliant press (m; 0 = off, the gantry holds the hand still while the fingers close): the palm
+    # hangs from the gantry on a vertical spring (W's z, ``wrist_stiffness`` N/m, ``wrist_damping``
+    # N·s/m), and while the fingers close the gantry's target moves down by ``press_depth`` over
+    # ``press_duration`` s, so fingertips that reach the table are pressed onto it (at most
+    # stiffness x depth) and slide along it as the fingers close, instead of rising over a low object
+    # (the fingertips move on an arc toward the palm). A real arm does it in Cartesian impedance mode.
+    # The press applies only when the hand's lowest collision-box corner at the grasp it closes from
+    # is at most ``press_below`` (m) above the table (`lowest_hand_height`): fingertips near the table,
+    # as when pinching a low object; other grasps close with the hand held still.
+    press_depth: float = 0.0
+    press_below: float = 0.02
+    press_duration: float = 0.8
+    wrist_stiffness: float = 1000.0
+    wrist_damping: float = 60.0
 
     def __post_init__(self):
+        if self.table_geometry not in ("half_space", "box"):
+            raise DexdrakeError(f"lift trial table_geometry must be 'half_space' or 'box', got {self.table_geometry!r}")
         if self.contact not in CONTACT_MODELS:
             raise DexdrakeError(f"lift trial contact must be one of {', '.join(CONTACT_MODELS)}, got {self.contact!r}")
         for name in ("grip_force", "grip_speed"):
@@ -166,15 +190,21 @@ class LiftTrialConfig:
                 raise DexdrakeError(f"lift trial {name} must be within [0, 1] (the request byte / 255), got {value!r}")
         if not self.time_step > 0.0:
             raise DexdrakeError(f"lift trial time_step must be positive (s), got {self.time_step!r}")
+        if not 0.0 <= self.press_depth <= 0.05:
+            raise DexdrakeError(f"lift trial press_depth must be within [0, 0.05] m, got {self.press_depth!r}")
+        if self.press_depth > 0.0 and not (self.wrist_stiffness > 0.0 and self.press_duration > 0.0):
+            raise DexdrakeError("lift trial press_depth > 0 needs a positive wrist_stiffness (N/m) and "
+                                f"press_duration (s), got {self.wrist_stiffness!r} and {self.press_duration!r}")
 
     @classmethod
     def previous(cls, **changes) -> "LiftTrialConfig":
         """The trial as it was before the datasheet-faithful hand (2026-12): joint effort caps at half
         of today's (force request 1/3 reproduces them on the fingers), pads of friction 1.0, fingers
         driven at 400 counts/s (~350 mm/s at the tip) and closing for a fixed 1.2 s (the old settle
-        test almost never fired). `dexdrake bench trials` times it beside the current trial."""
+        test almost never fired), and the box table. `dexdrake bench trials` times it beside the current
+        trial."""
         return cls(**{**dict(grip_force=1.0 / 3.0, closing_rate=400.0, pad_friction=1.0, close_duration=1.2,
-                              min_close_duration=1.2), **changes})
+                              min_close_duration=1.2, table_geometry="box"), **changes})
 
     @property
     def drive_rate(self) -> float:
@@ -211,6 +241,8 @@ class TrialResult:
     # The hand's contacts with the object at the end of the trial, counted per object part ({part:
     # count}; empty for collisions and when nothing touches).
     hand_contacts: dict = dc.field(default_factory=dict)
+    # Whether the fingers closed with the compliant press (LiftTrialConfig.press_depth, press_below).
+    pressed: bool = False
 
     @property
     def success(self) -> bool:
@@ -231,6 +263,7 @@ class TrialResult:
             "note": self.note,
             "approach_offset": round(float(self.approach_offset), 4),
             "risen": bool(self.risen),
+            "pressed": bool(self.pressed),
         }
 
 
@@ -264,11 +297,15 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
                              contact_model="point" if config.contact == "point" else "hydroelastic_with_fallback"),
         builder)
 
-    # Table: one static box whose top is W's z = 0 plane.
+    # Table: W's z = 0 plane, a half-space (or the earlier 1.2 m box, `table_geometry`).
     table_properties = ProximityProperties()
     AddContactMaterial(friction=CoulombFriction(*config.table_friction), properties=table_properties)
-    plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform([0.0, 0.0, -0.025]),
-                                    Box(1.2, 1.2, 0.05), "table_top", table_properties)
+    if config.table_geometry == "half_space":
+        plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform(), HalfSpace(), "table_top",
+                                        table_properties)
+    else:
+        plant.RegisterCollisionGeometry(plant.world_body(), RigidTransform([0.0, 0.0, -0.025]),
+                                        Box(1.2, 1.2, 0.05), "table_top", table_properties)
 
     object_instance = obj.add_to_plant(plant)
     object_body = plant.GetBodyByName(obj.body_name, object_instance)
@@ -296,6 +333,14 @@ def _build_scene(obj, X_WO: np.ndarray, X_WG: np.ndarray, joints: np.ndarray, co
             joint = RevoluteJoint(f"gantry_{kind}", parent_frame, body.body_frame(), axis, damping=0.0)
         joints_added.append(plant.AddJoint(joint))
         parent_frame = body.body_frame()
+    if config.press_depth > 0.0:
+        # The compliant wrist: a prismatic joint along W's z (the gantry's rotations hold at zero) with a
+        # spring to its zero position.
+        wrist = plant.AddRigidBody("gantry_wrist", gantry, inertia)
+        wrist_joint = plant.AddJoint(PrismaticJoint("gantry_wrist", parent_frame, wrist.body_frame(), [0.0, 0.0, 1.0],
+                                                    damping=config.wrist_damping))
+        plant.AddForceElement(PrismaticSpring(wrist_joint, 0.0, config.wrist_stiffness))
+        parent_frame = wrist.body_frame()
     plant.WeldFrames(parent_frame, palm.body_frame(), RigidTransform(X_WP.rotation()))
     for i, joint in enumerate(joints_added):
         actuator = plant.AddJointActuator(f"{joint.name()}_actuator", joint)
@@ -378,13 +423,26 @@ def _hand_sdf_text() -> str:
 def _gantry_trajectory(start: float, config: LiftTrialConfig):
     """The gantry's desired positions (6: x, y, z, rx, ry, rz; m, rad) over time (s): zero until
     ``start``, then z rises by ``lift_height`` along a cubic with zero speed at both ends over
-    ``lift_duration``, then holds. A `TrajectorySource` with derivative order 1 turns it into the
-    desired state [q (6), v (6)] in C++, without a Python call per time step."""
-    breaks = [0.0, start, start + config.lift_duration, start + config.lift_duration + 1e3]
-    if start <= 0.0:
-        breaks = breaks[1:]
+    ``lift_duration``, then holds. With a compliant press (``press_depth`` > 0) z first moves down by
+    ``press_depth`` over ``press_duration`` (or until ``start``, if sooner) and the lift starts from
+    there. A `TrajectorySource` with derivative order 1 turns it into the desired state [q (6), v (6)]
+    in C++, without a Python call per time step."""
+    if config.press_depth > 0.0:
+        press_end = min(config.press_duration, start)
+        depth = config.press_depth * (press_end / config.press_duration)
+        breaks = [0.0, press_end, start, start + config.lift_duration, start + config.lift_duration + 1e3]
+        heights = [0.0, -depth, -depth, config.lift_height - depth, config.lift_height - depth]
+        if press_end >= start - 1e-9:
+            del breaks[2], heights[2]
+        if press_end <= 0.0:
+            del breaks[0], heights[0]
+    else:
+        breaks = [0.0, start, start + config.lift_duration, start + config.lift_duration + 1e3]
+        heights = [0.0, 0.0, config.lift_height, config.lift_height]
+        if start <= 0.0:
+            del breaks[0], heights[0]
     positions = np.zeros((6, len(breaks)))
-    positions[2, -2:] = config.lift_height
+    positions[2] = heights
     return PiecewisePolynomial.CubicHermite(breaks, positions, np.zeros_like(positions))
 
 
@@ -431,6 +489,18 @@ def _guarded_approach(scene, plant_context, X_WG: np.ndarray, config: LiftTrialC
     return previous, depth, pair
 
 
+def lowest_hand_height(X_TG: np.ndarray, joints: np.ndarray) -> float:
+    """Height (m) above the table (frame T: z up, the surface at z = 0) of the lowest corner of the
+    hand's collision boxes (`dexdrake.hand_boxes`) with the grasp frame at X_TG (4x4) and the fingers at
+    ``joints`` (12,) rad."""
+    centers, rotations, half = hand_boxes().boxes(np.asarray(joints, dtype=float))
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    corners_G = centers[:, None, :] + np.einsum("kij,kmj->kmi", rotations, signs[None, :, :] * half[:, None, :])
+    X_TG = np.asarray(X_TG, dtype=float)
+    heights = corners_G.reshape(-1, 3) @ X_TG[2, :3] + X_TG[2, 3]
+    return float(heights.min())
+
+
 def _hand_joint_vector(plant, plant_context, hand_instance) -> np.ndarray:
     values = np.zeros(len(hand.JOINT_NAMES))
     for i, name in enumerate(hand.JOINT_NAMES):
@@ -466,8 +536,12 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     X_WO[2, 3] += config.drop_clearance
     X_WG = X_WO @ X_OG
 
-    def prepare(X_WG):
-        scene = _build_scene(obj, X_WO, X_WG, joints, config)
+    # The press applies only to a grasp whose hand reaches near the table (decided at the grasp pose
+    # the hand closes from); the guarded approach and every other trial run without the wrist spring.
+    still = dc.replace(config, press_depth=0.0)
+
+    def prepare(X_WG, trial_config):
+        scene = _build_scene(obj, X_WO, X_WG, joints, trial_config)
         context = scene.diagram.CreateDefaultContext()
         plant_context = scene.plant.GetMyMutableContextFromRoot(context)
         scene.plant.SetFreeBodyPose(plant_context, scene.object_body, scene.RigidTransform(X_WO))
@@ -477,8 +551,9 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
                 joint.set_angle(plant_context, float(joints[i]))
         return scene, context, plant_context
 
-    scene, context, plant_context = prepare(X_WG)
+    scene, context, plant_context = prepare(X_WG, still)
     approach_offset = 0.0
+    pressed = False
 
     def result(outcome, final_joints, rise=0.0, translation=0.0, rotation=0.0, sim_time=0.0, note="", contacts=None):
         return TrialResult(outcome=outcome, X_OG=X_OG.copy(), joints=joints.copy(),
@@ -487,7 +562,7 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
                            relative_motion_rotation=float(rotation), sim_time=float(sim_time),
                            wall_time=time.perf_counter() - start, note=note, approach_offset=approach_offset,
                            risen=outcome != "collision" and float(rise) > config.min_rise,
-                           hand_contacts=dict(contacts or {}))
+                           hand_contacts=dict(contacts or {}), pressed=pressed)
 
     if config.approach_distance > 0.0:
         approach_offset, depth, pair = _guarded_approach(scene, plant_context, X_WG, config)
@@ -497,7 +572,11 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
         if approach_offset > 0.0:
             X_WG = X_WG.copy()
             X_WG[:3, 3] -= approach_offset * X_WG[:3, 0]
-            scene, context, plant_context = prepare(X_WG)
+    trial_config = still
+    if config.press_depth > 0.0 and lowest_hand_height(X_WG, joints) <= config.press_below:
+        trial_config, pressed = config, True
+    if approach_offset > 0.0 or pressed:
+        scene, context, plant_context = prepare(X_WG, trial_config)
     plant, diagram = scene.plant, scene.diagram
     RigidTransform = scene.RigidTransform
 
@@ -548,7 +627,7 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     t_lift = context.get_time()
     if abs(t_lift - config.close_duration) > 1e-9:
         # The fingers settled early: lift from now. Up to now the old trajectory (zero) applied.
-        scene.gantry_source.UpdateTrajectory(_gantry_trajectory(t_lift, config))
+        scene.gantry_source.UpdateTrajectory(_gantry_trajectory(t_lift, trial_config))
     t_end = t_lift + config.lift_duration + config.hold_duration
     t_top = t_lift + config.lift_duration
     X_GO_closed = X_GO_now() if not ended else None
