@@ -73,8 +73,9 @@ from dexdrake.learning.proposal_data import (
 from dexdrake.objects import get_object
 from dexdrake.paths import GENERATOR_SUBDIR, pretrained_dir
 
-# Bumped whenever the proposal labels change meaning; a resumed run regenerates shards of another version.
-PROPOSAL_GENERATOR_VERSION = "dexdrake-proposals/1"
+# Bumped whenever the proposal labels change meaning (2: the lift trial's half-space table); a resumed
+# run regenerates shards of another version.
+PROPOSAL_GENERATOR_VERSION = "dexdrake-proposals/2"
 # `--proposals pretrained`: the shipped model (dexdrake/learning/pretrained/).
 PRETRAINED = "pretrained"
 # Salts of the proposal run's random streams, so its scenes are not the grasp data's.

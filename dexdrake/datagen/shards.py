@@ -42,8 +42,9 @@ PLAN_FILE = "plan.json"
 PLAN_FORMAT = "dexdrake-datagen-plan"
 PLAN_VERSION = 1
 # Bumped whenever the labels change meaning (2: the datasheet-faithful Robotiq 3F lift trial, with the
-# object's rise recorded); a resumed run regenerates shards written by another version.
-GENERATOR_VERSION = "dexdrake-datagen/2"
+# object's rise recorded; 3: the half-space table, on which objects no longer sink 7-10 mm); a resumed
+# run regenerates shards written by another version.
+GENERATOR_VERSION = "dexdrake-datagen/3"
 
 # Test hooks (environment variables, read on the worker): "<shard name>:<marker file>" makes that
 # shard's task kill its worker process (os._exit) once, the first time (the marker records it);
