@@ -231,6 +231,7 @@ CASES = [
     ("bench-inference-n-zero", ["bench", "inference", "--n", "0"], "--n", None),
     ("bench-inference-repeats-zero", ["bench", "inference", "--repeats", "0"], "--repeats", None),
     ("bench-trials-n-zero", ["bench", "trials", "--n", "0"], "--n", None),
+    ("bench-agreement-workers-zero", ["bench", "agreement", "--workers", "0"], "--workers", None),
     ("bench-pipeline-repeats-zero", ["bench", "pipeline", "--repeats", "0"], "--repeats", None),
     ("metrics-data-missing", ["metrics", "--data", "{d}/no_data", "--model", "{p}"], "no_data", None),
     ("metrics-model-missing", ["metrics", "--data", "{d}/data", "--model", "{d}/no_model"], "no_model", None),

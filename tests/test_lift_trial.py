@@ -250,3 +250,16 @@ def test_trial_config_rejects_bad_press_and_table_settings_by_name():
         LiftTrialConfig(press_depth=0.02, wrist_stiffness=0.0)
     with pytest.raises(DexdrakeError, match="table_geometry"):
         LiftTrialConfig(table_geometry="plate")
+
+
+def test_contact_agreement_compares_each_setting_with_the_reference_on_the_same_grasps():
+    from dexdrake.benchmarks.trials import contact_agreement
+    from dexdrake.errors import DexdrakeError
+
+    with pytest.raises(DexdrakeError, match="softest"):
+        contact_agreement(settings=["softest"], names=["wood_block"])
+    report = contact_agreement(trials_per_object=2, names=["wood_block"], settings=["trial"])
+    assert report["grasps"] >= 1 and set(report["settings"]) == {"trial", "reference"}
+    reference = report["settings"]["reference"]
+    assert reference["same_outcome"] == reference["same_lifted"] == reference["same_risen"] == report["grasps"]
+    assert 0 <= report["settings"]["trial"]["same_lifted"] <= report["grasps"]

@@ -114,3 +114,78 @@ def heuristic_yield(split: str = "train", trials_per_object: int = 4, seed: int 
                                              "fractions": {k: round(v / max(count, 1), 4) for k, v in total.items()},
                                              "risen": round(total_risen / max(count, 1), 4)},
             "seconds": round(time.perf_counter() - start, 2), "time_step": config.time_step}
+
+
+# Settings of `contact_agreement`: name -> LiftTrialConfig changes from the defaults. "reference" is the
+# converged one the others are compared with (hydroelastic pads, dt 1e-3).
+AGREEMENT_SETTINGS = {
+    "trial": {},
+    "point_dt_1e-3": {"time_step": 1e-3},
+    "hydroelastic_dt_2e-3": {"contact": "hydroelastic"},
+    "reference": {"contact": "hydroelastic", "time_step": 1e-3},
+}
+
+
+def _agreement_trial(job):
+    name, index, changes = job
+    obj = get_object(name)
+    plan = plan_heuristic_trials(obj, _AGREEMENT_PER_OBJECT[0], _AGREEMENT_SEED[0])[index]
+    start = time.process_time()
+    result = run_lift_trial(obj, plan.X_OG, plan.joints, stable_pose_index=plan.stable_pose_index, yaw=plan.yaw,
+                            config=LiftTrialConfig(**changes))
+    return result.outcome, bool(result.risen), time.process_time() - start
+
+
+_AGREEMENT_PER_OBJECT = [5]
+_AGREEMENT_SEED = [0]
+
+
+def _agreement_init(per_object: int, seed: int) -> None:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    _AGREEMENT_PER_OBJECT[0], _AGREEMENT_SEED[0] = int(per_object), int(seed)
+
+
+def contact_agreement(trials_per_object: int = 5, seed: int = 0, settings=None, names=None, workers: int = 1) -> dict:
+    """How often each contact setting gives the converged reference's outcome, on one fixed set of
+    heuristic grasps (`plan_heuristic_trials(obj, trials_per_object, seed)` on every test object, or the
+    library objects ``names``), every grasp executed with every setting (``settings``: names of
+    AGREEMENT_SETTINGS, default all). Returns a JSON-ready dict: the grasps, and per setting the lifted
+    and risen fractions, trials per CPU second, and how many outcomes (the outcome, lifted or not, risen
+    or not) equal the reference's; the docs/trials.md agreement table."""
+    names = list(names) if names is not None else object_names("test")
+    chosen = list(settings) if settings is not None else list(AGREEMENT_SETTINGS)
+    unknown = [name for name in chosen if name not in AGREEMENT_SETTINGS]
+    if unknown:
+        raise DexdrakeError(f"unknown agreement settings {unknown}; choose from {', '.join(AGREEMENT_SETTINGS)}")
+    if "reference" not in chosen:
+        chosen.append("reference")
+    grasps = []
+    for name in names:
+        count = len(plan_heuristic_trials(get_object(name), trials_per_object, seed))
+        grasps += [(name, index) for index in range(count)]
+    jobs = [(name, index, AGREEMENT_SETTINGS[setting]) for setting in chosen for name, index in grasps]
+    start = time.perf_counter()
+    if workers > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("spawn").Pool(int(workers), _agreement_init, (trials_per_object, seed)) as pool:
+            results = pool.map(_agreement_trial, jobs, chunksize=1)
+    else:
+        _agreement_init(trials_per_object, seed)
+        results = [_agreement_trial(job) for job in jobs]
+    by_setting = {setting: results[k * len(grasps):(k + 1) * len(grasps)] for k, setting in enumerate(chosen)}
+    reference = by_setting["reference"]
+    report = {"grasps": len(grasps), "objects": len(names), "trials_per_object": trials_per_object, "seed": seed,
+              "wall_seconds": round(time.perf_counter() - start, 1), "settings": {}}
+    for setting, rows in by_setting.items():
+        cpu = sum(row[2] for row in rows)
+        report["settings"][setting] = {
+            "changes": AGREEMENT_SETTINGS[setting],
+            "lifted": round(sum(row[0] == "lifted" for row in rows) / max(len(rows), 1), 4),
+            "risen": round(sum(row[1] for row in rows) / max(len(rows), 1), 4),
+            "trials_per_second_per_core": round(len(rows) / cpu, 3) if cpu > 0 else None,
+            "same_outcome": sum(a[0] == b[0] for a, b in zip(rows, reference)),
+            "same_lifted": sum((a[0] == "lifted") == (b[0] == "lifted") for a, b in zip(rows, reference)),
+            "same_risen": sum(a[1] == b[1] for a, b in zip(rows, reference)),
+        }
+    return report

@@ -1,4 +1,4 @@
-"""`dexdrake bench {inference,trials,hand,pipeline,gate}`: latency and throughput figures (benchmarks, not tests).
+"""`dexdrake bench {inference,trials,agreement,hand,pipeline,gate}`: latency and throughput figures (benchmarks, not tests).
 
 Each benchmark is a function in the library (dexdrake.benchmarks.inference, dexdrake.benchmarks.trials,
 dexdrake.benchmarks.hand, dexdrake.benchmarks.pipeline, dexdrake.learning.gate); this module only parses arguments and
@@ -45,6 +45,23 @@ def _bench_trials(args) -> int:
     from dexdrake.benchmarks.trials import trials_benchmark
 
     _print_figures(trials_benchmark(num_trials=args.n, seed=args.seed, contact=args.contact), args.json)
+    return 0
+
+
+def _bench_agreement(args) -> int:
+    from dexdrake.benchmarks.trials import contact_agreement
+
+    report = contact_agreement(trials_per_object=args.trials_per_object, seed=args.seed, settings=args.settings,
+                               names=args.objects, workers=args.workers)
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"{report['grasps']} grasps ({report['trials_per_object']} per object, seed {report['seed']}), "
+          f"{report['wall_seconds']} s")
+    for name, row in report["settings"].items():
+        print(f"{name:<22} lifted {row['lifted']:.3f}  risen {row['risen']:.3f}  "
+              f"{row['trials_per_second_per_core']} trials/s/core  same outcome {row['same_outcome']}  "
+              f"same lifted {row['same_lifted']}  same risen {row['same_risen']}")
     return 0
 
 
@@ -95,6 +112,20 @@ def register(subparsers) -> None:
                         help="contact model of the timed trial (default point; hydroelastic is the validation reference)")
     trials.add_argument("--json", action="store_true", help="print the figures as JSON")
     trials.set_defaults(handler=_bench_trials)
+
+    agreement = benchmarks.add_parser(
+        "agreement", help="contact settings against the converged reference on one fixed set of heuristic grasps")
+    agreement.add_argument("--trials-per-object", type=int_range(1, 100), default=5,
+                           help="planned heuristic grasps per object (default 5)")
+    agreement.add_argument("--seed", type=seed, default=0, help="seed of the planned grasps")
+    agreement.add_argument("--settings", nargs="+", default=None, metavar="NAME",
+                           help="settings to compare (default all: trial, point_dt_1e-3, hydroelastic_dt_2e-3; "
+                                "the reference always runs)")
+    agreement.add_argument("--objects", nargs="+", default=None, metavar="NAME",
+                           help="library objects (default: the test split)")
+    agreement.add_argument("--workers", type=int_range(1, 256), default=1, help="worker processes (default 1)")
+    agreement.add_argument("--json", action="store_true", help="print the report as JSON")
+    agreement.set_defaults(handler=_bench_agreement)
 
     hand_parser = benchmarks.add_parser(
         "hand", help="the simulated Robotiq 3F against its datasheet: fingertip force, closing speed, payload, pad friction")
