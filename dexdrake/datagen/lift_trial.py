@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses as dc
 import functools
-import logging
 import math
 import time
 
@@ -65,6 +64,7 @@ from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from dexdrake import hand
+from dexdrake.drake_logging import quiet_half_space_notice
 from dexdrake.errors import DexdrakeError
 from dexdrake.hand_boxes import hand_boxes
 from dexdrake.objects.plant import contacts_by_part
@@ -72,16 +72,7 @@ from dexdrake.paths import register_package, resolve_package_uri
 from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
 
 
-class _HalfSpaceDeformableNotice(logging.Filter):
-    """Drops Drake's notice, logged for every trial's context, that a rigid half-space (the table) takes
-    no part in deformable contact: the trial has no deformable bodies."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        return "half spaces are not currently supported for deformable contact" not in record.getMessage()
-
-
-if not any(isinstance(f, _HalfSpaceDeformableNotice) for f in logging.getLogger("drake").filters):
-    logging.getLogger("drake").addFilter(_HalfSpaceDeformableNotice())
+quiet_half_space_notice()
 
 OUTCOMES = ("lifted", "slipped", "dropped", "collision")
 CONTACT_MODELS = ("point", "hydroelastic")
