@@ -1,7 +1,8 @@
 """Drake log notices that say nothing about this project's simulations, filtered out of the "drake" logger.
 
 `quiet_half_space_notice()` drops the notice Drake logs for every new context of a plant with a rigid
-half-space (the lift trial's table): that a half-space takes no part in deformable contact. No dexdrake plant has deformable bodies. Every other Drake message passes.
+half-space (the lift trial's table): that a half-space takes no part in deformable contact. No dexdrake
+plant has deformable bodies. Every other Drake message passes.
 """
 
 from __future__ import annotations
