@@ -4,7 +4,8 @@
 the hand's collision shapes (spheres and capsules become their bounding boxes), in the grasp frame G
 ``palm_link_robotiq`` (+x = approach), metres: one joint vector by Drake's kinematics (`boxes`, cached),
 or N at once by numpy forward kinematics on the same tree (`boxes_batch`). The heuristic sampler and the
-scene-consistency check (dexdrake.grasping.scene_check) both use the process-wide `hand_boxes()`.
+scene-consistency check (dexdrake.grasping.scene_check) both use the process-wide `hand_boxes()`;
+`box_corners` gives the boxes' corners and `lowest_hand_height` the hand's lowest point above a table.
 """
 
 from __future__ import annotations
@@ -157,3 +158,17 @@ class HandBoxes:
 def hand_boxes() -> HandBoxes:
     """The process-wide `HandBoxes` (built on first use, ~50 ms)."""
     return HandBoxes()
+
+
+def box_corners(centers, rotations, half_extents) -> np.ndarray:
+    """(K, 8, 3) corners of K boxes (centers (K, 3), rotations (K, 3, 3) axes as columns, half (K, 3))."""
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+    return centers[:, None, :] + np.einsum("kij,kmj->kmi", rotations, signs[None, :, :] * half_extents[:, None, :])
+
+
+def lowest_hand_height(X_TG: np.ndarray, joints: np.ndarray) -> float:
+    """Height (m) above the table (frame T: z up, the surface at z = 0) of the lowest corner of the
+    hand's collision boxes with the grasp frame at X_TG (4x4) and the fingers at ``joints`` (12,) rad."""
+    corners_G = box_corners(*hand_boxes().boxes(np.asarray(joints, dtype=float))).reshape(-1, 3)
+    X_TG = np.asarray(X_TG, dtype=float)
+    return float((corners_G @ X_TG[2, :3] + X_TG[2, 3]).min())

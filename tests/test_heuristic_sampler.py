@@ -248,7 +248,7 @@ def test_table_retreat_finds_grasps_on_a_spatula_lying_flat():
     the default sampler finds none; with the table retreat the top-down ones move back along their
     approach until the hand clears the table, its lowest point still below the grasped top surface."""
     from dexdrake.datagen.heuristic_sampler import HeuristicSamplerConfig
-    from dexdrake.datagen.lift_trial import lowest_hand_height
+    from dexdrake.hand_boxes import lowest_hand_height
 
     spatula = get_object("spatula")
     X_TO = spatula.stable_poses()[0][0]

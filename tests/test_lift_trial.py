@@ -227,7 +227,7 @@ def test_compliant_press_lifts_a_flat_hammer_the_held_hand_closes_over():
 
 
 def test_the_press_applies_only_to_grasps_near_the_table():
-    from dexdrake.datagen.lift_trial import lowest_hand_height
+    from dexdrake.hand_boxes import lowest_hand_height
 
     obj = _box()  # 6 cm high on its side; the top grasp at standoff 0.11 has the fingertips 6 mm up
     X_TO = obj.stable_poses()[0][0]

@@ -127,22 +127,17 @@ AGREEMENT_SETTINGS = {
 
 
 def _agreement_trial(job):
-    name, index, changes = job
-    obj = get_object(name)
-    plan = plan_heuristic_trials(obj, _AGREEMENT_PER_OBJECT[0], _AGREEMENT_SEED[0])[index]
+    """One planned grasp (object name, PlannedTrial) under one setting's LiftTrialConfig changes ->
+    (outcome, risen, CPU seconds)."""
+    name, plan, changes = job
     start = time.process_time()
-    result = run_lift_trial(obj, plan.X_OG, plan.joints, stable_pose_index=plan.stable_pose_index, yaw=plan.yaw,
-                            config=LiftTrialConfig(**changes))
+    result = run_lift_trial(get_object(name), plan.X_OG, plan.joints, stable_pose_index=plan.stable_pose_index,
+                            yaw=plan.yaw, config=LiftTrialConfig(**changes))
     return result.outcome, bool(result.risen), time.process_time() - start
 
 
-_AGREEMENT_PER_OBJECT = [5]
-_AGREEMENT_SEED = [0]
-
-
-def _agreement_init(per_object: int, seed: int) -> None:
+def _agreement_worker_init() -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    _AGREEMENT_PER_OBJECT[0], _AGREEMENT_SEED[0] = int(per_object), int(seed)
 
 
 def contact_agreement(trials_per_object: int = 5, seed: int = 0, settings=None, names=None, workers: int = 1) -> dict:
@@ -159,19 +154,15 @@ def contact_agreement(trials_per_object: int = 5, seed: int = 0, settings=None, 
         raise DexdrakeError(f"unknown agreement settings {unknown}; choose from {', '.join(AGREEMENT_SETTINGS)}")
     if "reference" not in chosen:
         chosen.append("reference")
-    grasps = []
-    for name in names:
-        count = len(plan_heuristic_trials(get_object(name), trials_per_object, seed))
-        grasps += [(name, index) for index in range(count)]
-    jobs = [(name, index, AGREEMENT_SETTINGS[setting]) for setting in chosen for name, index in grasps]
+    grasps = [(name, plan) for name in names for plan in plan_heuristic_trials(get_object(name), trials_per_object, seed)]
+    jobs = [(name, plan, AGREEMENT_SETTINGS[setting]) for setting in chosen for name, plan in grasps]
     start = time.perf_counter()
     if workers > 1:
         import multiprocessing
 
-        with multiprocessing.get_context("spawn").Pool(int(workers), _agreement_init, (trials_per_object, seed)) as pool:
+        with multiprocessing.get_context("spawn").Pool(int(workers), _agreement_worker_init) as pool:
             results = pool.map(_agreement_trial, jobs, chunksize=1)
     else:
-        _agreement_init(trials_per_object, seed)
         results = [_agreement_trial(job) for job in jobs]
     by_setting = {setting: results[k * len(grasps):(k + 1) * len(grasps)] for k, setting in enumerate(chosen)}
     reference = by_setting["reference"]

@@ -38,6 +38,7 @@ from dexdrake import hand
 from dexdrake.errors import DexdrakeError
 # The hand's collision boxes live with the hand; re-exported for the sampler's callers.
 from dexdrake.hand_boxes import HandBoxes, hand_boxes  # noqa: F401
+from dexdrake.hand_boxes import box_corners as _box_corners  # noqa: F401 (the tests' name)
 from dexdrake.learning.grasps import GraspCandidates
 
 
@@ -100,12 +101,6 @@ def _points_in_boxes(points_G: np.ndarray, centers, rotations, half_extents, mar
         if np.any(np.all(np.abs(local) < half - margin, axis=1)):
             return True
     return False
-
-
-def _box_corners(centers, rotations, half_extents) -> np.ndarray:
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    # (K, 8, 3): center + R @ (sign * half)
-    return centers[:, None, :] + np.einsum("kij,kmj->kmi", rotations, signs[None, :, :] * half_extents[:, None, :])
 
 
 # --- small rotation helpers -------------------------------------------------------------------

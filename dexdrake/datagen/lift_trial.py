@@ -66,7 +66,7 @@ from pydrake.trajectories import PiecewisePolynomial
 from dexdrake import hand
 from dexdrake.drake_logging import quiet_half_space_notice
 from dexdrake.errors import DexdrakeError
-from dexdrake.hand_boxes import hand_boxes
+from dexdrake.hand_boxes import lowest_hand_height
 from dexdrake.objects.plant import contacts_by_part
 from dexdrake.paths import register_package, resolve_package_uri
 from dexdrake.systems.adaptive_hand_controller import AdaptiveHandController, AdaptiveHandControllerConfig
@@ -491,18 +491,6 @@ def _guarded_approach(scene, plant_context, X_WG: np.ndarray, config: LiftTrialC
     for joint in gantry:
         joint.set_translation(plant_context, 0.0)
     return previous, depth, pair
-
-
-def lowest_hand_height(X_TG: np.ndarray, joints: np.ndarray) -> float:
-    """Height (m) above the table (frame T: z up, the surface at z = 0) of the lowest corner of the
-    hand's collision boxes (`dexdrake.hand_boxes`) with the grasp frame at X_TG (4x4) and the fingers at
-    ``joints`` (12,) rad."""
-    centers, rotations, half = hand_boxes().boxes(np.asarray(joints, dtype=float))
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
-    corners_G = centers[:, None, :] + np.einsum("kij,kmj->kmi", rotations, signs[None, :, :] * half[:, None, :])
-    X_TG = np.asarray(X_TG, dtype=float)
-    heights = corners_G.reshape(-1, 3) @ X_TG[2, :3] + X_TG[2, 3]
-    return float(heights.min())
 
 
 def _hand_joint_vector(plant, plant_context, hand_instance) -> np.ndarray:
