@@ -175,6 +175,53 @@ def test_scheduler_address_uses_an_existing_cluster(tmp_path):
     assert rebuilt["per_family"]["mug"]["trials"] == 1 and (tmp_path / "summary.md").is_file()
 
 
+def test_the_plan_and_every_shard_record_the_lift_trial_and_another_trial_is_refused(tmp_path):
+    import h5py
+    from distributed import LocalCluster
+
+    from dexdrake.datagen.runner import DatagenOptions, run_datagen
+
+    # Only what differs from the default trial is planned; a plan of the default trial has no "trial".
+    assert shard_lib.trial_overrides(contact="point", press_depth=0.0) == {}
+    assert "trial" not in _settings().to_json()
+    with pytest.raises(DexdrakeError, match="'pad_grip'"):
+        shard_lib.trial_overrides(pad_grip=2.0)
+    with pytest.raises(DexdrakeError, match="contact must be one of"):
+        shard_lib.trial_overrides(contact="soft")
+
+    pressed = shard_lib.trial_overrides(press_depth=0.03)
+    assert pressed == {"press_depth": 0.03}
+    settings = _settings(objects=("mug_00",), grasps_per_object=1, views_per_object=1, trial=pressed)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        summary = run_datagen(DatagenOptions(out=tmp_path, settings=settings, scheduler=cluster.scheduler_address,
+                                             progress=False))
+        assert summary["complete"] and summary["trial"]["press_depth"] == 0.03
+        assert json.loads((tmp_path / "plan.json").read_text())["settings"]["trial"] == {"press_depth": 0.03}
+        (shard,) = tmp_path.glob("*.h5")
+        with h5py.File(shard, "r") as file:
+            recorded = json.loads(file.attrs["meta_trial"])
+        assert recorded == shard_lib.trial_description(shard_lib.trial_config(pressed))
+        # The same directory with another trial: refused before anything runs, naming the setting.
+        with pytest.raises(DexdrakeError, match="trial"):
+            run_datagen(DatagenOptions(out=tmp_path, settings=_settings(objects=("mug_00",), grasps_per_object=1,
+                                                                        views_per_object=1),
+                                       scheduler=cluster.scheduler_address, progress=False))
+    # A shard labelled by another trial than its plan's (the code's default changed since) is stale.
+    from dexdrake.objects import get_object
+
+    plan = shard_lib.plan_run([get_object("mug_00")], settings)
+    assert shard_lib.check_shards(tmp_path, plan)[2] == {}
+    with h5py.File(shard, "r+") as file:
+        file.attrs["meta_trial"] = json.dumps({**recorded, "press_depth": 0.02})
+    finished, pending, corrupt = shard_lib.check_shards(tmp_path, plan)
+    assert finished == [] and list(corrupt) == [shard.stem]
+    assert "another lift trial (press_depth 0.02 -> 0.03)" in corrupt[shard.stem]
+    # A shard written before trials were recorded is judged by its generator version alone.
+    with h5py.File(shard, "r+") as file:
+        del file.attrs["meta_trial"]
+    assert shard_lib.check_shards(tmp_path, plan)[2] == {}
+
+
 def test_family_rates_group_variants_and_keep_both_criteria():
     from dexdrake.datagen.runner import family_of, family_rates, summary_markdown
 

@@ -49,6 +49,15 @@ def register(subparsers) -> None:
     parser.add_argument("--render-views", action="store_true",
                         help="only render the view cache of DIR's compact shards (deterministic; ~30 ms a view), "
                              "nothing else; the other options are ignored")
+    trial = parser.add_argument_group(
+        "lift trial", "The trial that labels the grasps (docs/trials.md); plan.json records what differs from the "
+                      "default trial, so a resume with another trial is refused and each shard records its own.")
+    trial.add_argument("--contact", choices=("point", "hydroelastic"), default=None,
+                       help="contact model: point (default) or hydroelastic pads (the converged reference's "
+                            "model, 4-7x the cost per trial)")
+    trial.add_argument("--press-depth", type=float_range(0.0, 0.05), default=None, metavar="M",
+                       help="compliant press for grasps near the table (m; default 0 = off, as the Drake "
+                            "diagram's arm executes)")
     proposals = parser.add_argument_group(
         "proposal runs", "With --proposals MODEL: per object, resting pose and scene, one rendered view; MODEL's "
         "generator samples --candidates grasps on it and the heuristic as many, the scene check drops those whose hand "
@@ -88,7 +97,7 @@ def run(args) -> int:
 
     from dexdrake.cli.arguments import check_output_dir
     from dexdrake.datagen.runner import DatagenOptions, resolve_objects, run_datagen
-    from dexdrake.datagen.shards import PlanSettings
+    from dexdrake.datagen.shards import PlanSettings, trial_overrides
     from dexdrake.datagen.temporaries import remove_stale_temporaries
 
     # A file, or a folder that cannot be written, fails before anything is planned or written.
@@ -115,11 +124,20 @@ def run(args) -> int:
     view_config = {} if (width, height) == (640, 480) else {"width": int(width), "height": int(height)}
     sources = tuple(args.objects) if args.objects else tuple(obj.name for obj in objects)
     if args.proposals is not None:
+        trial_flags = [flag for flag, value in (("--contact", args.contact), ("--press-depth", args.press_depth))
+                       if value is not None]
+        if trial_flags:
+            from dexdrake.errors import DexdrakeError
+
+            raise DexdrakeError(f"{', '.join(trial_flags)}: a proposal run executes with dexdrake evaluate's "
+                                "lift trial and takes no trial flags; drop them")
         return _run_proposals(args, sources, view_config)
+    trial_changes = {key: value for key, value in (("contact", args.contact), ("press_depth", args.press_depth))
+                     if value is not None}
     settings = PlanSettings(seed=args.seed, objects=sources,
                             grasps_per_object=args.grasps_per_object, views_per_object=args.views_per_object,
                             poses_per_object=args.poses_per_object, grasps_per_shard=args.grasps_per_shard,
-                            view_config=view_config)
+                            view_config=view_config, trial=trial_overrides(**trial_changes))
     options = DatagenOptions(out=Path(args.out), settings=settings, workers=args.workers,
                              scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty(),
                              compact=args.compact)

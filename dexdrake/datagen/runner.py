@@ -161,7 +161,7 @@ def _run_pending(options, out: Path, pending, settings, writer, run: dict) -> No
         rate = run["lifted"] / run["simulated"] if run["simulated"] else 0.0
         return f"{run['trials'] / elapsed:.2f} trials/s, positive {rate:.1%}"
 
-    run_shards(options, out, pending, shard_lib.generate_shard, (settings.view_config,), run,
+    run_shards(options, out, pending, shard_lib.generate_shard, (settings.view_config, settings.trial), run,
                key_prefix="shard", description="datagen", on_result=record_shard)
 
 
@@ -231,8 +231,9 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
     skipped_views: dict[str, int] = {}
     compute_time = 0.0
     done = 0
+    trial = shard_lib.trial_description(shard_lib.trial_config(plan.settings.trial))
     for spec in plan.shards:
-        reason, attributes, record = shard_lib.load_shard(out, spec)
+        reason, attributes, record = shard_lib.load_shard(out, spec, trial)
         if reason is not None:
             continue
         done += 1
@@ -270,6 +271,8 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
     return {
         "out": str(out),
         "settings": plan.settings.to_json(),
+        # Every setting of the lift trial that labelled the grasps (the plan's `trial` changes applied).
+        "trial": trial,
         "shards": {"planned": len(plan.shards), "done": done, "generated_this_run": run["shards"],
                    "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed)},
         "totals": {"objects": len(per_object), "trials": trials, "outcomes": totals, "views": sum(e["views"] for e in per_object.values()),

@@ -30,7 +30,7 @@ import numpy as np
 from distributed import get_worker
 
 from dexdrake.datagen.heuristic_sampler import sample_grasps_on_mesh
-from dexdrake.datagen.lift_trial import run_lift_trial
+from dexdrake.datagen.lift_trial import LiftTrialConfig, run_lift_trial
 from dexdrake.datagen.views import ViewConfig, ViewRenderer, object_pose_on_table
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning import dataset
@@ -73,13 +73,63 @@ class PlanSettings:
     min_pose_probability: float = 0.05
     # Camera model and view sampling, as a plain dict of ViewConfig fields (defaults when empty).
     view_config: dict = dc.field(default_factory=dict)
+    # The lift trial that labels the grasps: `LiftTrialConfig` fields that differ from the code's
+    # default trial, as plain JSON values (empty: the default trial). Stored in plan.json only when
+    # not empty, so plans written before the field existed still resume.
+    trial: dict = dc.field(default_factory=dict)
 
     def to_json(self) -> dict:
         data = dc.asdict(self)
         data["objects"] = list(self.objects)
         data["view_config"] = {key: list(value) if isinstance(value, tuple) else value
                                for key, value in self.view_config.items()}
+        if self.trial:
+            data["trial"] = _json_values(self.trial)
+        else:
+            del data["trial"]
         return data
+
+
+def _json_values(values: dict) -> dict:
+    return {key: list(value) if isinstance(value, tuple) else value for key, value in values.items()}
+
+
+def trial_overrides(**changes) -> dict:
+    """The `PlanSettings.trial` dict for these `LiftTrialConfig` changes: only values that differ from
+    the default trial are kept, so ``--contact point`` plans the same run as no flag. Unknown or bad
+    values raise `DexdrakeError` naming them."""
+    default = dc.asdict(trial_config({}))
+    trial_config(changes)  # validates names and values
+    return {key: value for key, value in _json_values(changes).items()
+            if _json_values({key: default[key]})[key] != value}
+
+
+def trial_config(trial: dict | None) -> LiftTrialConfig:
+    """The `LiftTrialConfig` that a plan's ``trial`` overrides describe (the default trial when empty)."""
+    overrides = dict(trial or {})
+    known = {field.name for field in dc.fields(LiftTrialConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise DexdrakeError(f"the datagen plan names unknown lift trial settings {', '.join(map(repr, unknown))}; "
+                            f"known: {', '.join(sorted(known))}")
+    for key, value in overrides.items():
+        if isinstance(value, list):
+            overrides[key] = tuple(value)
+    return LiftTrialConfig(**overrides)
+
+
+def trial_description(config: LiftTrialConfig) -> dict:
+    """Every field of a lift trial's settings as JSON values: what a shard records of the trial that
+    labelled it (attribute ``meta_trial``) and what a resumed run compares it with."""
+    return _json_values(dc.asdict(config))
+
+
+def trial_differences(recorded: dict, expected: dict) -> list[str]:
+    """Settings (present in both) whose values differ, as "name recorded -> expected" strings. A setting
+    only one side knows (added to or removed from `LiftTrialConfig` since) is not a difference: its
+    default is the earlier behaviour."""
+    return [f"{key} {recorded[key]!r} -> {expected[key]!r}"
+            for key in sorted(set(recorded) & set(expected)) if recorded[key] != expected[key]]
 
 
 @dc.dataclass(frozen=True)
@@ -222,9 +272,13 @@ def _read_shard_file(path: Path):
     return reader(path)
 
 
-def load_shard(directory, spec: ShardSpec):
+def load_shard(directory, spec: ShardSpec, trial: dict | None = None):
     """-> (reason, attributes, record): reason is None when shard `spec` exists, opens and matches the
-    plan (then attributes and its ObjectRecord are returned), else the problem in words ("missing", ...)."""
+    plan (then attributes and its ObjectRecord are returned), else the problem in words ("missing", ...).
+
+    ``trial`` (a `trial_description`) is the lift trial the plan labels with: a shard that recorded
+    another one (``meta_trial``) does not match. Shards written before trials were recorded are judged
+    by their generator version alone."""
     path = Path(directory) / f"{spec.name}{SHARD_SUFFIX}"
     if not path.exists():
         return "missing", None, None
@@ -239,22 +293,32 @@ def load_shard(directory, spec: ShardSpec):
     if attributes.get("generator_version") != GENERATOR_VERSION:
         return (f"was written by {attributes.get('generator_version')!r}, not {GENERATOR_VERSION!r} "
                 "(another lift trial)"), None, None
+    if trial is not None and "meta_trial" in attributes:
+        try:
+            recorded = json.loads(attributes["meta_trial"])
+        except ValueError:
+            return "records an unreadable lift trial (meta_trial)", None, None
+        differences = trial_differences(recorded, trial)
+        if differences:
+            return f"was labelled by another lift trial ({'; '.join(differences)})", None, None
     record = records[0]
     if record.num_grasps > spec.num_grasps or record.num_views > spec.num_views:
         return "holds more grasps or views than planned", None, None
     return None, attributes, record
 
 
-def validate_shard(directory, spec: ShardSpec) -> str | None:
-    """None when shard `spec` exists on disk, opens and matches the plan; else the reason, in words."""
-    return load_shard(directory, spec)[0]
+def validate_shard(directory, spec: ShardSpec, trial: dict | None = None) -> str | None:
+    """None when shard `spec` exists on disk, opens and matches the plan (and the lift trial ``trial``,
+    see `load_shard`); else the reason, in words."""
+    return load_shard(directory, spec, trial)[0]
 
 
 def check_shards(directory, plan: RunPlan) -> tuple[list[ShardSpec], list[ShardSpec], dict[str, str]]:
     """-> (finished, to_generate, corrupt {name: reason}); missing shards are in to_generate, not corrupt."""
     finished, pending, corrupt = [], [], {}
+    trial = trial_description(trial_config(plan.settings.trial))
     for spec in plan.shards:
-        reason = validate_shard(directory, spec)
+        reason = validate_shard(directory, spec, trial)
         if reason is None:
             finished.append(spec)
         else:
@@ -275,12 +339,15 @@ def _test_hooks(name: str) -> None:
         raise RuntimeError(f"shard {name} failed on purpose ({FAIL_ENV})")
 
 
-def generate_shard(spec: ShardSpec, view_config: dict | None = None):
-    """Run one shard: sample + execute its grasps and render its views. -> (ObjectRecord, stats dict).
+def generate_shard(spec: ShardSpec, view_config: dict | None = None, trial: dict | None = None):
+    """Run one shard: sample + execute its grasps in the lift trial ``trial`` (`PlanSettings.trial`
+    overrides; the default trial when None) and render its views. -> (ObjectRecord, stats dict); the
+    stats hold the trial's settings (``trial``, JSON), which the shard keeps as ``meta_trial``.
 
     Runs on a Dask worker (or in-process). The same spec gives the same record.
     """
     start = time.perf_counter()
+    config = trial_config(trial)
     obj = get_object(spec.source)
     X_TO = obj.stable_poses()[spec.stable_pose_index][0]
     grasp_seed, view_seed = np.random.SeedSequence(spec.seed).spawn(2)
@@ -293,7 +360,7 @@ def generate_shard(spec: ShardSpec, view_config: dict | None = None):
         X_OG[:3, :3] = candidates.rotations[index]
         X_OG[:3, 3] = candidates.translations[index]
         result = run_lift_trial(obj, X_OG, candidates.joints[index], stable_pose_index=spec.stable_pose_index,
-                                yaw=spec.yaw)
+                                yaw=spec.yaw, config=config)
         rotations.append(X_OG[:3, :3])
         translations.append(X_OG[:3, 3])
         joints.append(result.joints)
@@ -327,6 +394,7 @@ def generate_shard(spec: ShardSpec, view_config: dict | None = None):
         "trials": record.num_grasps, "views": record.num_views,
         "trial_time": round(trial_time, 4), "view_time": round(view_time, 4),
         "wall_time": round(time.perf_counter() - start, 4), "worker": _worker_name(),
+        "trial": json.dumps(trial_description(config), sort_keys=True),
     }
     for reason, count in skipped.items():
         stats[f"views_skipped_{reason}"] = int(count)
