@@ -166,6 +166,10 @@ def MakeStation(scenario: Scenario, meshcat=None, hardware: bool = False) -> Sta
     return Station(diagram=station, plant=plant, objects=tuple(placed))
 
 
+# Coulomb friction (static, dynamic) of the table top's half-space: models/sdf/table.sdf's top.
+TABLE_FRICTION = (0.9, 0.8)
+
+
 def build_station_plant(plant, scenario: Scenario) -> list[PlacedObject]:
     """Adds the scenario's models and objects to ``plant`` (registered with its SceneGraph, not yet
     finalized), applies the drivers' gains and the initial positions, finalizes it and places the objects.
@@ -178,6 +182,7 @@ def build_station_plant(plant, scenario: Scenario) -> list[PlacedObject]:
     except RuntimeError as error:
         raise DexdrakeError(f"scenario directives: {' '.join(str(error).split())}") from None
 
+    _add_table_plane(plant)
     object_instances = _add_objects(plant, scenario.objects)
     _set_initial_positions(plant, scenario)
     for model_name, driver in scenario.model_drivers.items():
@@ -186,6 +191,40 @@ def build_station_plant(plant, scenario: Scenario) -> list[PlacedObject]:
             ApplyRobotiq3FGains(plant, instance, driver)
     plant.Finalize()
     return _place_objects(plant, scenario, object_instances)
+
+
+def _add_table_plane(plant) -> None:
+    """Registers a half-space on the table's top surface, as anchored (world) geometry, when the
+    scenario welds the "table" model to the world.
+
+    Drake's point contact between two boxes is a single point pair, and an object resting on the
+    table's box top sinks into it (a sugar box on its side 9 mm; docs/trials.md, section 5); on a
+    half-space it rests within 0.1 mm, as in the lift trial. It must be anchored: registered on the
+    table's own body, which SceneGraph moves every step although it is welded, its infinite bounding
+    box corrupts the broad phase (an intermittent segmentation fault in AdvanceTo). The half-space
+    extends beyond the box top; the arm's links stay above the table's height outside it."""
+    from pydrake.geometry import AddContactMaterial, HalfSpace, ProximityProperties
+    from pydrake.multibody.plant import CoulombFriction
+    from pydrake.multibody.tree import WeldJoint
+
+    if not plant.HasModelInstanceNamed(arm.TABLE_MODEL_NAME):
+        return
+    table = plant.GetModelInstanceByName(arm.TABLE_MODEL_NAME)
+    if not plant.HasFrameNamed(arm.TABLE_TOP_FRAME, table):
+        return
+    top = plant.GetFrameByName(arm.TABLE_TOP_FRAME, table)
+    welds = [plant.get_joint(index) for index in plant.GetJointIndices(table)]
+    welds = [joint for joint in welds if isinstance(joint, WeldJoint) and joint.child_body().index() == top.body().index()
+             and joint.parent_body().index() == plant.world_body().index()]
+    if len(welds) != 1:
+        return  # a table that is not welded to the world keeps its box top only
+    weld = welds[0]
+    X_WB = (weld.frame_on_parent().GetFixedPoseInBodyFrame() @ weld.X_FM()
+            @ weld.frame_on_child().GetFixedPoseInBodyFrame().inverse())
+    properties = ProximityProperties()
+    AddContactMaterial(friction=CoulombFriction(*TABLE_FRICTION), properties=properties)
+    plant.RegisterCollisionGeometry(plant.world_body(), X_WB @ top.GetFixedPoseInBodyFrame(), HalfSpace(),
+                                    "table_top_plane", properties)
 
 
 def _export_no_faults(builder) -> None:

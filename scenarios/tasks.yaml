@@ -3,7 +3,8 @@
 # camera (depth, label and RGB). `grasping.affordance.task` names the task; the offline backends
 # (scene naming, the part table, per-part render labels) choose and segment the part, and the KNN
 # filter keeps the 30 grasps on it. `dexdrake run scenarios/tasks.yaml --scenario_name HammerHandOver`;
-# `python -m dexdrake.affordance.evaluate` runs them all from random poses and views (docs/affordance.md).
+# `python -m dexdrake.affordance.evaluate` runs them all from random scenes: a resting pose drawn by its
+# probability, a random yaw, position and camera view (docs/affordance.md).
 
 HammerHandOver:
   # Longer than the default's 10 s: the hand closes on its status (up to 5 s) before the 20 cm lift.

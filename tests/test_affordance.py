@@ -539,3 +539,22 @@ def test_the_oracle_needs_the_floating_protocol(capsys):
     with pytest.raises(SystemExit):
         main(["--oracle", "--trials", "1"])
     assert "--oracle needs --protocol floating" in capsys.readouterr().err
+
+
+def test_task_scenes_rest_in_a_pose_drawn_by_its_probability():
+    """The diagram's task scenes draw the object's resting pose as the success protocol does (by the
+    stable poses' probabilities), not always pose 0 (the hammer lying flat), deterministically per trial."""
+    from dexdrake.affordance.evaluate import draw_resting_pose, trial_scenario
+
+    class _Poses:
+        def stable_poses(self):
+            return [(np.eye(4), 0.6), (np.eye(4), 0.3), (np.eye(4), 0.1), (np.eye(4), 0.0)]
+
+    rng = np.random.default_rng(0)
+    counts = np.bincount([draw_resting_pose(_Poses(), rng) for _ in range(4000)], minlength=4)
+    np.testing.assert_allclose(counts / 4000, [0.6, 0.3, 0.1, 0.0], atol=0.03)
+    poses = [trial_scenario("hammer use", trial).objects[0].resting_pose for trial in range(10)]
+    assert poses == [trial_scenario("hammer use", trial).objects[0].resting_pose for trial in range(10)]
+    from dexdrake.objects import get_object
+
+    assert len(set(poses)) > 1 and set(poses) <= set(range(len(get_object("hammer").stable_poses())))

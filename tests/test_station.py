@@ -217,3 +217,36 @@ def test_a_finger_counts_as_moving_by_its_actuator_not_by_trembling_joints():
     trembling = np.zeros(hand.NUM_JOINTS)
     trembling[hand.JOINT_NAMES.index(hand.FINGER_JOINTS["finger_middle"][2])] = 0.5
     np.testing.assert_allclose(actuator_rates(q0, trembling), 0.0, atol=1e-9)
+
+
+def _lowest_point_above_table(station, context, name: str) -> float:
+    """Height (m) of the lowest point of object ``name``'s surface above the table top (world z = 0)."""
+    from dexdrake.objects import get_object
+
+    plant = station.GetSubsystemByName("plant")
+    plant_context = plant.GetMyContextFromRoot(context)
+    body = plant.GetBodyByName(get_object(name).body_name, plant.GetModelInstanceByName(name))
+    X_WO = plant.EvalBodyPoseInWorld(plant_context, body).GetAsMatrix4()
+    vertices_O = get_object(name).surface_mesh().vertices
+    return float((vertices_O @ X_WO[2, :3] + X_WO[2, 3]).min())
+
+
+@pytest.mark.parametrize("resting_pose", [0, 2])
+def test_a_box_rests_on_the_station_table_without_sinking(default_scenario, resting_pose):
+    """Box-box point contact is one point pair: the sugar box sank 9 mm into the table's box top. The
+    station's table carries an anchored half-space on its top, as the lift trial's table is."""
+    import copy
+
+    from pydrake.systems.analysis import Simulator
+
+    from dexdrake.scenario import SceneObject
+
+    scenario = copy.deepcopy(default_scenario)
+    resting = SceneObject(name="sugar_box", resting_pose=resting_pose, target=True)
+    resting.pose.translation = [-0.05, 0.0, 0.0]
+    scenario.objects = [resting]
+    station = _station(scenario)
+    context, _ = _fixed_context(station, make_command(0))
+    assert abs(_lowest_point_above_table(station, context, "sugar_box")) < 2e-3
+    Simulator(station, context).AdvanceTo(1.0)
+    assert _lowest_point_above_table(station, context, "sugar_box") > -1.5e-3

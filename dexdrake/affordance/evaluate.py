@@ -2,10 +2,13 @@
 
 Per task (`TASK_CASES`: the scenario of scenarios/tasks.yaml and the part the task should grasp), T
 trials of the whole Drake diagram (`dexdrake.pipeline.run`: camera -> cloud -> grasps -> affordance
-filter -> ranking -> IK -> execution -> lift check) from a random scene: the object's position
-jittered by ±3 cm and its yaw uniform in [0, 360°) on the table (its most likely resting pose), and
-the camera on the table's far side at a random azimuth (±35°), distance and height, looking at the
-object. Each trial's randomness comes from SeedSequence([seed, crc32(task), trial]).
+filter -> ranking -> IK -> execution -> lift check) from a random scene: the object in a resting pose
+drawn by its probability (as `dexdrake evaluate`'s success protocol and the floating protocol draw it),
+its position jittered by ±3 cm and its yaw uniform in [0, 360°) on the table, and the camera on the
+table's far side at a random azimuth (±35°), distance and height, looking at the object. Each trial's
+randomness comes from SeedSequence([seed, crc32(task), trial]); the resting pose from its own stream
+(SeedSequence([seed, crc32(task), trial, 1])), so the position, yaw and camera of a trial are those of
+the protocol before the pose was drawn (always pose 0).
 
 Reported per task, separately (fractions):
 - ``part_accuracy``: the stage chose the task's part (`TASK_CASES`);
@@ -83,6 +86,7 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
     from pydrake.common.schema import Transform  # lazy: after _worker sets OMP_NUM_THREADS (torch)
     from pydrake.math import RigidTransform, RotationMatrix  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
+    from dexdrake.objects import get_object  # lazy: after _worker sets OMP_NUM_THREADS (torch)
     from dexdrake.scenario import DexGan, LoadScenario, RankerConfig  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
     name, _ = TASK_CASES[task]
@@ -90,6 +94,8 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(task.encode()), int(trial)]))
     scenario.random_seed = int(rng.integers(0, 2**31))
     item = scenario.objects[0]
+    pose_rng = np.random.default_rng(np.random.SeedSequence([int(seed), zlib.crc32(task.encode()), int(trial), 1]))
+    item.resting_pose = draw_resting_pose(get_object(item.name), pose_rng)
     table_frame = item.pose.base_frame
     p_TO = np.array([-0.05, 0.0, 0.0]) + np.r_[rng.uniform(-POSITION_JITTER, POSITION_JITTER, 2), 0.0]
     yaw = rng.uniform(0.0, 2.0 * math.pi)
@@ -121,21 +127,34 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
     return scenario
 
 
+def draw_resting_pose(obj, rng) -> int:
+    """An index into ``obj.stable_poses()`` drawn by the poses' probabilities (uniform when none is given)."""
+    probabilities = np.array([max(float(p), 0.0) for _, p in obj.stable_poses()])
+    total = probabilities.sum()
+    return int(rng.choice(len(probabilities), p=probabilities / total if total > 0 else None))
+
+
 def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = None, generator: str = "heuristic",
               evaluator: bool = False, model: str | None = None, part_samples: int | None = None) -> dict:
     """One trial: the pipeline's result reduced to the table's numbers (and the run's message)."""
+    from dexdrake.affordance.floating import resting_height  # lazy: after _worker sets OMP_NUM_THREADS (torch)
+    from dexdrake.objects import get_object  # lazy: after _worker sets OMP_NUM_THREADS (torch)
     from dexdrake.pipeline import run  # lazy: after _worker sets OMP_NUM_THREADS (torch)
 
     _, expected_part = TASK_CASES[task]
     scenario = trial_scenario(task, trial, seed, filter_method=filter_method, generator=generator,
                               evaluator=evaluator, model=model, part_samples=part_samples)
+    item = scenario.objects[0]
+    obj = get_object(item.name)
+    rest = {"resting_pose": int(item.resting_pose),
+            "resting_height_cm": round(100 * resting_height(obj, obj.stable_poses()[item.resting_pose][0]), 2)}
     started = time.perf_counter()
     try:
         result = run(scenario)
     except DexdrakeError as error:
         return {"task": task, "trial": trial, "part": None, "part_correct": False, "segmentation_iou": 0.0,
                 "lifted": False, "on_part": False, "task_success": False, "message": str(error),
-                "seconds": time.perf_counter() - started}
+                "seconds": time.perf_counter() - started, **rest}
     affordance = result.affordance or {}
     lifted = bool(result.success)
     on_part = bool(affordance.get("contacts_on_part", False))
@@ -144,7 +163,7 @@ def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = 
             "segmentation_iou": float(affordance.get("segmentation_iou", 0.0)),
             "lifted": lifted, "on_part": on_part, "task_success": lifted and on_part,
             "hand_contacts": affordance.get("hand_contacts", {}), "message": result.message,
-            "seconds": round(time.perf_counter() - started, 2)}
+            "seconds": round(time.perf_counter() - started, 2), **rest}
 
 
 def _worker(args) -> dict:
