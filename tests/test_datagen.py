@@ -197,6 +197,7 @@ def test_the_plan_and_every_shard_record_the_lift_trial_and_another_trial_is_ref
                                              progress=False))
         assert summary["complete"] and summary["trial"]["press_depth"] == 0.03
         assert json.loads((tmp_path / "plan.json").read_text())["settings"]["trial"] == {"press_depth": 0.03}
+        assert "changed from the default trial: press_depth 0.03" in (tmp_path / "summary.md").read_text()
         (shard,) = tmp_path.glob("*.h5")
         with h5py.File(shard, "r") as file:
             recorded = json.loads(file.attrs["meta_trial"])

@@ -348,6 +348,16 @@ def family_rates(per_object: dict) -> dict[str, dict]:
     return dict(sorted(families.items()))
 
 
+def _trial_line(changes: dict, trial: dict | None) -> str:
+    """The summary's words for the run's lift trial: its contact model and time step, and what the plan
+    changed from the default trial."""
+    if not trial:
+        return "not recorded (a summary from before trials were recorded)"
+    words = f"{trial.get('contact', '?')} contact, dt {trial.get('time_step', '?')} s, {trial.get('table_geometry', '?')} table"
+    changed = ", ".join(f"{key} {value!r}" for key, value in sorted(changes.items()))
+    return words + (f"; changed from the default trial: {changed}" if changed else " (the default trial)")
+
+
 def summary_markdown(summary: dict) -> str:
     totals, timing, shards = summary["totals"], summary["timing"], summary["shards"]
     lines = [
@@ -358,6 +368,7 @@ def summary_markdown(summary: dict) -> str:
         f"- positive rate (lifted / simulated) {totals['positive_rate']:.1%}, by the paper's criterion (rose > 15 cm) "
         f"{totals.get('risen_rate', 0.0):.1%}, collision rate {totals['collision_rate']:.1%}",
         f"- {totals['views']} views" + (f" (skipped: {totals['views_skipped']})" if any(totals["views_skipped"].values()) else ""),
+        "- lift trial: " + _trial_line(summary.get("settings", {}).get("trial", {}), summary.get("trial")),
         f"- this run: {timing['wall_time_s']:.1f} s wall, {timing['trials_this_run']} trials, {timing['workers']} workers, "
         f"{timing['trials_per_s']:.2f} trials/s ({timing['trials_per_s_per_worker']:.2f} per worker)",
         "", "| object | split | trials | lifted | slipped | dropped | collision | positive rate | risen rate | "
