@@ -257,3 +257,22 @@ def test_refresh_summary_needs_a_datagen_output(tmp_path):
 
     with pytest.raises(DexdrakeError, match="plan.json"):
         runner.refresh_summary(tmp_path)
+
+
+def test_stop_after_keeps_the_finished_shards_and_the_same_command_resumes(tmp_path):
+    """--stop-after: a run past its time stops with what it finished (nothing half-written), says so in
+    its summary, and the same settings resume to the complete dataset."""
+    from distributed import LocalCluster
+
+    from dexdrake.datagen.runner import DatagenOptions, run_datagen
+
+    settings = _settings(objects=("mug_00",), grasps_per_object=2, views_per_object=2, grasps_per_shard=1)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        stopped = run_datagen(DatagenOptions(out=tmp_path, settings=settings, scheduler=cluster.scheduler_address,
+                                             progress=False, stop_after=0.0))
+        assert stopped["shards"]["stopped"] and not stopped["complete"] and stopped["shards"]["done"] < 2
+        assert "stopped by --stop-after" in (tmp_path / "summary.md").read_text()
+        assert not list(tmp_path.glob(".*.tmp"))
+        resumed = run_datagen(DatagenOptions(out=tmp_path, settings=settings, scheduler=cluster.scheduler_address,
+                                             progress=False))
+    assert resumed["complete"] and not resumed["shards"]["stopped"] and resumed["shards"]["done"] == 2

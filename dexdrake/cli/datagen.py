@@ -88,6 +88,9 @@ def register(subparsers) -> None:
     proposals.add_argument("--approach-distance", type=float_range(0.0, 0.2), default=None, metavar="M",
                            help=f"guarded approach of the executing lift trial in m "
                                 f"(default {PROPOSAL_FLAGS['approach_distance']}, dexdrake evaluate's)")
+    parser.add_argument("--stop-after", type=float_range(0.01, 1e6), default=None, metavar="MINUTES",
+                        help="stop generating after this many minutes: the shards still running are dropped, the "
+                             "finished ones kept (and compacted with --compact); the same command resumes")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     parser.set_defaults(handler=run)
 
@@ -140,7 +143,7 @@ def run(args) -> int:
                             view_config=view_config, trial=trial_overrides(**trial_changes))
     options = DatagenOptions(out=Path(args.out), settings=settings, workers=args.workers,
                              scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty(),
-                             compact=args.compact)
+                             compact=args.compact, stop_after=None if args.stop_after is None else 60.0 * args.stop_after)
     return _report(args, run_datagen(options), "shards")
 
 
@@ -156,6 +159,9 @@ def _report(args, summary: dict, what: str) -> int:
     else:
         sys.stdout.write(Path(args.out, SUMMARY_MD).read_text())
     failed = summary["shards"]["failed"]
+    if summary["shards"].get("stopped"):
+        print(f"dexdrake datagen: stopped after --stop-after with {summary['shards']['done']} of "
+              f"{summary['shards']['planned']} {what} done; rerun the same command to resume", file=sys.stderr)
     if failed:
         print(f"dexdrake datagen: {len(failed)} {what} failed ({', '.join(sorted(failed))}); "
               "rerun the same command to retry them", file=sys.stderr)
@@ -177,5 +183,6 @@ def _run_proposals(args, sources, view_config) -> int:
     settings, model_dir = proposal_settings(args.proposals, seed=args.seed, objects=sources,
                                             poses_per_object=args.poses_per_object, view_config=view_config, **values)
     options = ProposalOptions(out=Path(args.out), settings=settings, model_dir=model_dir, workers=args.workers,
-                              scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty())
+                              scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty(),
+                              stop_after=None if args.stop_after is None else 60.0 * args.stop_after)
     return _report(args, run_proposals(options), "proposal shards")

@@ -447,6 +447,8 @@ class ProposalOptions:
     scheduler: str | None = None
     retries: int = 2
     progress: bool = True
+    # Stop after this many seconds (None: run to the end); see `DatagenOptions.stop_after`.
+    stop_after: float | None = None
 
 
 def proposal_settings(model: str, **values) -> tuple[ProposalSettings, Path]:
@@ -550,7 +552,8 @@ def build_proposal_summary(out: Path, plan: ProposalPlan, run: dict, wall_time: 
     return {
         "out": str(out), "kind": "proposals", "settings": plan.settings.to_json(),
         "shards": {"planned": len(plan.shards), "done": done, "generated_this_run": run["shards"],
-                   "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed)},
+                   "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed),
+                   "stopped": bool(run.get("stopped", False))},
         "totals": {"objects": len(per_object), "trials": trials, "scenes": scenes,
                    "scenes_with_a_lift": sum(e["scenes_with_a_lift"] for e in per_object.values()),
                    "proposers": totals},

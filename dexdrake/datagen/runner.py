@@ -23,6 +23,7 @@ from pathlib import Path
 
 import dask
 from distributed import Client, LocalCluster, as_completed
+from distributed import TimeoutError as DaskTimeoutError
 from tqdm import tqdm
 
 from dexdrake.datagen import shards as shard_lib
@@ -53,6 +54,10 @@ class DatagenOptions:
     # Store the views' BPS in the regenerable view cache instead of the shards (compact shards, what
     # the repository commits; dexdrake.datagen.view_cache), compacting every finished shard at the end.
     compact: bool = False
+    # Stop after this many seconds of generating (None: run to the end): shards still running are
+    # dropped, the finished ones kept (and compacted), and the same command resumes later. For runs
+    # longer than a working session.
+    stop_after: float | None = None
 
 
 def _log(message: str) -> None:
@@ -189,7 +194,21 @@ def run_shards(options, out: Path, pending, task, task_args: tuple, run: dict, *
         shutil.rmtree(scratch, ignore_errors=True)
 
 
+def _until(completed, run: dict):
+    """The futures of ``completed`` (a Dask as_completed with a timeout) until its timeout, which sets
+    ``run["stopped"]``."""
+    while True:
+        try:
+            yield next(completed)
+        except StopIteration:
+            return
+        except DaskTimeoutError:
+            run["stopped"] = True
+            return
+
+
 def _run_on_cluster(options, scratch: Path, pending, task, task_args, run, key_prefix, description, on_result) -> None:
+    started = time.perf_counter()
     client, cluster = _start_client(options, scratch)
     try:
         run["workers"] = _worker_count(client)
@@ -201,8 +220,9 @@ def _run_on_cluster(options, scratch: Path, pending, task, task_args, run, key_p
             futures[future] = spec
         bar = tqdm(total=len(pending), unit="shard", file=sys.stderr, disable=not options.progress,
                    desc=description, dynamic_ncols=True)
+        deadline = None if options.stop_after is None else max(float(options.stop_after) - (time.perf_counter() - started), 0.0)
         try:
-            for future in as_completed(list(futures)):
+            for future in _until(as_completed(list(futures), timeout=deadline), run):
                 spec = futures[future]
                 try:
                     result = future.result()
@@ -274,7 +294,8 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
         # Every setting of the lift trial that labelled the grasps (the plan's `trial` changes applied).
         "trial": trial,
         "shards": {"planned": len(plan.shards), "done": done, "generated_this_run": run["shards"],
-                   "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed)},
+                   "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed),
+                   "stopped": bool(run.get("stopped", False))},
         "totals": {"objects": len(per_object), "trials": trials, "outcomes": totals, "views": sum(e["views"] for e in per_object.values()),
                    "positive_rate": round(totals["lifted"] / simulated, 4) if simulated else 0.0,
                    "risen_rate": round(sum(e["risen"] for e in per_object.values()) / simulated, 4) if simulated else 0.0,
@@ -363,7 +384,8 @@ def summary_markdown(summary: dict) -> str:
     lines = [
         "# dexdrake datagen summary", "",
         f"- seed {summary['settings']['seed']}, {totals['objects']} objects, {shards['done']}/{shards['planned']} shards"
-        + ("" if summary["complete"] else " (incomplete: rerun the same command)"),
+        + ("" if summary["complete"] else " (incomplete: rerun the same command)")
+        + (" (stopped by --stop-after)" if summary["shards"].get("stopped") else ""),
         f"- {totals['trials']} trials: " + ", ".join(f"{k} {v}" for k, v in totals["outcomes"].items()),
         f"- positive rate (lifted / simulated) {totals['positive_rate']:.1%}, by the paper's criterion (rose > 15 cm) "
         f"{totals.get('risen_rate', 0.0):.1%}, collision rate {totals['collision_rate']:.1%}",
