@@ -276,3 +276,17 @@ def test_stop_after_keeps_the_finished_shards_and_the_same_command_resumes(tmp_p
         resumed = run_datagen(DatagenOptions(out=tmp_path, settings=settings, scheduler=cluster.scheduler_address,
                                              progress=False))
     assert resumed["complete"] and not resumed["shards"]["stopped"] and resumed["shards"]["done"] == 2
+
+
+def test_a_second_run_on_the_same_directory_is_refused_while_the_first_holds_it(tmp_path, capsys):
+    from dexdrake.cli.main import main
+    from dexdrake.datagen.run_lock import exclusive_run
+
+    out = tmp_path / "data"
+    with exclusive_run(out):
+        code = main(["datagen", "--out", str(out), "--objects", "mug_00", "--grasps-per-object", "1",
+                     "--views-per-object", "1", "--workers", "1"])
+        assert code == 2 and "another dexdrake datagen is running on" in capsys.readouterr().err
+        assert list(out.iterdir()) == []  # nothing planned or written
+    with exclusive_run(out):  # released with the first holder; a killed holder's lock goes with it
+        pass

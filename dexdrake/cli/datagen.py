@@ -96,15 +96,23 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from dexdrake.cli.arguments import check_output_dir
+    from dexdrake.datagen.run_lock import exclusive_run
+
+    # A file, or a folder that cannot be written, fails before anything is planned or written.
+    check_output_dir(args.out, what="--out", allow_existing=True)
+    with exclusive_run(args.out):
+        return _run(args)
+
+
+def _run(args) -> int:
+    """The command, holding the output directory's datagen lock."""
     from pathlib import Path
 
-    from dexdrake.cli.arguments import check_output_dir
     from dexdrake.datagen.runner import DatagenOptions, resolve_objects, run_datagen
     from dexdrake.datagen.shards import PlanSettings, trial_overrides
     from dexdrake.datagen.temporaries import remove_stale_temporaries
 
-    # A file, or a folder that cannot be written, fails before anything is planned or written.
-    check_output_dir(args.out, what="--out", allow_existing=True)
     removed = remove_stale_temporaries(args.out)
     if removed:
         print(f"dexdrake datagen: removed {len(removed)} temporary files an interrupted run left in {args.out}",

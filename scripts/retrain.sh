@@ -1,0 +1,124 @@
+#!/usr/bin/env bash
+# The whole retrain on the half-space trial's data, resumable across working sessions (issues 9, 10):
+#
+#   scripts/retrain.sh MINUTES [STEP ...]
+#
+# runs the first unfinished steps (all of them, in order, or only the STEPs named) for at most MINUTES
+# and stops in time; run it again to go on. Every step resumes where it stopped: datagen runs keep their
+# finished shards (--stop-after), training keeps its last checkpoint (--resume; a run stopped by the
+# time limit loses the epochs since its last checkpoint, about 10 minutes at most).
+#
+# Steps (configs/pretrained.yaml has the recipes):
+#   data            datasets/sim_train_v3: the training split (~54,000 trials; hours with 2 workers)
+#   views           its view cache (BPS of the compact shards; ~12 minutes when missing)
+#   generator       runs/model_v3/runs/generator: the set generator (and discriminator)
+#   proposals       datasets/proposals_train_v3, proposals_parts_train_v3: that generator's and the
+#                   heuristic's proposals, scene-checked and executed (the evaluator's own mix)
+#   test_proposals  datasets/proposals_test_v3, proposals_parts_test_v3: the same on test objects, for
+#                   `dexdrake metrics evaluator` (ROC AUC, pick against the oracle)
+#   model           runs/model_v3: `dexdrake train all` (the evaluator and FFHNet; the generator is done)
+#   benchmark       runs/model_v3/results: `dexdrake evaluate`, 16 test objects x 20 trials x 3 seeds
+# Shipping (copying runs/model_v3's generator/, discriminator/, evaluator/, ffhnet/ into
+# dexdrake/learning/pretrained/ and the results into docs/results/) is left to a person who has read them.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+if [[ $# -lt 1 || ! "$1" =~ ^[0-9]+$ ]]; then
+    echo "usage: scripts/retrain.sh MINUTES [data|views|generator|proposals|test_proposals|model|benchmark ...]" >&2
+    exit 2
+fi
+deadline=$(( $(date +%s) + 60 * $1 ))
+shift
+steps=("$@")
+[[ ${#steps[@]} -gt 0 ]] || steps=(data views generator proposals test_proposals model benchmark)
+
+DEXDRAKE=${DEXDRAKE:-.venv/bin/dexdrake}
+PYTHON=${PYTHON:-.venv/bin/python}
+TRAIN=datasets/sim_train_v3
+TEST=datasets/sim_test_v3
+MODEL=runs/model_v3
+GENERATOR=$MODEL/runs/generator
+CONFIG=configs/pretrained.yaml
+WORKERS=${WORKERS:-2}
+TEST_OBJECTS="cracker_box mustard_bottle pudding_box mug pitcher_base bleach_cleanser tomato_soup_can
+    mini_soccer_ball power_drill hammer spatula sugar_box gelatin_box potted_meat_can tuna_fish_can tennis_ball"
+
+minutes_left() { echo $(( (deadline - $(date +%s)) / 60 )); }
+log() { echo "retrain: $*" >&2; }
+
+# 0 when DIR's summary.json says the run is complete.
+complete() {
+    "$PYTHON" -c 'import json, sys; sys.exit(0 if json.load(open(sys.argv[1])).get("complete") else 1)' \
+        "$1/summary.json" 2>/dev/null
+}
+
+# A datagen run (its arguments after --out DIR) until it completes or the time is up; 1 when not complete.
+datagen() {
+    local out=$1
+    shift
+    complete "$out" && return 0
+    local left
+    left=$(minutes_left)
+    (( left >= 2 )) || { log "no time left for $out"; return 1; }
+    "$DEXDRAKE" datagen --out "$out" "$@" --workers "$WORKERS" --stop-after "$left" || true
+    complete "$out"
+}
+
+# A training run: `dexdrake train ARGS... --out DIR` under the time limit. A single model resumes from
+# DIR's last checkpoint (training_state.pt) and starts over (--force) in a DIR left without one; `all`
+# resumes every run of DIR that has a checkpoint (a finished one returns at once).
+train() {
+    local out=$1
+    shift
+    local left
+    left=$(minutes_left)
+    (( left >= 2 )) || { log "no time left for $out"; return 1; }
+    local again=()
+    if [[ $1 == all ]]; then
+        if [[ -d "$out" ]]; then again=(--resume); fi
+    elif [[ -e "$out/training_state.pt" ]]; then
+        again=(--resume)
+    elif [[ -d "$out" && -n "$(ls -A "$out")" ]]; then
+        again=(--force)
+    fi
+    timeout --signal=INT "${left}m" "$DEXDRAKE" train "$@" --out "$out" "${again[@]}" --no-progress
+}
+
+for step in "${steps[@]}"; do
+    log "step $step ($(minutes_left) minutes left)"
+    case $step in
+        data)
+            datagen "$TRAIN" --split train --grasps-per-object 900 --views-per-object 300 --poses-per-object 6 \
+                --grasps-per-shard 50 --seed 0 --compact ;;
+        views)
+            "$DEXDRAKE" datagen --out "$TRAIN" --render-views ;;
+        generator)
+            train "$GENERATOR" gan --data "$TRAIN" --config "$CONFIG" --config_name generator ;;
+        proposals)
+            datagen datasets/proposals_train_v3 --proposals "$GENERATOR" --split train
+            datagen datasets/proposals_parts_train_v3 --proposals "$GENERATOR" --split train \
+                --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
+        test_proposals)
+            datagen datasets/proposals_test_v3 --proposals "$GENERATOR" --split test --scenes-per-object 10
+            datagen datasets/proposals_parts_test_v3 --proposals "$GENERATOR" --split test \
+                --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
+        model)
+            # The committed recipes are the shipped model's (tests hold them to it), so its evaluator reads
+            # the earlier proposals; this run's copy reads the v3 ones. Ship it with that change.
+            mkdir -p "$MODEL"
+            sed 's#^\(  proposals: \)datasets/proposals_train,datasets/proposals_parts_train$#\1datasets/proposals_train_v3,datasets/proposals_parts_train_v3#' \
+                "$CONFIG" > "$MODEL/recipes.yaml"
+            grep -q "proposals_train_v3,datasets/proposals_parts_train_v3" "$MODEL/recipes.yaml" \
+                || { log "$CONFIG's evaluator proposals are not the ones this script replaces; edit it"; exit 2; }
+            train "$MODEL" all --data "$TRAIN" --config "$MODEL/recipes.yaml" ;;
+        benchmark)
+            left=$(minutes_left)
+            # shellcheck disable=SC2086  # the object names are words
+            timeout "${left}m" "$DEXDRAKE" evaluate --objects $TEST_OBJECTS --trials 20 --seeds 0 1 2 \
+                --workers "$WORKERS" --model "$MODEL" --report "$MODEL/results" --metrics --data "$TEST" ;;
+        *)
+            log "unknown step '$step' (data, views, generator, proposals, test_proposals, model, benchmark)"
+            exit 2 ;;
+    esac || { log "step $step is not finished; run the script again to go on"; exit 1; }
+done
+log "done: ${steps[*]}"
