@@ -32,14 +32,16 @@ shift
 steps=("$@")
 [[ ${#steps[@]} -gt 0 ]] || steps=(data views generator proposals test_proposals model benchmark)
 
+# The commands, the folders and the worker count can be changed from the environment (the tests do).
 DEXDRAKE=${DEXDRAKE:-.venv/bin/dexdrake}
 PYTHON=${PYTHON:-.venv/bin/python}
-TRAIN=datasets/sim_train_v3
-TEST=datasets/sim_test_v3
-MODEL=runs/model_v3
+DATASETS=${RETRAIN_DATASETS:-datasets}
+MODEL=${RETRAIN_MODEL:-runs/model_v3}
+WORKERS=${RETRAIN_WORKERS:-2}
+TRAIN=$DATASETS/sim_train_v3
+TEST=$DATASETS/sim_test_v3
 GENERATOR=$MODEL/runs/generator
 CONFIG=configs/pretrained.yaml
-WORKERS=${WORKERS:-2}
 TEST_OBJECTS="cracker_box mustard_bottle pudding_box mug pitcher_base bleach_cleanser tomato_soup_can
     mini_soccer_ball power_drill hammer spatula sugar_box gelatin_box potted_meat_can tuna_fish_can tennis_ball"
 
@@ -95,20 +97,20 @@ for step in "${steps[@]}"; do
         generator)
             train "$GENERATOR" gan --data "$TRAIN" --config "$CONFIG" --config_name generator ;;
         proposals)
-            datagen datasets/proposals_train_v3 --proposals "$GENERATOR" --split train
-            datagen datasets/proposals_parts_train_v3 --proposals "$GENERATOR" --split train \
+            datagen "$DATASETS/proposals_train_v3" --proposals "$GENERATOR" --split train
+            datagen "$DATASETS/proposals_parts_train_v3" --proposals "$GENERATOR" --split train \
                 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         test_proposals)
-            datagen datasets/proposals_test_v3 --proposals "$GENERATOR" --split test --scenes-per-object 10
-            datagen datasets/proposals_parts_test_v3 --proposals "$GENERATOR" --split test \
+            datagen "$DATASETS/proposals_test_v3" --proposals "$GENERATOR" --split test --scenes-per-object 10
+            datagen "$DATASETS/proposals_parts_test_v3" --proposals "$GENERATOR" --split test \
                 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         model)
             # The committed recipes are the shipped model's (tests hold them to it), so its evaluator reads
             # the earlier proposals; this run's copy reads the v3 ones. Ship it with that change.
             mkdir -p "$MODEL"
-            sed 's#^\(  proposals: \)datasets/proposals_train,datasets/proposals_parts_train$#\1datasets/proposals_train_v3,datasets/proposals_parts_train_v3#' \
+            sed "s#^\(  proposals: \)datasets/proposals_train,datasets/proposals_parts_train\$#\1$DATASETS/proposals_train_v3,$DATASETS/proposals_parts_train_v3#" \
                 "$CONFIG" > "$MODEL/recipes.yaml"
-            grep -q "proposals_train_v3,datasets/proposals_parts_train_v3" "$MODEL/recipes.yaml" \
+            grep -q "proposals_train_v3,$DATASETS/proposals_parts_train_v3" "$MODEL/recipes.yaml" \
                 || { log "$CONFIG's evaluator proposals are not the ones this script replaces; edit it"; exit 2; }
             train "$MODEL" all --data "$TRAIN" --config "$MODEL/recipes.yaml" ;;
         benchmark)

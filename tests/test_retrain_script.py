@@ -1,0 +1,96 @@
+"""scripts/retrain.sh: the v3 retrain's steps in order, each skipped once complete, resumed when started,
+and stopped at the first unfinished one (with stand-in commands: no simulation, no training)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+SCRIPT = REPOSITORY / "scripts" / "retrain.sh"
+
+# Records every call; a datagen run (but --render-views) marks its --out complete unless
+# STUB_INCOMPLETE names that folder; a training run leaves a checkpoint in its --out.
+STUB = r"""#!/usr/bin/env bash
+echo "$*" >> "$STUB_LOG"
+out=""; previous=""
+for argument in "$@"; do
+    [[ $previous == --out ]] && out=$argument
+    previous=$argument
+done
+case $1 in
+    datagen)
+        if [[ " $* " != *" --render-views "* ]]; then
+            mkdir -p "$out"
+            if [[ "$out" == *"${STUB_INCOMPLETE:-none}" ]]; then
+                echo '{"complete": false}' > "$out/summary.json"
+            else
+                echo '{"complete": true}' > "$out/summary.json"
+            fi
+        fi ;;
+    train)
+        mkdir -p "$out"; touch "$out/training_state.pt" ;;
+esac
+"""
+
+
+def _run(tmp_path, *arguments, **environment):
+    stub = tmp_path / "dexdrake"
+    stub.write_text(STUB)
+    stub.chmod(0o755)
+    log = tmp_path / "calls.log"
+    env = {**os.environ, "DEXDRAKE": str(stub), "PYTHON": sys.executable, "STUB_LOG": str(log),
+           "RETRAIN_DATASETS": str(tmp_path / "datasets"), "RETRAIN_MODEL": str(tmp_path / "model"), **environment}
+    result = subprocess.run(["bash", str(SCRIPT), *arguments], env=env, capture_output=True, text=True, timeout=120)
+    calls = log.read_text().splitlines() if log.exists() else []
+    log.unlink(missing_ok=True)
+    return result, calls
+
+
+def _value(call: str, flag: str) -> str | None:
+    words = call.split()
+    return words[words.index(flag) + 1] if flag in words else None
+
+
+def test_every_step_runs_once_in_order_and_a_second_run_resumes_or_skips(tmp_path):
+    datasets, model = tmp_path / "datasets", tmp_path / "model"
+    result, calls = _run(tmp_path, "30")
+    assert result.returncode == 0, result.stderr
+    kinds = [f"{call.split()[0]} {_value(call, '--out')}" for call in calls]
+    assert kinds == [
+        f"datagen {datasets}/sim_train_v3", f"datagen {datasets}/sim_train_v3",
+        f"train {model}/runs/generator",
+        f"datagen {datasets}/proposals_train_v3", f"datagen {datasets}/proposals_parts_train_v3",
+        f"datagen {datasets}/proposals_test_v3", f"datagen {datasets}/proposals_parts_test_v3",
+        f"train {model}", f"evaluate None"], calls
+    assert _value(calls[8], "--model") == str(model) and _value(calls[8], "--data") == f"{datasets}/sim_test_v3"
+    first = calls[0].split()
+    assert first[first.index("--stop-after") + 1] in ("29", "30") and "--compact" in first
+    assert "--render-views" in calls[1]
+    assert "--resume" not in calls[2] and "--force" not in calls[2] and "--config_name generator" in calls[2]
+    assert "--proposals " + f"{model}/runs/generator" in calls[3] and "--part-aimed-per-scene 8" in calls[4]
+    assert calls[7].startswith("train all") and f"--out {model} --resume" in calls[7]
+    recipes = (model / "recipes.yaml").read_text()
+    assert f"proposals: {datasets}/proposals_train_v3,{datasets}/proposals_parts_train_v3" in recipes
+
+    # Again: complete datagen runs are skipped, the generator resumes from its checkpoint.
+    result, calls = _run(tmp_path, "30", "data", "generator", "proposals")
+    assert result.returncode == 0, result.stderr
+    assert calls == [call for call in calls if call.startswith("train gan")] and len(calls) == 1
+    assert "--resume" in calls[0]
+
+
+def test_a_step_left_unfinished_stops_the_script_before_the_next(tmp_path):
+    result, calls = _run(tmp_path, "30", STUB_INCOMPLETE="sim_train_v3")
+    assert result.returncode == 1
+    assert "step data is not finished; run the script again" in result.stderr
+    assert len(calls) == 1 and calls[0].startswith("datagen")
+    # A generator run that died before its first checkpoint starts over instead of failing to resume.
+    (tmp_path / "model" / "runs" / "generator").mkdir(parents=True)
+    (tmp_path / "model" / "runs" / "generator" / "metrics.csv").write_text("epoch\n")
+    result, calls = _run(tmp_path, "30", "generator")
+    assert result.returncode == 0 and "--force" in calls[0] and "--resume" not in calls[0]
+    result, _ = _run(tmp_path, "nine")
+    assert result.returncode == 2 and "usage: scripts/retrain.sh MINUTES" in result.stderr
