@@ -81,8 +81,7 @@ class PlanSettings:
     def to_json(self) -> dict:
         data = dc.asdict(self)
         data["objects"] = list(self.objects)
-        data["view_config"] = {key: list(value) if isinstance(value, tuple) else value
-                               for key, value in self.view_config.items()}
+        data["view_config"] = _json_values(self.view_config)
         if self.trial:
             data["trial"] = _json_values(self.trial)
         else:
@@ -91,6 +90,7 @@ class PlanSettings:
 
 
 def _json_values(values: dict) -> dict:
+    """``values`` with tuples as lists (how JSON stores them, so a stored plan compares equal)."""
     return {key: list(value) if isinstance(value, tuple) else value for key, value in values.items()}
 
 
