@@ -28,6 +28,13 @@ port                           dir     meaning
 ``plant_state`` and ``query_object`` come from the scenario's plant posed from the measured joints
 (a model, not a simulation) and ``faults`` reports stale status, refused commands and hand faults.
 
+The table's top carries a half-space (`_add_table_plane`, named ``table_top_plane``) besides its box:
+penetration and contact queries see it, but Drake computes signed distances to a half-space only from
+spheres, so ``ComputeSignedDistancePairwiseClosestPoints`` over the whole scene throws once a box or a
+cylinder is within range of the table: query chosen pairs (``ComputeSignedDistancePairClosestPoints``)
+without the half-space. The approach planner's IK checks its own scene (`dexdrake.planning.PlanningScene`,
+the box top only), not this port.
+
 With one iiwa driver and one hand driver the prefixes are ``iiwa`` and ``hand``; further drivers of the
 same kind use their model instance name as the prefix. The label image's values are MultibodyPlant
 body indices (``int(body.index())``), as Drake labels every body's perception geometry.

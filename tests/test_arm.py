@@ -182,6 +182,8 @@ def test_home_is_clear_of_the_table_and_the_objects_in_every_shipped_scenario():
     """HOME is the model's default pose: in every scenario's station (the table top at the base's height,
     the objects at their initial poses) the arm and the open hand keep >= 2 cm from everything else and
     the fingertips are >= 15 cm above the table top."""
+    from pydrake.geometry import HalfSpace, Role
+
     from dexdrake.paths import scenarios_dir
     from dexdrake.scenario import HAND_MODEL_NAME, LoadScenario, scenario_names
     from dexdrake.station import MakeStation
@@ -203,13 +205,22 @@ def test_home_is_clear_of_the_table_and_the_objects_in_every_shipped_scenario():
             query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
             robot = {*plant.GetBodyIndices(iiwa), *plant.GetBodyIndices(hand_instance)}
 
-            def body(geometry_id):
-                return plant.GetBodyFromFrameId(query.inspector().GetFrameId(geometry_id))
+            inspector = query.inspector()
 
-            for result in query.ComputeSignedDistancePairwiseClosestPoints(max_distance=0.02):
-                a, b = body(result.id_A), body(result.id_B)
-                assert (a.index() in robot) == (b.index() in robot), (
-                    f"{path.name} {name}: {a.name()} and {b.name()} are {100 * result.distance:.1f} cm apart at HOME")
+            def body(geometry_id):
+                return plant.GetBodyFromFrameId(inspector.GetFrameId(geometry_id))
+
+            # Pair by pair: signed distance to the table's half-space is defined for spheres only (the
+            # fingertip check below covers the table's height).
+            geometries = [g for g in inspector.GetAllGeometryIds(Role.kProximity)
+                          if not isinstance(inspector.GetShape(g), HalfSpace)]
+            mine = [g for g in geometries if body(g).index() in robot]
+            others = [g for g in geometries if body(g).index() not in robot]
+            for id_robot in mine:
+                for id_other in others:
+                    distance = query.ComputeSignedDistancePairClosestPoints(id_robot, id_other).distance
+                    assert distance >= 0.02, (f"{path.name} {name}: {body(id_robot).name()} and {body(id_other).name()} "
+                                              f"are {100 * distance:.1f} cm apart at HOME")
             X_WT = plant.GetFrameByName(arm.TABLE_TOP_FRAME).CalcPoseInWorld(plant_context)
             for frame in hand.FINGERTIP_FRAMES.values():
                 p_WTip = plant.GetFrameByName(frame, hand_instance).CalcPoseInWorld(plant_context)
