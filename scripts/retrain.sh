@@ -5,8 +5,8 @@
 #
 # runs the first unfinished steps (all of them, in order, or only the STEPs named) for at most MINUTES
 # and stops in time; run it again to go on. Every step resumes where it stopped: datagen runs keep their
-# finished shards (--stop-after), training keeps its last checkpoint (--resume; a run stopped by the
-# time limit loses the epochs since its last checkpoint, about 10 minutes at most).
+# finished shards (--stop-after), training stops between epochs with its state saved (--stop-after,
+# then --resume).
 #
 # Steps (configs/pretrained.yaml has the recipes):
 #   data            datasets/sim_train_v3: the training split (~54,000 trials; hours with 2 workers)
@@ -83,7 +83,9 @@ train() {
     elif [[ -d "$out" && -n "$(ls -A "$out")" ]]; then
         again=(--force)
     fi
-    timeout --signal=INT "${left}m" "$DEXDRAKE" train "$@" --out "$out" "${again[@]}" --no-progress
+    # --stop-after ends the run between epochs with its state saved; timeout is the backstop.
+    timeout --signal=INT "$(( left + 10 ))m" "$DEXDRAKE" train "$@" --out "$out" "${again[@]}" \
+        --stop-after "$left" --no-progress
 }
 
 for step in "${steps[@]}"; do

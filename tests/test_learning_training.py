@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import json
+import time
 
 import h5py
 import numpy as np
@@ -383,6 +384,39 @@ def test_same_seed_same_weights_and_resume_matches(toy_train, tmp_path):
     assert len((tmp_path / "run" / training.METRICS_FILE).read_text().strip().splitlines()) == 5
 
 
+class _TickingClock:
+    """A stand-in for time.monotonic that moves 10 s at every reading (an epoch reads it twice)."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        self.now += 10.0
+        return self.now
+
+
+def test_a_time_limit_stops_before_an_epoch_that_would_overrun_and_resume_goes_on(toy_train, tmp_path, monkeypatch):
+    first = _weights(_tiny_gan_run(toy_train).networks["generator"])
+    clock = _TickingClock()
+    monkeypatch.setattr(training.time, "monotonic", clock)
+    generator_config, discriminator_config = small_gan_configs()
+    # Epoch 1 runs from t = 20 to 30 s; before epoch 2 (t = 40 s) another 10 s epoch would end past 45 s.
+    config = training.TrainingConfig(epochs=4, checkpoint_every=2, seed=3, stop_at=45.0, **FAST)
+    stopped = training.train_gan(toy_train[:10], tmp_path / "run", config, generator_config, discriminator_config)
+    assert stopped.stopped and stopped.epochs_completed == 1 and [row["epoch"] for row in stopped.history] == [1]
+    # Stopped between checkpoints: the state of epoch 1 is saved all the same.
+    assert torch.load(tmp_path / "run" / training.STATE_FILE, weights_only=True)["epoch"] == 1
+    monkeypatch.undo()
+    resumed = _tiny_gan_run(toy_train, tmp_path / "run", epochs=4, resume=True)
+    assert not resumed.stopped and resumed.epochs_completed == 4
+    resumed_weights = _weights(resumed.networks["generator"])
+    assert all(torch.allclose(first[name], resumed_weights[name], atol=1e-6) for name in first)
+    # A limit already past runs no epoch at all.
+    config = training.TrainingConfig(epochs=2, checkpoint_every=2, seed=3, stop_at=time.monotonic() - 1.0, **FAST)
+    none = training.train_gan(toy_train[:10], None, config, generator_config, discriminator_config)
+    assert none.stopped and none.epochs_completed == 0 and none.history == []
+
+
 def test_resume_without_state_is_a_clear_error(toy_train, tmp_path):
     with pytest.raises(DexdrakeError, match="cannot resume"):
         _tiny_gan_run(toy_train, tmp_path / "empty", resume=True)
@@ -390,6 +424,24 @@ def test_resume_without_state_is_a_clear_error(toy_train, tmp_path):
 
 # ------------------------------------------------------------------------------------------------
 # (6) the command line
+
+
+def test_cli_train_stop_after_saves_the_state_says_so_and_resume_finishes(tmp_path, capsys, monkeypatch):
+    from dexdrake.cli.main import main
+
+    objects = toy.make_toy_objects(4, num_views=3, seed=8, config=TOY)
+    dataset.DatasetWriter(tmp_path / "tiny_dataset", generator_version="toy").write_shard("all", objects)
+    out = tmp_path / "model"
+    command = ["train", "gan", "--data", str(tmp_path / "tiny_dataset"), "--out", str(out), "--epochs", "4",
+               "--batch-size", "8", "--hidden-width", "32", "--block-width", "64", "--checkpoint-every", "4",
+               "--no-progress"]
+    monkeypatch.setattr(time, "monotonic", _TickingClock())  # 10 s a reading: 4 epochs cannot fit in 30 s
+    assert main([*command, "--stop-after", "0.5"]) == 3
+    assert "stopped by --stop-after at epoch" in capsys.readouterr().err
+    monkeypatch.undo()
+    assert (out / training.STATE_FILE).is_file()
+    assert main([*command, "--resume", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["epochs_completed"] == 4
 
 
 def test_cli_train_gan_and_metrics(tmp_path, capsys):

@@ -70,6 +70,7 @@ def test_every_step_runs_once_in_order_and_a_second_run_resumes_or_skips(tmp_pat
     assert first[first.index("--stop-after") + 1] in ("29", "30") and "--compact" in first
     assert "--render-views" in calls[1]
     assert "--resume" not in calls[2] and "--force" not in calls[2] and "--config_name generator" in calls[2]
+    assert _value(calls[2], "--stop-after") in ("29", "30")
     assert "--proposals " + f"{model}/runs/generator" in calls[3] and "--part-aimed-per-scene 8" in calls[4]
     assert calls[7].startswith("train all") and f"--out {model} --resume" in calls[7]
     recipes = (model / "recipes.yaml").read_text()

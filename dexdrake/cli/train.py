@@ -15,7 +15,8 @@ from __future__ import annotations
 import json
 import sys
 
-from dexdrake.cli.arguments import check_device, check_output_dir, device, fraction, int_range, positive_float, positive_int, seed
+from dexdrake.cli.arguments import (check_device, check_output_dir, device, float_range, fraction, int_range,
+                                    positive_float, positive_int, seed)
 from dexdrake.learning.recipes import DISTANCE_TARGETS, MODEL_DEFAULTS, MODELS
 
 # Command-line flag -> recipe key, for the flags that set recipe values (argparse dest -> key).
@@ -92,6 +93,9 @@ def register(subparsers) -> None:
                         help="residual block output width (default 512)")
     parser.add_argument("--threads", type=int_range(1, 1024), default=None,
                         help="torch CPU threads for the run (default: torch's own; 1 is fastest on a busy machine)")
+    parser.add_argument("--stop-after", type=float_range(0.01, 1e6), default=None, metavar="MINUTES",
+                        help="stop before an epoch that would end after this many minutes, with the state saved; "
+                             "rerun with --resume to go on (for runs longer than a working session)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
     parser.set_defaults(handler=run)
@@ -117,15 +121,39 @@ def run(args) -> int:
         "model": args.model,
         "out": str(args.out),
         "epochs_completed": result.epochs_completed,
+        "stopped": result.stopped,
         "checkpoints": sorted(str(result.out_dir / name) for name in result.networks if (result.out_dir / name).is_dir()),
         "last_epoch_metrics": result.history[-1] if result.history else {},
         "recipe": recipe.to_dict(),
     }
     if args.json:
         print(json.dumps(summary, indent=2))
-    else:
+    if result.stopped:
+        print(_stopped_line(args.model, result, recipe, args.out), file=sys.stderr)
+        return STOPPED_EXIT
+    if not args.json:
         print(f"trained {args.model} for {result.epochs_completed} epochs; checkpoints in {args.out}", file=sys.stderr)
     return 0
+
+
+# The exit status of a run that stopped at --stop-after (its state saved; --resume goes on).
+STOPPED_EXIT = 3
+
+
+def _stopped_line(name: str, result, recipe, out) -> str:
+    return (f"dexdrake train: {name} stopped by --stop-after at epoch {result.epochs_completed} of {recipe.epochs} "
+            f"(state saved in {out}); rerun the same command with --resume to go on")
+
+
+def _stop_at(args) -> float | None:
+    """The monotonic-clock deadline of --stop-after, set once per command."""
+    import time
+
+    if args.stop_after is None:
+        return None
+    if getattr(args, "_stop_at", None) is None:
+        args._stop_at = time.monotonic() + 60.0 * args.stop_after
+    return args._stop_at
 
 
 def _train(recipe, objects, bps_dim: int, data_dir, out, args, *, resume: bool):
@@ -145,7 +173,7 @@ def _train(recipe, objects, bps_dim: int, data_dir, out, args, *, resume: bool):
                                 f"{data_dir} {bps_dim}; make both with the same basis")
         metadata["proposal_grasps"] = sum(p.num_grasps for p in proposals)
     return training.train_recipe(recipe, objects, bps_dim, out, device=args.device, progress=not args.no_progress,
-                                 resume=resume, metadata=metadata, proposals=proposals)
+                                 resume=resume, metadata=metadata, proposals=proposals, stop_at=_stop_at(args))
 
 
 def _run_all(args) -> int:
@@ -181,7 +209,10 @@ def _run_all(args) -> int:
     for name, recipe in plan.items():
         run_dir = out / "runs" / name
         resume = args.resume and (run_dir / training.STATE_FILE).is_file()
-        _train(recipe, splits[name], data.bps_dim, args.data, run_dir, args, resume=resume)
+        result = _train(recipe, splits[name], data.bps_dim, args.data, run_dir, args, resume=resume)
+        if result.stopped:
+            print(_stopped_line(f"all ({name})", result, recipe, out), file=sys.stderr)
+            return STOPPED_EXIT
         source, epoch = _kept_checkpoints(run_dir, recipe)
         for folder in recipes.MODEL_FOLDER_RECIPES[name][1]:
             network = checkpoints.load(source / folder, folder)

@@ -46,6 +46,7 @@ import json
 import math
 import os
 import sys
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -152,6 +153,11 @@ class TrainingConfig:
     # machine): with every core taken, each multi-threaded op waits for its threads to be scheduled
     # and a GAN step is 10-20x slower than on one thread (docs/training.md, "Speed").
     num_threads: int | None = None
+    # A time limit (a `time.monotonic()` value; None: none): the run saves its state and stops before
+    # an epoch that would end past it (judged by the last epoch's duration; the first epoch of a run
+    # starts whenever the limit has not passed), so a run longer than a working session goes on with
+    # `resume`. Not a recipe setting: it says how long to run, not what.
+    stop_at: float | None = None
 
     def __post_init__(self):
         if self.epochs < 0 or self.batch_size < 2 or self.checkpoint_every < 1:
@@ -204,6 +210,8 @@ class TrainingResult:
     history: list[dict]
     epochs_completed: int
     out_dir: Path | None = None
+    # True when the run stopped at `TrainingConfig.stop_at` before its last epoch (resume to go on).
+    stopped: bool = False
 
 
 class TensorTrainingSet:
@@ -588,7 +596,8 @@ def _save_state(strategy, out_dir: Path, epoch: int, noise: torch.Generator, con
     torch.save(state, temporary)
     os.replace(temporary, out_dir / STATE_FILE)
     with open(out_dir / "training_config.json", "w", encoding="utf-8") as stream:
-        json.dump({"trainer": strategy.kind, **dc.asdict(config)}, stream, indent=2)
+        settings = {key: value for key, value in dc.asdict(config).items() if key != "stop_at"}  # a clock value
+        json.dump({"trainer": strategy.kind, **settings}, stream, indent=2)
 
 
 def _load_state(strategy, out_dir: Path, noise: torch.Generator, device) -> int:
@@ -649,8 +658,15 @@ def _fit(strategy, training_set, config: TrainingConfig, out_dir, resume: bool, 
         total=max(config.epochs - start_epoch, 0) * batches_per_epoch, desc=f"train {strategy.kind}",
         unit="batch", file=sys.stderr, disable=not config.progress, dynamic_ncols=True,
     )
+    stopped, finished, epoch_seconds = False, start_epoch, None
     try:
         for epoch in range(start_epoch, config.epochs):
+            if config.stop_at is not None and time.monotonic() + (epoch_seconds or 0.0) > config.stop_at:
+                stopped = True
+                if out_dir is not None and finished % config.checkpoint_every != 0:
+                    _save_state(strategy, out_dir, finished, noise, config, metadata or {})
+                break
+            epoch_started = time.monotonic()
             training_set.set_epoch(epoch)
             if hasattr(strategy, "set_epoch"):
                 strategy.set_epoch(epoch)
@@ -679,11 +695,14 @@ def _fit(strategy, training_set, config: TrainingConfig, out_dir, resume: bool, 
             finished = epoch + 1
             if out_dir is not None and (finished % config.checkpoint_every == 0 or finished == config.epochs):
                 _save_state(strategy, out_dir, finished, noise, config, metadata or {})
+            epoch_seconds = time.monotonic() - epoch_started
     finally:
         bar.close()
         logger.close()
     for network in strategy.networks.values():
         network.eval()
+    if stopped:
+        return TrainingResult(strategy.networks, history, finished, out_dir, stopped=True)
     return TrainingResult(strategy.networks, history, max(config.epochs, start_epoch), out_dir)
 
 
@@ -803,12 +822,12 @@ def config_from_recipe(recipe, device: str = "cpu", progress: bool = True) -> Tr
 
 def train_recipe(recipe, objects: list[ObjectRecord], bps_dim: int, out_dir=None, *, device: str = "cpu",
                  progress: bool = True, resume: bool = False, metadata: dict | None = None,
-                 proposals=None) -> TrainingResult:
+                 proposals=None, stop_at: float | None = None) -> TrainingResult:
     """One training run of a resolved `recipes.TrainingRecipe` on `objects` (ObjectRecords, usually one
     dataset split by pose) -> TrainingResult; what `dexdrake train` runs. The recipe is stored in the
     checkpoints' metadata (``recipe``). `proposals` (proposal_data.ProposalRecord list, evaluator only)
-    join the evaluator's mix at the recipe's ``proposal_share``."""
-    config = config_from_recipe(recipe, device, progress)
+    join the evaluator's mix at the recipe's ``proposal_share``. ``stop_at``: `TrainingConfig.stop_at`."""
+    config = dc.replace(config_from_recipe(recipe, device, progress), stop_at=stop_at)
     per_view = recipe.samples_per_view
     widths = {"hidden_width": recipe.hidden_width, "block_width": recipe.block_width}
     metadata = {**(metadata or {}), "recipe": recipe.to_dict()}
