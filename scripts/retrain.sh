@@ -88,6 +88,8 @@ train() {
         --stop-after "$left" --no-progress
 }
 
+# Each step's commands are joined by && : inside the `case ... esac || ...` below, `set -e` does not stop
+# at a failed command, so a step's status must be that of its first failure.
 for step in "${steps[@]}"; do
     log "step $step ($(minutes_left) minutes left)"
     case $step in
@@ -99,11 +101,11 @@ for step in "${steps[@]}"; do
         generator)
             train "$GENERATOR" gan --data "$TRAIN" --config "$CONFIG" --config_name generator ;;
         proposals)
-            datagen "$DATASETS/proposals_train_v3" --proposals "$GENERATOR" --split train
+            datagen "$DATASETS/proposals_train_v3" --proposals "$GENERATOR" --split train &&
             datagen "$DATASETS/proposals_parts_train_v3" --proposals "$GENERATOR" --split train \
                 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         test_proposals)
-            datagen "$DATASETS/proposals_test_v3" --proposals "$GENERATOR" --split test --scenes-per-object 10
+            datagen "$DATASETS/proposals_test_v3" --proposals "$GENERATOR" --split test --scenes-per-object 10 &&
             datagen "$DATASETS/proposals_parts_test_v3" --proposals "$GENERATOR" --split test \
                 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         model)
@@ -117,9 +119,15 @@ for step in "${steps[@]}"; do
             train "$MODEL" all --data "$TRAIN" --config "$MODEL/recipes.yaml" ;;
         benchmark)
             left=$(minutes_left)
-            # shellcheck disable=SC2086  # the object names are words
-            timeout "${left}m" "$DEXDRAKE" evaluate --objects $TEST_OBJECTS --trials 20 --seeds 0 1 2 \
-                --workers "$WORKERS" --model "$MODEL" --report "$MODEL/results" --metrics --data "$TEST" ;;
+            # Not resumable: start it only with the time it takes (73 minutes on 2 cores in session 11).
+            if (( left < ${RETRAIN_BENCHMARK_MINUTES:-90} )); then
+                log "the benchmark needs about 75 minutes with 2 workers; $left left"
+                false
+            else
+                # shellcheck disable=SC2086  # the object names are words
+                timeout "${left}m" "$DEXDRAKE" evaluate --objects $TEST_OBJECTS --trials 20 --seeds 0 1 2 \
+                    --workers "$WORKERS" --model "$MODEL" --report "$MODEL/results" --metrics --data "$TEST"
+            fi ;;
         *)
             log "unknown step '$step' (data, views, generator, proposals, test_proposals, model, benchmark)"
             exit 2 ;;

@@ -42,7 +42,8 @@ def _run(tmp_path, *arguments, **environment):
     stub.chmod(0o755)
     log = tmp_path / "calls.log"
     env = {**os.environ, "DEXDRAKE": str(stub), "PYTHON": sys.executable, "STUB_LOG": str(log),
-           "RETRAIN_DATASETS": str(tmp_path / "datasets"), "RETRAIN_MODEL": str(tmp_path / "model"), **environment}
+           "RETRAIN_DATASETS": str(tmp_path / "datasets"), "RETRAIN_MODEL": str(tmp_path / "model"),
+           "RETRAIN_BENCHMARK_MINUTES": "20", **environment}
     result = subprocess.run(["bash", str(SCRIPT), *arguments], env=env, capture_output=True, text=True, timeout=120)
     calls = log.read_text().splitlines() if log.exists() else []
     log.unlink(missing_ok=True)
@@ -95,3 +96,10 @@ def test_a_step_left_unfinished_stops_the_script_before_the_next(tmp_path):
     assert result.returncode == 0 and "--force" in calls[0] and "--resume" not in calls[0]
     result, _ = _run(tmp_path, "nine")
     assert result.returncode == 2 and "usage: scripts/retrain.sh MINUTES" in result.stderr
+    # The first proposal run left unfinished: the step stops there (the parts run waits for it).
+    (tmp_path / "model" / "runs" / "generator" / "training_state.pt").write_text("")
+    result, calls = _run(tmp_path, "30", "proposals", STUB_INCOMPLETE="proposals_train_v3")
+    assert result.returncode == 1 and len(calls) == 1 and "proposals_train_v3" in calls[0]
+    # The benchmark cannot resume: it does not start without the time it takes.
+    result, calls = _run(tmp_path, "10", "benchmark")
+    assert result.returncode == 1 and calls == [] and "the benchmark needs about 75 minutes" in result.stderr
