@@ -202,6 +202,13 @@ class TrialScene:
                                            self.table_offset_W, self.depth, self.intrinsics)
 
 
+def draw_resting_pose(obj, rng) -> int:
+    """An index into ``obj.stable_poses()`` drawn by the poses' probabilities (uniform when none is given)."""
+    probabilities = np.array([max(float(p), 0.0) for _, p in obj.stable_poses()])
+    total = probabilities.sum()
+    return int(rng.choice(len(probabilities), p=probabilities / total if total > 0 else None))
+
+
 def sample_scene(obj, seed: int, trial: int, config: EvaluationConfig) -> TrialScene:
     """The scene of trial `trial` of `obj` under `seed` (module docstring, step 1).
 
@@ -212,9 +219,7 @@ def sample_scene(obj, seed: int, trial: int, config: EvaluationConfig) -> TrialS
     view_config = config.view or ViewConfig()
     rng = trial_rng(seed, obj.name, trial, 0)
     poses = obj.stable_poses()
-    probabilities = np.array([max(float(p), 0.0) for _, p in poses])
-    probabilities = probabilities / probabilities.sum() if probabilities.sum() > 0 else None
-    index = int(rng.choice(len(poses), p=probabilities))
+    index = draw_resting_pose(obj, rng)
     yaw = float(rng.uniform(0.0, 2.0 * math.pi))
     X_WO = object_pose_on_table(poses[index][0], yaw)
     renderer = ViewRenderer(obj, X_WO, view_config)

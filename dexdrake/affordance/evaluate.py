@@ -38,6 +38,7 @@ import numpy as np
 
 from dexdrake.affordance.config import DEFAULT_PART_SAMPLES, FILTERS
 from dexdrake.errors import DexdrakeError
+from dexdrake.evaluation import draw_resting_pose  # the success protocol's draw
 from dexdrake.paths import scenarios_dir
 
 # Task name -> (scenario name in scenarios/tasks.yaml, the part the task grasps).
@@ -125,13 +126,6 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
     if model is not None and scenario.grasping.evaluator.checkpoint is not None:
         scenario.grasping.evaluator.checkpoint = str(Path(model) / "evaluator")
     return scenario
-
-
-def draw_resting_pose(obj, rng) -> int:
-    """An index into ``obj.stable_poses()`` drawn by the poses' probabilities (uniform when none is given)."""
-    probabilities = np.array([max(float(p), 0.0) for _, p in obj.stable_poses()])
-    total = probabilities.sum()
-    return int(rng.choice(len(probabilities), p=probabilities / total if total > 0 else None))
 
 
 def run_trial(task: str, trial: int, seed: int = 0, filter_method: str | None = None, generator: str = "heuristic",
