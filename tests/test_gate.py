@@ -14,6 +14,7 @@ from dexdrake.learning.dataset import ObjectRecord
 from dexdrake.learning.inference import FastGenerator, GraspModel
 from dexdrake.learning.networks import DexEvaluator, DexGenerator, EvaluatorConfig, GeneratorConfig
 from dexdrake.learning.rotations import euler_to_matrix
+from dexdrake.paths import TRAINING_SPLIT
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 TINY = dict(bps_dim=32, hidden_width=16, block_width=24)
@@ -134,8 +135,8 @@ def test_layer_norm_generator_is_per_sample_and_runs_unfolded():
 def test_the_shipped_generator_recipe_passes_the_gate():
     """configs/pretrained.yaml's generator (the shipped one's recipe) on the default group: 6,000 steps at
     batch 32, 37 minutes at 2.7 steps/s on one thread of a 2-core machine that also ran a two-worker
-    datagen. Needs the training split's view cache (`dexdrake datagen --out datasets/sim_train_v2 --render-views`)."""
-    data = REPOSITORY / "datasets" / "sim_train_v2"
+    datagen. Needs the training split's view cache (`dexdrake datagen --out <dexdrake.paths.TRAINING_SPLIT> --render-views`)."""
+    data = REPOSITORY / TRAINING_SPLIT
     recipe = recipes.load_recipe("gan", filename=REPOSITORY / "configs" / "pretrained.yaml", name="generator")
     result = gate.run_gate(gate.load_group(data), recipe, steps=6000)
     assert result.scores.precision >= gate.PRECISION_TARGET and result.scores.coverage >= gate.COVERAGE_TARGET, result.to_dict()

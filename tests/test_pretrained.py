@@ -1,6 +1,6 @@
 """The shipped model (dexdrake/learning/pretrained/): it loads by default everywhere, and it has learnt.
 
-The learnt-behaviour checks use the committed test split (datasets/sim_test_v2/, objects never trained on;
+The learnt-behaviour checks use the committed test split (`dexdrake.paths.TEST_SPLIT`, objects never trained on;
 its compact shards' view cache is rendered into a temporary copy):
 the shipped generator must place its grasps far closer to the lifted grasps of each view than an
 untrained network does, and the shipped evaluator must rank lifted grasps above failed ones.
@@ -19,9 +19,9 @@ import torch
 from dexdrake.learning import checkpoints, dataset, metrics
 from dexdrake.learning.inference import FastEvaluator, GraspModel
 from dexdrake.learning.networks import DexGenerator
-from dexdrake.paths import pretrained_dir
+from dexdrake.paths import TEST_SPLIT as TEST_SPLIT_NAME, TRAINING_SPLIT, pretrained_dir
 
-TEST_SPLIT = Path(__file__).resolve().parent.parent / "datasets" / "sim_test_v2"
+TEST_SPLIT = Path(__file__).resolve().parent.parent / TEST_SPLIT_NAME
 SHIPPED = (("generator", "generator"), ("discriminator", "discriminator"), ("evaluator", "evaluator"),
            ("ffhnet", "ffhnet"))
 
@@ -31,7 +31,7 @@ def test_split_dir(tmp_path_factory) -> Path:
     """A copy of the committed test split with its view cache rendered (~30 ms a view)."""
     from dexdrake.datagen import view_cache
 
-    copy = tmp_path_factory.mktemp("sim_test_v2")
+    copy = tmp_path_factory.mktemp(TEST_SPLIT.name)
     for path in TEST_SPLIT.iterdir():
         if path.is_file():
             shutil.copy(path, copy / path.name)
@@ -51,7 +51,7 @@ def test_shipped_checkpoints_load_small_and_say_how_they_were_made():
     for folder, kind in SHIPPED:
         network = checkpoints.load(pretrained_dir() / folder, expected_kind=kind)
         assert network.config.bps_dim == 4096
-        assert network.checkpoint_metadata["dataset"] == "datasets/sim_train_v2"
+        assert network.checkpoint_metadata["dataset"] == TRAINING_SPLIT
         assert network.checkpoint_metadata["epoch"] >= 1
     size = sum(path.stat().st_size for path in pretrained_dir().rglob("*") if path.is_file())
     assert size < 70e6, f"the shipped model is {size / 1e6:.1f} MB"

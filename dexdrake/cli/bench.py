@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 
 from dexdrake.cli.arguments import int_range, seed
+from dexdrake.paths import TRAINING_SPLIT
 
 # Upper bounds: a benchmark asks for a figure, not for the machine's memory.
 MAX_GRASPS = 100_000
@@ -141,7 +142,7 @@ def register(subparsers) -> None:
 
     gate_parser = benchmarks.add_parser(
         "gate", help="the fitting gate: a generator recipe trained on one object-pose group, its precision and coverage")
-    gate_parser.add_argument("--data", default="datasets/sim_train_v2", help="dataset directory (default datasets/sim_train_v2)")
+    gate_parser.add_argument("--data", default=TRAINING_SPLIT, help=f"dataset directory (default {TRAINING_SPLIT})")
     gate_parser.add_argument("--group", default="spray_bottle_00@pose0", help="object-pose group, OBJECT@poseK")
     gate_parser.add_argument("--steps", type=int_range(1, 1_000_000), default=800, help="optimiser steps (default 800)")
     gate_parser.add_argument("--config", default="configs/pretrained.yaml", help="recipe file (default configs/pretrained.yaml)")
