@@ -115,3 +115,14 @@ def test_train_all_writes_a_complete_model_folder(tmp_path, capsys):
                            ([], "needs --config FILE")):
         code = main(["train", "all", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "other"), *extra])
         assert code == 2 and message in capsys.readouterr().err
+
+
+def test_a_missing_recipe_file_is_named(tmp_path, capsys):
+    from dexdrake.cli.main import main
+
+    missing = tmp_path / "no_such_recipes.yaml"
+    for call in (lambda: recipe_names(missing), lambda: load_recipe("gan", filename=missing)):
+        with pytest.raises(DexdrakeError, match="no_such_recipes.yaml does not exist; pass an existing YAML file"):
+            call()
+    code = main(["train", "all", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--config", str(missing)])
+    assert code != 0 and "no_such_recipes.yaml does not exist" in capsys.readouterr().err

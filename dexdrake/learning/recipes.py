@@ -202,7 +202,7 @@ def load_recipe(model: str, *, filename=None, name: str | None = None, text: str
     values: dict = {"model": model}
     if filename is not None:
         path = Path(filename)
-        data = _read(path.read_text() if path.is_file() else None, f"recipe file {path}")
+        data = _read(_file_text(path), f"recipe file {path}")
         body, where = _pick(data, model, name, path)
         values.update(_checked(body, where))
     elif name is not None:
@@ -220,8 +220,13 @@ def load_recipe(model: str, *, filename=None, name: str | None = None, text: str
 
 def recipe_names(filename) -> list[str]:
     """The recipe names of a file of named recipes; [] when the file is one recipe."""
-    data = _read(Path(filename).read_text(), f"recipe file {filename}")
+    data = _read(_file_text(Path(filename)), f"recipe file {filename}")
     return [] if _is_single(data) else list(data)
+
+
+def _file_text(path: Path) -> str | None:
+    """The file's text; None when there is no such file (`_read` names it)."""
+    return path.read_text() if path.is_file() else None
 
 
 def _read(text: str | None, where: str):
