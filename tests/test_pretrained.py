@@ -111,3 +111,13 @@ def test_shipped_evaluator_ranks_lifted_above_failed_grasps_of_unseen_objects(te
         labels.append(record.positive_mask.astype(float))
     auc = metrics.roc_auc(np.concatenate(scores), np.concatenate(labels))
     assert auc > 0.6, auc
+
+
+def test_metrics_command_takes_the_shipped_generator_by_its_uri(test_split_dir, capsys):
+    from dexdrake.cli.main import main
+
+    assert main(["metrics", "--data", str(test_split_dir), "--model", "pretrained://generator", "--items", "2",
+                 "--n", "10", "--json"]) == 0
+    document = json.loads(capsys.readouterr().out)
+    assert document["kind"] == "generator" and Path(document["model"]) == pretrained_dir() / "generator"
+    assert document["num_items"] == 2 and document["num_generated"] == 20
