@@ -121,3 +121,14 @@ def test_metrics_command_takes_the_shipped_generator_by_its_uri(test_split_dir, 
     document = json.loads(capsys.readouterr().out)
     assert document["kind"] == "generator" and Path(document["model"]) == pretrained_dir() / "generator"
     assert document["num_items"] == 2 and document["num_generated"] == 20
+
+
+def test_model_options_take_the_pretrained_uri(tmp_path, capsys):
+    from dexdrake.cli.main import main
+
+    np.save(tmp_path / "cloud.npy", np.random.default_rng(1).normal(scale=0.03, size=(600, 3)) + [0.0, 0.0, 0.6])
+    assert main(["generate", "--cloud", str(tmp_path / "cloud.npy"), "--n", "5", "--model", "pretrained://",
+                 "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)["grasps"]) == 5
+    code = main(["generate", "--cloud", str(tmp_path / "cloud.npy"), "--model", "pretrained://nothing_here"])
+    assert code != 0 and "nothing_here does not exist" in capsys.readouterr().err

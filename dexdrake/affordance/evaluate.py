@@ -39,6 +39,7 @@ import numpy as np
 from dexdrake.affordance.config import DEFAULT_PART_SAMPLES, FILTERS
 from dexdrake.errors import DexdrakeError
 from dexdrake.evaluation import draw_resting_pose  # the success protocol's draw
+from dexdrake.cli.arguments import model_path
 from dexdrake.paths import scenarios_dir
 
 # Task name -> (scenario name in scenarios/tasks.yaml, the part the task grasps).
@@ -260,7 +261,7 @@ def main(argv=None) -> int:
     parser.add_argument("--generator", default="heuristic", choices=["heuristic", "dexgan"],
                         help="grasp generator: the heuristic sampler or the shipped DexGAN (default heuristic)")
     parser.add_argument("--evaluator", action="store_true", help="rank with the shipped DexEvaluator")
-    parser.add_argument("--model", default=None, metavar="DIR",
+    parser.add_argument("--model", type=model_path, default=None, metavar="DIR",
                         help="a model folder (generator/, evaluator/, as `dexdrake train all` writes) instead of the "
                         "shipped model, for the DexGAN generator and the ranking evaluator")
     parser.add_argument("--protocol", default="diagram", choices=["diagram", "floating"],

@@ -108,6 +108,15 @@ def device(text: str) -> str:
     return text
 
 
+def model_path(text: str) -> str:
+    """A model or checkpoint folder: a path, or ``pretrained://`` (the shipped model) /
+    ``pretrained://NAME`` (one of its checkpoints), as scenarios name them; whether it holds a model is
+    checked when it is loaded."""
+    from dexdrake.paths import resolve_package_uri
+
+    return str(resolve_package_uri(text))
+
+
 def check_device(name: str) -> None:
     """`DexdrakeError` unless the torch device ``name`` exists here (imports torch; call it in a handler)."""
     import torch  # noqa: PLC0415

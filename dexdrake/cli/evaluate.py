@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import sys
 
-from dexdrake.cli.arguments import check_device, check_output_dir, device, float_range, int_range, positive_int, seed
+from dexdrake.cli.arguments import (check_device, check_output_dir, device, float_range, int_range, model_path,
+                                    positive_int, seed)
 
 # More trials or grasps than this per object and call is a typo, not a benchmark.
 MAX_TRIALS = 100_000
@@ -38,7 +39,7 @@ def register(subparsers) -> None:
                              "hand meets the table, the observed cloud or occluded space")
     parser.add_argument("--batch", type=int_range(1, MAX_BATCH), default=200,
                         help="grasps generated per trial for the ranked (+evaluator/+discriminator) methods (default 200)")
-    parser.add_argument("--model", default=None, metavar="DIR",
+    parser.add_argument("--model", type=model_path, default=None, metavar="DIR",
                         help="model directory with generator/, discriminator/, evaluator/, ffhnet/ (and cgan/generator/ "
                              "for --metrics) checkpoints as `dexdrake train --out DIR` writes them "
                              "(default: the shipped dexdrake/learning/pretrained/)")

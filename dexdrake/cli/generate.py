@@ -10,7 +10,7 @@ import json
 import sys
 from pathlib import Path
 
-from dexdrake.cli.arguments import fraction, int_range, positive_int, seed
+from dexdrake.cli.arguments import fraction, int_range, model_path, positive_int, seed
 from dexdrake.cloud_io import CLOUD_SUFFIXES, load_cloud  # noqa: F401 - load_cloud is this module's API too
 from dexdrake.learning.grasps import MAX_GRASPS_PER_CLOUD
 
@@ -26,7 +26,8 @@ def register(subparsers) -> None:
     parser.add_argument("--n", type=int_range(1, MAX_GRASPS_PER_CLOUD), default=100,
                         help=f"number of grasps to sample, 1 to {MAX_GRASPS_PER_CLOUD} (default 100)")
     parser.add_argument(
-        "--model", default=None, help="model directory with generator/ and evaluator/ checkpoints (default: the shipped one)"
+        "--model", type=model_path, default=None,
+        help="model directory with generator/ and evaluator/ checkpoints (default: the shipped one, pretrained://)"
     )
     parser.add_argument("--seed", type=seed, default=0, help="seed for the latent samples, 0 to 2**32-1 (default 0)")
     parser.add_argument("--threshold", type=fraction, default=None,

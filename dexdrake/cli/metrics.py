@@ -8,8 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from dexdrake.cli.arguments import check_device, device, int_range, positive_int, seed
-from dexdrake.paths import resolve_package_uri
+from dexdrake.cli.arguments import check_device, device, int_range, model_path, positive_int, seed
 
 # Sub-directories of a training --out directory that hold a generator, in the order they are tried.
 GENERATOR_DIRECTORIES = ("generator", "ffhnet")
@@ -26,7 +25,7 @@ def register(subparsers) -> None:
                              "(dexdrake datagen --proposals) of held-out objects")
     parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards; for evaluator a proposal "
                         "dataset, or several separated by commas)")
-    parser.add_argument("--model", default=None,
+    parser.add_argument("--model", type=model_path, default=None,
                         help="a generator/ffhnet checkpoint (a path or pretrained://NAME), or a training --out directory "
                              "(required for generator); "
                              "evaluator: an evaluator checkpoint or a model folder with evaluator/ (default: the shipped model)")
@@ -68,7 +67,7 @@ def run(args) -> int:
         return _run_evaluator(args)
     if args.model is None:
         raise DexdrakeError("dexdrake metrics needs --model DIR (a generator/ffhnet checkpoint or a training --out directory)")
-    path = resolve_generator(resolve_package_uri(args.model))
+    path = resolve_generator(Path(args.model))
     kind, _, _ = checkpoints.read_config(path)
     if kind not in ("generator", "ffhnet"):
         raise DexdrakeError(f"{path} holds a {kind} checkpoint; metrics need a generator or an ffhnet checkpoint")
@@ -110,7 +109,7 @@ def _run_evaluator(args) -> int:
 
         model = pretrained_dir()
     else:
-        model = resolve_package_uri(args.model)
+        model = Path(args.model)
     path = model if (model / "config.yaml").is_file() else model / "evaluator"
     if not (path / "config.yaml").is_file():
         raise DexdrakeError(f"no evaluator checkpoint in {model}; pass an evaluator/ checkpoint or a model folder with one")
