@@ -14,6 +14,16 @@ the weights) and a synthetic 2,000-point partial cloud of a 6 x 8 x 12 cm box, a
     naive_total_ms  the same with the plain modules in eval mode (every sample through the full network)
     threads         torch intra-op threads used
 
+Figures that compare the machine with itself, measured in the same run (the milliseconds above differ
+5x between machines: AMX bfloat16 against plain float32 GEMM):
+
+    speedup_vs_naive       naive_total_ms / total_ms
+    gemm_gflops            this machine's float32 GEMM rate (GFLOP/s, 1024 x 1024 matrices, the same threads)
+    naive_gflop            the naive path's matrix products per call (GFLOP, counted on its Linear layers)
+    naive_gemm_bound_ms    naive_gflop at gemm_gflops: the naive path's products at the machine's GEMM rate
+    total_per_gemm_bound   total_ms / naive_gemm_bound_ms (below 1: the fast path costs less than the naive
+                           network's products alone would at full GEMM speed)
+
 Noise: torch's libgomp worker threads spin for a while after each parallel region and then compete
 with open3d's TBB threads during the next call's BPS search (about 0.8 ms of `total_ms` on 2 cores).
 Setting ``GOMP_SPINCOUNT=20000`` in the environment before torch is imported removes most of that
@@ -50,6 +60,36 @@ def _median_ms(function, repeats: int, warmup: int) -> float:
     return statistics.median(_times_ms(function, repeats, warmup))
 
 
+def gemm_gflops(size: int = 1024, repeats: int = 5) -> float:
+    """This machine's float32 matrix-product rate (GFLOP/s): the best of ``repeats`` size x size products
+    with torch's current threads."""
+    generator = torch.Generator().manual_seed(0)
+    a = torch.randn(size, size, generator=generator)
+    b = torch.randn(size, size, generator=generator)
+    fastest_ms = min(_times_ms(lambda: a @ b, repeats, 2))
+    return 2.0 * size**3 / (fastest_ms * 1e-3) / 1e9
+
+
+def linear_gflop(modules, function) -> float:
+    """GFLOP of the matrix products (2 x rows x in x out per `torch.nn.Linear` call) of ``modules`` while
+    ``function()`` runs once."""
+    total = [0]
+
+    def count(layer, inputs, _output):
+        rows = inputs[0].numel() // layer.in_features
+        total[0] += 2 * rows * layer.in_features * layer.out_features
+
+    handles = [layer.register_forward_hook(count) for module in modules for layer in module.modules()
+               if isinstance(layer, torch.nn.Linear)]
+    try:
+        with torch.no_grad():
+            function()
+    finally:
+        for handle in handles:
+            handle.remove()
+    return total[0] / 1e9
+
+
 def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int = 3, threads: int | None = None, seed: int = 0,
                         precision: str = "auto") -> dict:
     """Median latencies (ms) of the real-time path and of the naive path; see the module docstring."""
@@ -80,6 +120,8 @@ def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int 
             torch.sigmoid(fast_evaluator(bps_tensor, rotations, translations))
 
         total_times = _times_ms(lambda: fast_model.generate(cloud_C, num_samples, seed=seed), repeats, warmup)
+        naive_gflop = linear_gflop((generator, evaluator), lambda: naive_model.generate(cloud_C, num_samples, seed=seed))
+        machine_gflops = gemm_gflops()
         result = {
             "encode_ms": _median_ms(lambda: bps_module.encode_cloud(cloud_C), repeats, warmup),
             "generate_ms": _median_ms(generate, repeats, warmup),
@@ -94,7 +136,12 @@ def inference_benchmark(num_samples: int = 1000, repeats: int = 20, warmup: int 
             "threads": threads,
             "num_samples": int(num_samples),
             "cloud_points": int(cloud_C.shape[0]),
+            "gemm_gflops": machine_gflops,
+            "naive_gflop": naive_gflop,
         }
+        result["speedup_vs_naive"] = result["naive_total_ms"] / result["total_ms"]
+        result["naive_gemm_bound_ms"] = 1e3 * naive_gflop / machine_gflops
+        result["total_per_gemm_bound"] = result["total_ms"] / result["naive_gemm_bound_ms"]
         return {key: round(value, 3) if isinstance(value, float) else value for key, value in result.items()}
     finally:
         torch.set_num_threads(previous_threads)
