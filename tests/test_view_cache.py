@@ -92,3 +92,19 @@ def test_a_resting_pose_this_machine_solves_another_way_renders_as_the_shard_rec
     monkeypatch.setattr(ObjectModel, "stable_poses", turned)
     assert view_cache.render_view_cache(dataset)["rendered_views"] == original.num_views
     np.testing.assert_allclose(open_dataset(dataset).objects[0].view_bps, original.view_bps, atol=1e-6)
+
+
+def test_a_parallel_render_writes_the_same_caches(dataset):
+    """Two shards rendered by two spawned workers: each cache as a render in this process makes it."""
+    original = open_dataset(dataset).objects[0]
+    view_cache.compact_dataset(dataset)
+    shard = _shard(dataset)
+    twin = shard.with_name(shard.name.replace(".h5", "-twin.h5"))
+    shutil.copy(shard, twin)
+    for path in (shard, twin):
+        view_cache_path(path).unlink(missing_ok=True)
+    counts = view_cache.render_view_cache(dataset, workers=2)
+    assert counts == {"rendered_shards": 2, "rendered_views": 2 * original.num_views, "cached_shards": 0}
+    (record,) = open_dataset(dataset).objects  # one object: the two shards' records joined
+    np.testing.assert_array_equal(record.view_bps, np.concatenate([original.view_bps] * 2).astype(np.float32))
+    assert view_cache.render_view_cache(dataset, workers=2)["cached_shards"] == 2  # nothing left to render

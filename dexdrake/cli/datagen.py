@@ -120,7 +120,7 @@ def _run(args) -> int:
     if args.render_views:
         from dexdrake.datagen.view_cache import render_view_cache
 
-        counts = render_view_cache(Path(args.out), progress=not args.json)
+        counts = render_view_cache(Path(args.out), progress=not args.json, workers=args.workers)
         print(json.dumps(counts) if args.json else
               f"rendered {counts['rendered_views']} views of {counts['rendered_shards']} shards "
               f"({counts['cached_shards']} already cached)")

@@ -115,7 +115,8 @@ def run_datagen(options: DatagenOptions) -> dict:
     resumed = shard_lib.load_or_write_plan(out, plan)
     # Compact shards whose view cache is missing (a fresh clone) get it rendered, not regenerated.
 
-    rendered = render_view_cache(out, progress=options.progress)
+    rendered = render_view_cache(out, progress=options.progress,
+                                 workers=options.workers if options.scheduler is None else 1)
     if rendered["rendered_shards"]:
         _log(f"rendered the view cache of {rendered['rendered_shards']} compact shards ({rendered['rendered_views']} views)")
     finished, pending, corrupt = shard_lib.check_shards(out, plan)

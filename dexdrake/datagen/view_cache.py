@@ -170,21 +170,50 @@ def _recorded_pose_on_table(obj, X_WCameras, X_COs, path) -> np.ndarray:
     return rest_on_table(X_WO, np.asarray(obj.surface_mesh().convex_hull.vertices), obj.mass_properties().p_OScm)
 
 
-def render_view_cache(directory, progress: bool = False) -> dict:
-    """Render the cache of every compact shard of ``directory`` that lacks one; -> counts."""
+def render_view_cache(directory, progress: bool = False, workers: int = 1) -> dict:
+    """Render the cache of every compact shard of ``directory`` that lacks one; -> counts.
+
+    ``workers`` > 1 renders that many shards at a time in spawned processes (one torch thread each);
+    every shard's cache is the same either way (each is rendered alone, from its own record)."""
     directory = Path(directory)
     if not directory.is_dir():
         raise DexdrakeError(f"dataset directory {directory} does not exist")
     sources, view_config = _plan_sources(directory)
-    rendered_shards, rendered_views, present = 0, 0, 0
+    present, missing = 0, []
     for path in _shards(directory):
         if view_cache_path(path).exists():
             present += 1
-            continue
-        views = render_shard_cache(path, sources.get(path.name[: -len(SHARD_SUFFIX)]), view_config)
+        else:
+            missing.append(path)
+    counts = {"rendered_shards": 0, "rendered_views": 0, "cached_shards": present}
+
+    def account(path: Path, views: int) -> None:
         if views:
-            rendered_shards += 1
-            rendered_views += views
+            counts["rendered_shards"] += 1
+            counts["rendered_views"] += views
             if progress:
                 print(f"dexdrake datagen: rendered {views} views of {path.name}", file=sys.stderr, flush=True)
-    return {"rendered_shards": rendered_shards, "rendered_views": rendered_views, "cached_shards": present}
+
+    def source(path: Path):
+        return sources.get(path.name[: -len(SHARD_SUFFIX)])
+
+    if int(workers) <= 1 or len(missing) <= 1:
+        for path in missing:
+            account(path, render_shard_cache(path, source(path), view_config))
+        return counts
+    import concurrent.futures  # lazy: only a parallel render needs them
+    import multiprocessing
+
+    with concurrent.futures.ProcessPoolExecutor(max_workers=min(int(workers), len(missing)),
+                                                mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=_render_worker_init) as pool:
+        futures = {pool.submit(render_shard_cache, path, source(path), view_config): path for path in missing}
+        for future in concurrent.futures.as_completed(futures):
+            account(futures[future], future.result())
+    return counts
+
+
+def _render_worker_init() -> None:
+    import torch  # lazy: the worker's own import
+
+    torch.set_num_threads(1)
