@@ -97,7 +97,7 @@ for step in "${steps[@]}"; do
             datagen "$TRAIN" --split train --grasps-per-object 900 --views-per-object 300 --poses-per-object 6 \
                 --grasps-per-shard 50 --seed 0 --compact ;;
         views)
-            "$DEXDRAKE" datagen --out "$TRAIN" --render-views ;;
+            "$DEXDRAKE" datagen --out "$TRAIN" --render-views --workers "$WORKERS" ;;
         generator)
             train "$GENERATOR" gan --data "$TRAIN" --config "$CONFIG" --config_name generator ;;
         proposals)
