@@ -37,9 +37,9 @@ from pathlib import Path
 import numpy as np
 
 from dexdrake.affordance.config import DEFAULT_PART_SAMPLES, FILTERS
+from dexdrake.cli.arguments import model_path
 from dexdrake.errors import DexdrakeError
 from dexdrake.evaluation import draw_resting_pose  # the success protocol's draw
-from dexdrake.cli.arguments import model_path
 from dexdrake.paths import scenarios_dir
 
 # Task name -> (scenario name in scenarios/tasks.yaml, the part the task grasps).
