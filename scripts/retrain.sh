@@ -11,12 +11,13 @@
 # Steps (configs/pretrained.yaml has the recipes):
 #   data            datasets/sim_train_v3: the training split (~54,000 trials; hours with 2 workers)
 #   views           its view cache (BPS of the compact shards; ~12 minutes when missing)
-#   generator       runs/model_v3/runs/generator: the set generator (and discriminator)
+#   generator       runs/model_v3/runs/generator: the set generator (and discriminator), and beside it
+#                   runs/model_v3/runs/ffhnet: FFHNet (one thread each: both cores busy)
 #   proposals       datasets/proposals_train_v3, proposals_parts_train_v3: that generator's and the
 #                   heuristic's proposals, scene-checked and executed (the evaluator's own mix)
 #   test_proposals  datasets/proposals_test_v3, proposals_parts_test_v3: the same on test objects, for
 #                   `dexdrake metrics evaluator` (ROC AUC, pick against the oracle)
-#   model           runs/model_v3: `dexdrake train all` (the evaluator and FFHNet; the generator is done)
+#   model           runs/model_v3: `dexdrake train all` (the evaluator; the generator and FFHNet are done)
 #   benchmark       runs/model_v3/results: `dexdrake evaluate`, 16 test objects x 20 trials x 3 seeds
 # Shipping (copying runs/model_v3's generator/, discriminator/, evaluator/, ffhnet/ into
 # dexdrake/learning/pretrained/ and the results into docs/results/) is left to a person who has read them.
@@ -41,6 +42,7 @@ WORKERS=${RETRAIN_WORKERS:-2}
 TRAIN=$DATASETS/sim_train_v3
 TEST=$DATASETS/sim_test_v3
 GENERATOR=$MODEL/runs/generator
+FFHNET=$MODEL/runs/ffhnet
 CONFIG=configs/pretrained.yaml
 TEST_OBJECTS="cracker_box mustard_bottle pudding_box mug pitcher_base bleach_cleanser tomato_soup_can
     mini_soccer_ball power_drill hammer spatula sugar_box gelatin_box potted_meat_can tuna_fish_can tennis_ball"
@@ -88,6 +90,16 @@ train() {
         --stop-after "$left" --no-progress
 }
 
+# The FFHNet run the generator step starts in the background: the model step and the script's exit wait
+# for it (it stops by the deadline on its own); its status does not decide the generator step's.
+ffhnet_job=""
+wait_for_ffhnet() {
+    [[ -n $ffhnet_job ]] || return 0
+    wait "$ffhnet_job" || log "the FFHNet run ($FFHNET) stopped unfinished; the model step resumes it"
+    ffhnet_job=""
+}
+trap wait_for_ffhnet EXIT
+
 # Each step's commands are joined by && : inside the `case ... esac || ...` below, `set -e` does not stop
 # at a failed command, so a step's status must be that of its first failure.
 for step in "${steps[@]}"; do
@@ -99,6 +111,11 @@ for step in "${steps[@]}"; do
         views)
             "$DEXDRAKE" datagen --out "$TRAIN" --render-views --workers "$WORKERS" ;;
         generator)
+            # FFHNet needs only the training split: it trains beside the generator (one thread each), so
+            # neither core idles, and goes on into the next steps if it takes longer; the model step waits
+            # for it, and its `train all` finds the run finished (or resumes it).
+            train "$FFHNET" vae --data "$TRAIN" --config "$CONFIG" --config_name ffhnet &
+            ffhnet_job=$!
             train "$GENERATOR" gan --data "$TRAIN" --config "$CONFIG" --config_name generator ;;
         proposals)
             datagen "$DATASETS/proposals_train_v3" --proposals "$GENERATOR" --split train &&
@@ -109,6 +126,7 @@ for step in "${steps[@]}"; do
             datagen "$DATASETS/proposals_parts_test_v3" --proposals "$GENERATOR" --split test \
                 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         model)
+            wait_for_ffhnet
             # The committed recipes are the shipped model's (tests hold them to it), so its evaluator reads
             # the earlier proposals; this run's copy reads the v3 ones. Ship it with that change.
             mkdir -p "$MODEL"

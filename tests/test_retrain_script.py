@@ -31,6 +31,8 @@ case $1 in
             fi
         fi ;;
     train)
+        # FFHNet's run (in the background) takes a moment, so that a step not waiting for it shows.
+        if [[ " $* " == *" vae "* ]]; then sleep 1; echo "finished $out" >> "$STUB_LOG"; fi
         mkdir -p "$out"; touch "$out/training_state.pt" ;;
 esac
 """
@@ -59,6 +61,13 @@ def test_every_step_runs_once_in_order_and_a_second_run_resumes_or_skips(tmp_pat
     datasets, model = tmp_path / "datasets", tmp_path / "model"
     result, calls = _run(tmp_path, "30")
     assert result.returncode == 0, result.stderr
+    # FFHNet trains in the background from the generator step on, and is finished before `train all`.
+    ffhnet = [call for call in calls if f"{model}/runs/ffhnet" in call]
+    assert len(ffhnet) == 2 and ffhnet[0].startswith("train vae") and "--config_name ffhnet" in ffhnet[0]
+    assert _value(ffhnet[0], "--data") == f"{datasets}/sim_train_v3" and "--resume" not in ffhnet[0]
+    assert calls.index(ffhnet[0]) > calls.index(next(c for c in calls if c.startswith("datagen") and "--render-views" in c))
+    assert calls.index(ffhnet[1]) < calls.index(next(c for c in calls if c.startswith("train all")))
+    calls = [call for call in calls if call not in ffhnet]
     kinds = [f"{call.split()[0]} {_value(call, '--out')}" for call in calls]
     assert kinds == [
         f"datagen {datasets}/sim_train_v3", f"datagen {datasets}/sim_train_v3",
@@ -77,11 +86,12 @@ def test_every_step_runs_once_in_order_and_a_second_run_resumes_or_skips(tmp_pat
     recipes = (model / "recipes.yaml").read_text()
     assert f"proposals: {datasets}/proposals_train_v3,{datasets}/proposals_parts_train_v3" in recipes
 
-    # Again: complete datagen runs are skipped, the generator resumes from its checkpoint.
+    # Again: complete datagen runs are skipped, the generator and FFHNet resume from their checkpoints.
     result, calls = _run(tmp_path, "30", "data", "generator", "proposals")
     assert result.returncode == 0, result.stderr
-    assert calls == [call for call in calls if call.startswith("train gan")] and len(calls) == 1
-    assert "--resume" in calls[0]
+    trained = sorted(call.split()[1] for call in calls if call.startswith("train"))
+    assert trained == ["gan", "vae"] and len(calls) == 3, calls
+    assert all("--resume" in call for call in calls if call.startswith("train"))
 
 
 def test_a_step_left_unfinished_stops_the_script_before_the_next(tmp_path):
@@ -93,7 +103,8 @@ def test_a_step_left_unfinished_stops_the_script_before_the_next(tmp_path):
     (tmp_path / "model" / "runs" / "generator").mkdir(parents=True)
     (tmp_path / "model" / "runs" / "generator" / "metrics.csv").write_text("epoch\n")
     result, calls = _run(tmp_path, "30", "generator")
-    assert result.returncode == 0 and "--force" in calls[0] and "--resume" not in calls[0]
+    generator = next(call for call in calls if call.startswith("train gan"))
+    assert result.returncode == 0 and "--force" in generator and "--resume" not in generator
     result, _ = _run(tmp_path, "nine")
     assert result.returncode == 2 and "usage: scripts/retrain.sh MINUTES" in result.stderr
     # The first proposal run left unfinished: the step stops there (the parts run waits for it).
