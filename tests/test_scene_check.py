@@ -21,9 +21,9 @@ from dexdrake.scene_check import (
     SceneObservation,
     check_grasps,
     filter_grasps,
-    reference_check_grasps,
     swept_contains,
 )
+from dexdrake.scene_check_reference import reference_check_grasps
 
 FACE_Z = 0.6
 INTRINSICS = CameraIntrinsics(width=160, height=120, focal_x=150.0, focal_y=150.0, center_x=79.5, center_y=59.5)
@@ -181,7 +181,8 @@ def test_the_box_kinematics_match_hand_boxes():
 
 
 def test_the_cloud_points_are_the_references():
-    from dexdrake.scene_check import _first_per_voxel, _voxel_subset
+    from dexdrake.scene_check import _first_per_voxel
+    from dexdrake.scene_check_reference import _voxel_subset
 
     points = np.random.default_rng(1).normal(scale=0.03, size=(5000, 3))
     assert np.array_equal(_first_per_voxel(points, 0.003), _voxel_subset(points, 0.003))
@@ -223,7 +224,7 @@ def _rendered_scene(name):
 def test_the_check_rejects_exactly_what_the_reference_rejects(occluded_by_target):
     """The vectorised check against the first implementation (`reference_check_grasps`), on the
     benchmark's scene and on rendered views with heuristic candidates, as drawn and moved about."""
-    from dexdrake.scene_check import benchmark_scene
+    from dexdrake.benchmarks.scene_check import benchmark_scene
 
     rng = np.random.default_rng(2)
     config = SceneCheckConfig(occluded_by_target=occluded_by_target)
@@ -247,7 +248,7 @@ def test_the_check_rejects_exactly_what_the_reference_rejects(occluded_by_target
 def test_odd_inputs_get_the_references_decisions(change):
     import dataclasses
 
-    from dexdrake.scene_check import benchmark_scene
+    from dexdrake.benchmarks.scene_check import benchmark_scene
 
     scene, grasps = benchmark_scene(60, seed=2)
     X_CF = None

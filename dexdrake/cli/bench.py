@@ -29,9 +29,8 @@ def _print_figures(figures: dict, as_json: bool) -> None:
 
 
 def _bench_inference(args) -> int:
+    from dexdrake.benchmarks import scene_check
     from dexdrake.benchmarks.inference import inference_benchmark
-
-    from dexdrake import scene_check
 
     figures = inference_benchmark(num_samples=args.n, repeats=args.repeats, precision=args.precision)
     # The scene check on as many candidates, in the same run: its cost against the inference path's.
