@@ -114,7 +114,6 @@ def run_datagen(options: DatagenOptions) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     resumed = shard_lib.load_or_write_plan(out, plan)
     # Compact shards whose view cache is missing (a fresh clone) get it rendered, not regenerated.
-
     rendered = render_view_cache(out, progress=options.progress,
                                  workers=options.workers if options.scheduler is None else 1)
     if rendered["rendered_shards"]:
