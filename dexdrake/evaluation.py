@@ -46,6 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from dexdrake.errors import DexdrakeError
+from dexdrake.evaluation_journal import checkpoints_fingerprint, json_ready
 # Checkpoint sub-directories of a model directory (dexdrake.paths names the layout once).
 from dexdrake.paths import (
     CGAN_SUBDIR,
@@ -530,13 +531,28 @@ def resolve_objects(specs) -> list:
     return objects
 
 
+def journal_settings(methods, config: EvaluationConfig, model_dir=None) -> dict:
+    """What decides a trial's records besides (seed, object, trial): the settings an
+    `EvaluationJournal` (dexdrake.evaluation_journal) must match to resume."""
+    directory, default = model_directory(model_dir)
+    protocol = dc.replace(config, trials=0, lift=config.lift_config(), scene_check_config=config.check_config())
+    protocol = {key: value for key, value in dc.asdict(protocol).items() if key != "trials"}
+    return json_ready({"methods": list(methods), "protocol": protocol,
+                       "model": "shipped" if default else str(directory),
+                       "model_fingerprint": checkpoints_fingerprint(directory)})
+
+
 def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: EvaluationConfig | None = None,
-                 workers: int = 1, progress: bool = True, object_specs=None) -> tuple[dict, list[dict]]:
+                 workers: int = 1, progress: bool = True, object_specs=None, journal=None,
+                 stop_after_s: float | None = None) -> tuple[dict, list[dict]]:
     """Run the protocol; -> (results document, per-trial records).
 
     objects: ObjectModels; object_specs: the names/files they came from (needed when workers > 1, so
     each worker can load them; default: the object names). The results document is described in
-    `summarize`.
+    `summarize`. journal: an `EvaluationJournal` opened with `journal_settings(...)` of this run: its
+    trials are not run again and every finished one is appended to it. stop_after_s: start no trial
+    after this many seconds (those running finish); the results then say ``complete: False`` and
+    summarise the trials done so far.
     """
     from tqdm import tqdm  # lazy: CLI start-up (see the imports)
 
@@ -553,13 +569,19 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
     methods = check_methods(methods, model_dir)
     specs = list(object_specs) if object_specs is not None else [obj.name for obj in objects]
     tasks = [(index, seed, trial) for seed in seeds for index in range(len(objects)) for trial in range(config.trials)]
+    finished = journal.done if journal is not None else {}
+    todo = [(i, seed, trial) for i, seed, trial in tasks if (seed, objects[i].name, trial) not in finished]
     start = time.perf_counter()
+    stop_at = None if stop_after_s is None else start + float(stop_after_s)
     records: list[dict] = []
     successes = {m: 0 for m in methods}
     done = [0]
     bar = tqdm(total=len(tasks), desc="evaluate", unit="trial", file=sys.stderr, disable=not progress)
 
-    def account(batch):
+    def account(batch, task=None):
+        if task is not None and journal is not None:
+            index, seed, trial = task
+            journal.append(seed, objects[index].name, trial, batch)
         records.extend(batch)
         for record in batch:
             successes[record["method"]] += record["success"]
@@ -567,12 +589,21 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
         bar.set_postfix_str(" ".join(f"{m} {successes[m] / done[0]:.0%}" for m in methods), refresh=False)
         bar.update(1)
 
+    def stopping() -> bool:
+        return stop_at is not None and time.perf_counter() >= stop_at
+
+    for index, seed, trial in tasks:
+        if (seed, objects[index].name, trial) in finished:
+            account(finished[(seed, objects[index].name, trial)])
     try:
         if workers <= 1:
-            suite = MethodSuite(methods, model_dir, config)
-            for index, seed, trial in tasks:
-                account(run_trial(objects[index], suite, seed, trial))
-        else:
+            suite = MethodSuite(methods, model_dir, config) if todo else None
+            for task in todo:
+                if stopping():
+                    break
+                index, seed, trial = task
+                account(run_trial(objects[index], suite, seed, trial), task)
+        elif todo:
             import multiprocessing  # lazy: CLI start-up (see the imports)
 
             context = multiprocessing.get_context("spawn")
@@ -580,9 +611,20 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
                 max_workers=int(workers), mp_context=context, initializer=_worker_init,
                 initargs=(methods, None if model_dir is None else str(model_dir), config, 1),
             ) as pool:
-                futures = [pool.submit(_worker_task, specs[index], seed, trial) for index, seed, trial in tasks]
-                for future in concurrent.futures.as_completed(futures):
-                    account(future.result())
+                # A few trials queued per worker, so that --stop-after leaves none half-submitted.
+                waiting, running = iter(todo), {}
+                while True:
+                    while len(running) < 2 * int(workers) and not stopping():
+                        task = next(waiting, None)
+                        if task is None:
+                            break
+                        index, seed, trial = task
+                        running[pool.submit(_worker_task, specs[index], seed, trial)] = task
+                    if not running:
+                        break
+                    finished_now, _ = concurrent.futures.wait(running, return_when=concurrent.futures.FIRST_COMPLETED)
+                    for future in finished_now:
+                        account(future.result(), running.pop(future))
     finally:
         bar.close()
     order = {(seed, objects[i].name, trial): k for k, (i, seed, trial) in enumerate(tasks)}
@@ -596,6 +638,10 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
     results["scene_check_counts"] = scene_check_counts(records, methods)
     results["model"] = "dexdrake/learning/pretrained (shipped default)" if model_dir is None else str(model_dir)
     results["wall_time_s"] = round(time.perf_counter() - start, 2)
+    results["complete"] = done[0] == len(tasks)
+    results["trials_done"] = done[0]
+    results["trials_total"] = len(tasks)
+    results["trials_resumed"] = len(tasks) - len(todo)
     return results, records
 
 

@@ -6,7 +6,7 @@
 # runs the first unfinished steps (all of them, in order, or only the STEPs named) for at most MINUTES
 # and stops in time; run it again to go on. Every step resumes where it stopped: datagen runs keep their
 # finished shards (--stop-after), training stops between epochs with its state saved (--stop-after,
-# then --resume).
+# then --resume), the benchmark keeps its finished trials (--stop-after, the same command goes on).
 #
 # Steps (configs/pretrained.yaml has the recipes):
 #   data            datasets/sim_train_v3: the training split (~54,000 trials; hours with 2 workers)
@@ -19,6 +19,7 @@
 #                   `dexdrake metrics evaluator` (ROC AUC, pick against the oracle)
 #   model           runs/model_v3: `dexdrake train all` (the evaluator; the generator and FFHNet are done)
 #   benchmark       runs/model_v3/results: `dexdrake evaluate`, 16 test objects x 20 trials x 3 seeds
+#                   (~75 minutes with 2 workers; resumable, its finished trials are journaled)
 # Shipping (copying runs/model_v3's generator/, discriminator/, evaluator/, ffhnet/ into
 # dexdrake/learning/pretrained/ and the results into docs/results/) is left to a person who has read them.
 set -euo pipefail
@@ -136,15 +137,19 @@ for step in "${steps[@]}"; do
                 || { log "$CONFIG's evaluator proposals are not the ones this script replaces; edit it"; exit 2; }
             train "$MODEL" all --data "$TRAIN" --config "$MODEL/recipes.yaml" ;;
         benchmark)
-            left=$(minutes_left)
-            # Not resumable: start it only with the time it takes (73 minutes on 2 cores in session 11).
-            if (( left < ${RETRAIN_BENCHMARK_MINUTES:-90} )); then
-                log "the benchmark needs about 75 minutes with 2 workers; $left left"
-                false
+            # Resumable: `dexdrake evaluate --report DIR` journals every finished trial and goes on from
+            # there; the journal is gone and sim_benchmark.json written once all 960 scenes are done.
+            report=$MODEL/results
+            if [[ -f $report/sim_benchmark.json && ! -e $report/evaluate_journal.jsonl ]]; then
+                log "the benchmark is complete ($report)"
             else
+                left=$(minutes_left)
+                # The metrics (MAGD, coverage) come after the last trial: leave them a few minutes.
+                (( left >= 10 )) || { log "no time left for the benchmark"; false; } &&
                 # shellcheck disable=SC2086  # the object names are words
-                timeout "${left}m" "$DEXDRAKE" evaluate --objects $TEST_OBJECTS --trials 20 --seeds 0 1 2 \
-                    --workers "$WORKERS" --model "$MODEL" --report "$MODEL/results" --metrics --data "$TEST"
+                timeout --signal=INT "$(( left + 5 ))m" "$DEXDRAKE" evaluate --objects $TEST_OBJECTS --trials 20 \
+                    --seeds 0 1 2 --workers "$WORKERS" --model "$MODEL" --report "$report" --metrics --data "$TEST" \
+                    --stop-after "$(( left - 5 ))" --no-progress
             fi ;;
         *)
             log "unknown step '$step' (data, views, generator, proposals, test_proposals, model, benchmark)"

@@ -12,12 +12,14 @@ REPOSITORY = Path(__file__).resolve().parents[1]
 SCRIPT = REPOSITORY / "scripts" / "retrain.sh"
 
 # Records every call; a datagen run (but --render-views) marks its --out complete unless
-# STUB_INCOMPLETE names that folder; a training run leaves a checkpoint in its --out.
+# STUB_INCOMPLETE names that folder; a training run leaves a checkpoint in its --out; an evaluation
+# writes its --report's sim_benchmark.json, or (its folder named by STUB_INCOMPLETE) a journal and exits 1.
 STUB = r"""#!/usr/bin/env bash
 echo "$*" >> "$STUB_LOG"
-out=""; previous=""
+out=""; report=""; previous=""
 for argument in "$@"; do
     [[ $previous == --out ]] && out=$argument
+    [[ $previous == --report ]] && report=$argument
     previous=$argument
 done
 case $1 in
@@ -34,6 +36,10 @@ case $1 in
         # FFHNet's run (in the background) takes a moment, so that a step not waiting for it shows.
         if [[ " $* " == *" vae "* ]]; then sleep 1; echo "finished $out" >> "$STUB_LOG"; fi
         mkdir -p "$out"; touch "$out/training_state.pt" ;;
+    evaluate)
+        mkdir -p "$report"
+        if [[ "$report" == *"${STUB_INCOMPLETE:-none}" ]]; then touch "$report/evaluate_journal.jsonl"; exit 1; fi
+        rm -f "$report/evaluate_journal.jsonl"; echo '{}' > "$report/sim_benchmark.json" ;;
 esac
 """
 
@@ -45,7 +51,7 @@ def _run(tmp_path, *arguments, **environment):
     log = tmp_path / "calls.log"
     env = {**os.environ, "DEXDRAKE": str(stub), "PYTHON": sys.executable, "STUB_LOG": str(log),
            "RETRAIN_DATASETS": str(tmp_path / "datasets"), "RETRAIN_MODEL": str(tmp_path / "model"),
-           "RETRAIN_BENCHMARK_MINUTES": "20", **environment}
+           **environment}
     result = subprocess.run(["bash", str(SCRIPT), *arguments], env=env, capture_output=True, text=True, timeout=120)
     calls = log.read_text().splitlines() if log.exists() else []
     log.unlink(missing_ok=True)
@@ -76,6 +82,7 @@ def test_every_step_runs_once_in_order_and_a_second_run_resumes_or_skips(tmp_pat
         f"datagen {datasets}/proposals_test_v3", f"datagen {datasets}/proposals_parts_test_v3",
         f"train {model}", f"evaluate None"], calls
     assert _value(calls[8], "--model") == str(model) and _value(calls[8], "--data") == f"{datasets}/sim_test_v3"
+    assert _value(calls[8], "--report") == f"{model}/results" and _value(calls[8], "--stop-after") in ("24", "25")
     first = calls[0].split()
     assert first[first.index("--stop-after") + 1] in ("29", "30") and "--compact" in first
     assert "--render-views" in calls[1]
@@ -111,6 +118,14 @@ def test_a_step_left_unfinished_stops_the_script_before_the_next(tmp_path):
     (tmp_path / "model" / "runs" / "generator" / "training_state.pt").write_text("")
     result, calls = _run(tmp_path, "30", "proposals", STUB_INCOMPLETE="proposals_train_v3")
     assert result.returncode == 1 and len(calls) == 1 and "proposals_train_v3" in calls[0]
-    # The benchmark cannot resume: it does not start without the time it takes.
-    result, calls = _run(tmp_path, "10", "benchmark")
-    assert result.returncode == 1 and calls == [] and "the benchmark needs about 75 minutes" in result.stderr
+    # The benchmark stopped early keeps its journal and is not finished; started again it goes on, and
+    # once complete it is skipped.
+    result, calls = _run(tmp_path, "30", "benchmark", STUB_INCOMPLETE="results")
+    assert result.returncode == 1 and len(calls) == 1 and "step benchmark is not finished" in result.stderr
+    assert (tmp_path / "model" / "results" / "evaluate_journal.jsonl").exists()
+    result, calls = _run(tmp_path, "8", "benchmark")
+    assert result.returncode == 1 and calls == [] and "no time left for the benchmark" in result.stderr
+    result, calls = _run(tmp_path, "30", "benchmark")
+    assert result.returncode == 0 and len(calls) == 1
+    result, calls = _run(tmp_path, "30", "benchmark")
+    assert result.returncode == 0 and calls == [] and "the benchmark is complete" in result.stderr

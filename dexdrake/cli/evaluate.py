@@ -3,6 +3,10 @@
 Per object, --trials trials; each draws an object pose and a camera view, renders the partial cloud,
 asks each method for a grasp and executes it in the floating-hand lift trial. Prints the per-object
 success table (or --json the results document) and writes --report DIR files.
+
+With --report DIR the run is resumable: every finished trial goes into DIR's journal
+(dexdrake.evaluation_journal), a run stopped by --stop-after or killed is resumed by the same command,
+and the journal is removed once the complete report is written.
 """
 
 from __future__ import annotations
@@ -61,7 +65,13 @@ def register(subparsers) -> None:
     parser.add_argument("--time-step", type=float_range(0.0, 0.01, low_open=True), default=None,
                         help="lift-trial plant time step in s, in (0, 0.01] (default 0.002)")
     parser.add_argument("--report", default=None, metavar="DIR",
-                        help="write sim_benchmark.json, per_object.md, per_object.csv, trials.csv and success.png here")
+                        help="write sim_benchmark.json, per_object.md, per_object.csv, trials.csv and success.png here; "
+                             "finished trials are journaled there, so the same command resumes a stopped run")
+    parser.add_argument("--stop-after", type=float_range(0.01, 1e6), default=None, metavar="MINUTES",
+                        help="start no trial after this many minutes (needs --report; the running ones finish, "
+                             "the journal keeps them); the same command goes on, exit status 1 until complete")
+    parser.add_argument("--fresh", action="store_true",
+                        help="discard the finished trials journaled in --report DIR by an earlier, unfinished run")
     parser.add_argument("--tasks", nargs="*", default=None, metavar="TASK",
                         help="instead: the paper's task-oriented table (DexAfford-Prompt) over these tasks of "
                              "scenarios/tasks.yaml (none named: all), --trials per task (use 10), --seed, "
@@ -136,10 +146,46 @@ def run(args) -> int:
                                          approach_distance=args.approach_distance,
                                          scene_check=not args.no_scene_check)
     objects = evaluation.resolve_objects(args.objects)
+    if args.report is None:
+        if args.stop_after is not None or args.fresh:
+            raise DexdrakeError(f"{'--stop-after' if args.stop_after is not None else '--fresh'} needs --report DIR: "
+                                "the journal of finished trials lives there")
+        results, records = _run_protocol(args, objects, methods, seeds, config, journal=None)
+    else:
+        from dexdrake.datagen.run_lock import exclusive_run
+        from dexdrake.evaluation_journal import EvaluationJournal
+
+        with exclusive_run(args.report, command="dexdrake evaluate"):
+            journal = EvaluationJournal.open(args.report, evaluation.journal_settings(methods, config, args.model),
+                                             fresh=args.fresh)
+            results, records = _run_protocol(args, objects, methods, seeds, config, journal=journal)
+            if not results["complete"]:
+                print(f"dexdrake evaluate: stopped after --stop-after with {results['trials_done']} of "
+                      f"{results['trials_total']} trials done (journaled in {journal.path}); run the same "
+                      "command again to go on", file=sys.stderr)
+                return 1
+            return _finish(args, results, records, seeds, journal)
+    return _finish(args, results, records, seeds, None)
+
+
+def _run_protocol(args, objects, methods, seeds, config, journal):
+    from dexdrake import evaluation
+
     results, records = evaluation.run_protocol(
         objects, methods, seeds=seeds, model_dir=args.model, config=config, workers=args.workers,
         progress=not args.no_progress, object_specs=args.objects or [obj.name for obj in objects],
+        journal=journal, stop_after_s=None if args.stop_after is None else 60.0 * args.stop_after,
     )
+    if journal is not None and results["trials_resumed"]:
+        print(f"dexdrake evaluate: resumed {results['trials_resumed']} finished trials from {journal.path}",
+              file=sys.stderr)
+    return results, records
+
+
+def _finish(args, results, records, seeds, journal) -> int:
+    """The complete run's metrics, report and printout; the journal goes once the report is written."""
+    from dexdrake import evaluation, report
+
     if args.metrics:
         results["metrics"] = evaluation.generator_metrics(
             args.data, args.model, split=args.metrics_split, num_samples=args.metrics_samples,
@@ -147,6 +193,8 @@ def run(args) -> int:
     if args.report is not None:
         paths = report.write_report(results, args.report, records)
         print(f"dexdrake evaluate: wrote {', '.join(str(p) for p in paths.values())}", file=sys.stderr)
+        if journal is not None:
+            journal.remove()
     if args.json:
         sys.stdout.write(report.to_json_text(results))
     else:

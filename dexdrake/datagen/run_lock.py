@@ -17,9 +17,10 @@ from dexdrake.errors import DexdrakeError
 
 
 @contextlib.contextmanager
-def exclusive_run(directory):
-    """Hold the datagen lock of ``directory`` (created when missing) while the block runs; raises
-    `DexdrakeError` when another process holds it."""
+def exclusive_run(directory, command: str = "dexdrake datagen"):
+    """Hold the run lock of ``directory`` (created when missing) while the block runs; raises
+    `DexdrakeError` when another process holds it. ``command`` names the runs that share it in the
+    message (`dexdrake evaluate --report DIR` takes the same lock on DIR)."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
     descriptor = os.open(directory, os.O_RDONLY)
@@ -27,7 +28,7 @@ def exclusive_run(directory):
         try:
             fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise DexdrakeError(f"another dexdrake datagen is running on {directory}; wait for it to finish "
+            raise DexdrakeError(f"another {command} is running on {directory}; wait for it to finish "
                                 "(or stop it), then run this command again to resume") from None
         yield directory
     finally:
