@@ -16,7 +16,8 @@
 #   proposals       datasets/proposals_train_v3, proposals_parts_train_v3: that generator's and the
 #                   heuristic's proposals, scene-checked and executed (the evaluator's own mix)
 #   test_proposals  datasets/proposals_test_v3, proposals_parts_test_v3: the same on test objects, for
-#                   `dexdrake metrics evaluator` (ROC AUC, pick against the oracle)
+#                   `dexdrake metrics evaluator` (ROC AUC, pick against the oracle); the model step's
+#                   evaluator trains beside it in the background (one thread), once the proposals are done
 #   model           runs/model_v3: `dexdrake train all` (the evaluator; the generator and FFHNet are done)
 #   benchmark       runs/model_v3/results: `dexdrake evaluate`, 16 test objects x 20 trials x 3 seeds
 #                   (~75 minutes with 2 workers; resumable, its finished trials are journaled)
@@ -99,7 +100,26 @@ wait_for_ffhnet() {
     wait "$ffhnet_job" || log "the FFHNet run ($FFHNET) stopped unfinished; the model step resumes it"
     ffhnet_job=""
 }
-trap wait_for_ffhnet EXIT
+
+# The evaluator's run (`train all` on MODEL), which the test_proposals step starts in the background: it
+# needs only the training proposals, so it trains (one thread) while the test objects' proposals are
+# labelled; the model step waits for it and runs `train all` again (finished: it returns at once).
+evaluator_job=""
+recipes() {
+    # The committed recipes are the shipped model's (tests hold them to it), so its evaluator reads the
+    # earlier proposals; this run's copy reads the v3 ones. Ship it with that change.
+    mkdir -p "$MODEL"
+    sed "s#^\(  proposals: \)datasets/proposals_train,datasets/proposals_parts_train\$#\1$DATASETS/proposals_train_v3,$DATASETS/proposals_parts_train_v3#" \
+        "$CONFIG" > "$MODEL/recipes.yaml"
+    grep -q "proposals_train_v3,$DATASETS/proposals_parts_train_v3" "$MODEL/recipes.yaml" \
+        || { log "$CONFIG's evaluator proposals are not the ones this script replaces; edit it"; exit 2; }
+}
+wait_for_evaluator() {
+    [[ -n $evaluator_job ]] || return 0
+    wait "$evaluator_job" || log "the evaluator's run ($MODEL) stopped unfinished; the model step resumes it"
+    evaluator_job=""
+}
+trap 'wait_for_ffhnet; wait_for_evaluator' EXIT
 
 # Each step's commands are joined by && : inside the `case ... esac || ...` below, `set -e` does not stop
 # at a failed command, so a step's status must be that of its first failure.
@@ -123,18 +143,19 @@ for step in "${steps[@]}"; do
             datagen "$DATASETS/proposals_parts_train_v3" --proposals "$GENERATOR" --split train \
                 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         test_proposals)
+            wait_for_ffhnet
+            if complete "$DATASETS/proposals_train_v3" && complete "$DATASETS/proposals_parts_train_v3"; then
+                recipes
+                train "$MODEL" all --data "$TRAIN" --config "$MODEL/recipes.yaml" &
+                evaluator_job=$!
+            fi
             datagen "$DATASETS/proposals_test_v3" --proposals "$GENERATOR" --split test --scenes-per-object 10 &&
             datagen "$DATASETS/proposals_parts_test_v3" --proposals "$GENERATOR" --split test \
                 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         model)
             wait_for_ffhnet
-            # The committed recipes are the shipped model's (tests hold them to it), so its evaluator reads
-            # the earlier proposals; this run's copy reads the v3 ones. Ship it with that change.
-            mkdir -p "$MODEL"
-            sed "s#^\(  proposals: \)datasets/proposals_train,datasets/proposals_parts_train\$#\1$DATASETS/proposals_train_v3,$DATASETS/proposals_parts_train_v3#" \
-                "$CONFIG" > "$MODEL/recipes.yaml"
-            grep -q "proposals_train_v3,$DATASETS/proposals_parts_train_v3" "$MODEL/recipes.yaml" \
-                || { log "$CONFIG's evaluator proposals are not the ones this script replaces; edit it"; exit 2; }
+            wait_for_evaluator
+            recipes
             train "$MODEL" all --data "$TRAIN" --config "$MODEL/recipes.yaml" ;;
         benchmark)
             # Resumable: `dexdrake evaluate --report DIR` journals every finished trial and goes on from

@@ -35,6 +35,10 @@ case $1 in
     train)
         # FFHNet's run (in the background) takes a moment, so that a step not waiting for it shows.
         if [[ " $* " == *" vae "* ]]; then sleep 1; echo "finished $out" >> "$STUB_LOG"; fi
+        # So does the evaluator's first `train all`.
+        if [[ " $* " == *" all "* && ! -e "$out/training_state.pt" ]]; then
+            sleep 1; echo "finished $out" >> "$STUB_LOG"
+        fi
         mkdir -p "$out"; touch "$out/training_state.pt" ;;
     evaluate)
         mkdir -p "$report"
@@ -74,6 +78,16 @@ def test_every_step_runs_once_in_order_and_a_second_run_resumes_or_skips(tmp_pat
     assert calls.index(ffhnet[0]) > calls.index(next(c for c in calls if c.startswith("datagen") and "--render-views" in c))
     assert calls.index(ffhnet[1]) < calls.index(next(c for c in calls if c.startswith("train all")))
     calls = [call for call in calls if call not in ffhnet]
+    # The evaluator trains beside the test objects' proposals (started before them, in the background);
+    # the model step waits for it and runs `train all` again, which finds it finished.
+    evaluator = [k for k, call in enumerate(calls) if call.startswith("train all")]
+    assert len(evaluator) == 2 and evaluator[1] == len(calls) - 2 and calls[-1].startswith("evaluate"), calls
+    first_test = next(k for k, call in enumerate(calls) if f"{datasets}/proposals_test_v3" in call)
+    last_train = max(k for k, call in enumerate(calls) if f"{datasets}/proposals_parts_train_v3" in call)
+    assert evaluator[0] > last_train and calls[evaluator[0]] == calls[evaluator[1]]
+    assert first_test < evaluator[1] and calls.index(f"finished {model}") < evaluator[1]
+    calls.remove(f"finished {model}")
+    del calls[evaluator[0]]
     kinds = [f"{call.split()[0]} {_value(call, '--out')}" for call in calls]
     assert kinds == [
         f"datagen {datasets}/sim_train_v3", f"datagen {datasets}/sim_train_v3",
