@@ -534,12 +534,13 @@ def resolve_objects(specs) -> list:
 def journal_settings(methods, config: EvaluationConfig, model_dir=None) -> dict:
     """What decides a trial's records besides (seed, object, trial): the settings an
     `EvaluationJournal` (dexdrake.evaluation_journal) must match to resume."""
-    directory, default = model_directory(model_dir)
+    # The model by its checkpoints' bytes, not its path: the same folder named another way resumes.
+    directory, _ = model_directory(model_dir)
     protocol = dc.replace(config, trials=0, lift=config.lift_config(), scene_check_config=config.check_config())
     protocol = {key: value for key, value in dc.asdict(protocol).items() if key != "trials"}
+    learned = any(METHOD_NEEDS[method] for method in methods)
     return json_ready({"methods": list(methods), "protocol": protocol,
-                       "model": "shipped" if default else str(directory),
-                       "model_fingerprint": checkpoints_fingerprint(directory)})
+                       "model_fingerprint": checkpoints_fingerprint(directory) if learned else ""})
 
 
 def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: EvaluationConfig | None = None,

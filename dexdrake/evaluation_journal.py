@@ -10,8 +10,8 @@ exactly what one uninterrupted run would.
 
 Format: the first line ``{"journal": "dexdrake evaluate", "version": 1, "settings": {...}}``, then one
 ``{"seed": s, "object": name, "trial": k, "records": [...]}`` per finished trial. The settings are
-everything that changes a trial's outcome (methods, batch, lift trial, scene check, camera, device, the
-model directory and a fingerprint of its checkpoint files); the object list, the trial count and the seeds
+everything that changes a trial's outcome (methods, batch, lift trial, scene check, camera, device, a
+fingerprint of the model's checkpoint files); the object list, the trial count and the seeds
 are not among them, since they only say which trials to run. A last line cut short by a kill is dropped;
 any other unreadable line is an error that names the file. The journal is removed once the report of the
 complete run is written (its records are in ``trials.csv``).
@@ -97,20 +97,21 @@ class EvaluationJournal:
     def open(cls, directory, settings: dict, fresh: bool = False) -> "EvaluationJournal":
         """The journal of `directory` for a run with `settings` (JSON data): the earlier run's when the
         file exists with the same settings, a new one otherwise. Raises DexdrakeError when an existing
-        journal was written with other settings (naming the first that differs), unless `fresh`, which
-        discards it."""
+        journal with finished trials was written with other settings (naming the first that differs),
+        unless `fresh`, which discards it."""
         path = Path(directory) / JOURNAL_FILE
         settings = json_ready(settings)
         if path.exists() and not fresh:
             journal = cls._read(path)
             difference = _first_difference(journal.settings, settings)
-            if difference:
+            if difference and journal.done:
                 key, old, new = difference
                 raise DexdrakeError(
                     f"{path} holds {len(journal.done)} finished trials of an unfinished run with {key} = "
                     f"{json.dumps(old)}, and this run has {key} = {json.dumps(new)}; rerun with the earlier "
                     "settings to resume it, or pass --fresh to discard those trials and start over")
-            return journal
+            if not difference:
+                return journal
         path.parent.mkdir(parents=True, exist_ok=True)
         header = {"journal": JOURNAL_KIND, "version": JOURNAL_VERSION, "settings": settings}
         temporary = path.with_name(path.name + ".tmp")

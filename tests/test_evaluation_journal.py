@@ -76,6 +76,8 @@ def test_other_settings_are_refused_by_name_unless_fresh(tmp_path):
     assert sorted(journal_for(tmp_path, small_config(trials=5)).done) == [(0, "mug", 0)]
     assert journal_for(tmp_path, small_config(batch=16), fresh=True).done == {}
     assert journal_for(tmp_path, small_config(batch=16)).done == {}
+    # A journal without a finished trial holds nothing to lose: other settings replace it.
+    assert journal_for(tmp_path, small_config(batch=4)).settings["protocol"]["batch"] == 4
 
 
 def test_a_damaged_journal_is_named_with_what_to_do(tmp_path):
