@@ -80,6 +80,13 @@ def register(subparsers) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     parser.add_argument("--json", action="store_true", help="print the results document as JSON on stdout")
     parser.set_defaults(handler=run)
+    _DEFAULTS.update(vars(parser.parse_args([])))
+
+
+# Every option's default (filled by `register`), so that --tasks can name the options it does not take.
+_DEFAULTS: dict = {}
+# What `dexdrake evaluate --tasks` passes on to the task table (the rest belongs to the success protocol).
+_TASK_OPTIONS = ("tasks", "trials", "seed", "workers", "methods", "model", "report", "json", "no_progress", "handler")
 
 
 def _run_tasks(args) -> int:
@@ -87,6 +94,12 @@ def _run_tasks(args) -> int:
     from dexdrake.affordance.evaluate import TASK_CASES, main as evaluate_tasks
     from dexdrake.errors import DexdrakeError
 
+    ignored = [name for name, value in vars(args).items()
+               if name in _DEFAULTS and name not in _TASK_OPTIONS and value != _DEFAULTS[name]]
+    if ignored:
+        flags = ", ".join("--" + name.replace("_", "-") for name in sorted(ignored))
+        raise DexdrakeError(f"--tasks runs the task table, which does not take {flags} (those set up the success "
+                            "protocol); drop them, or run without --tasks")
     unknown = [task for task in args.tasks if task not in TASK_CASES]
     if unknown:
         raise DexdrakeError(f"unknown task {unknown[0]!r} for --tasks; the tasks are {', '.join(TASK_CASES)}")
