@@ -119,6 +119,9 @@ class EvaluationConfig:
     # before contact. The paper's 2.5 cm pull-back distance. Lifted grasps of the data shifted by 1 cm /
     # 2 cm lift 77 % / 47 % of the time when placed, 80 % / 57 % with this approach (docs/training.md).
     approach_distance: float = 0.025
+    # How far past the grasp the guarded approach may go on while no hand geometry touches
+    # (LiftTrialConfig.approach_overshoot, m; 0: it ends at the grasp at the latest).
+    approach_overshoot: float = 0.0
     # The scene-consistency check before ranking (dexdrake.scene_check), for every method alike:
     # candidates whose hand meets the table, the observed cloud or occluded space along the approach
     # are dropped first. False turns it off (ablation).
@@ -128,10 +131,12 @@ class EvaluationConfig:
     scene_check_config: object = None
 
     def lift_config(self):
-        """The LiftTrialConfig trials run with: `lift`, or the defaults with `approach_distance`."""
+        """The LiftTrialConfig trials run with: `lift`, or the defaults with `approach_distance` and
+        `approach_overshoot`."""
         from dexdrake.datagen.lift_trial import LiftTrialConfig  # lazy: CLI start-up (see the imports)
 
-        return self.lift or LiftTrialConfig(approach_distance=self.approach_distance)
+        return self.lift or LiftTrialConfig(approach_distance=self.approach_distance,
+                                            approach_overshoot=self.approach_overshoot)
 
     def check_config(self):
         """The SceneCheckConfig candidates are checked with (enabled as `scene_check` says)."""
@@ -634,6 +639,7 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
     results["trials_per_object"] = config.trials
     results["batch"] = config.batch
     results["approach_distance_m"] = config.lift_config().approach_distance
+    results["approach_overshoot_m"] = config.lift_config().approach_overshoot
     results["press_depth_m"] = config.lift_config().press_depth
     results["scene_check"] = bool(config.check_config().enabled)
     results["scene_check_counts"] = scene_check_counts(records, methods)

@@ -90,6 +90,24 @@ def test_guarded_approach_stops_before_contact_and_then_grasps():
     assert free.outcome == "lifted" and free.approach_offset == 0.0
 
 
+def test_an_approach_that_may_overshoot_closes_from_contact_a_grasp_proposed_short_of_the_object():
+    # 3 cm above the good top-down grasp the fingers close on air; moving on until the hand meets the
+    # box (up to 6 cm past the proposed pose) they close around it, 3.4 cm further down.
+    obj = _box()
+    short = _top_down_grasp(obj, 0.11, lift_above=0.03)
+    stopped = run_lift_trial(obj, short, hand.OPEN, config=LiftTrialConfig(approach_distance=0.025))
+    assert stopped.outcome == "dropped" and stopped.approach_offset == 0.0
+    config = LiftTrialConfig(approach_distance=0.025, approach_overshoot=0.06)
+    moved_on = run_lift_trial(obj, short, hand.OPEN, config=config)
+    assert moved_on.outcome == "lifted", moved_on
+    assert -0.04 < moved_on.approach_offset < -0.03
+    # It stops at contact, not at the limit, and changes nothing for a grasp that stops before the pose.
+    deep = run_lift_trial(obj, _top_down_grasp(obj, 0.08), hand.OPEN, config=config)
+    assert deep.outcome == "lifted" and 0.018 < deep.approach_offset <= 0.025
+    with pytest.raises(Exception, match="approach_overshoot"):
+        LiftTrialConfig(approach_overshoot=-0.01)
+
+
 def test_light_fingertip_pinch_on_a_heavy_low_friction_bar_slips():
     # A 0.75 kg bar (30 x 5 x 5 cm, mu 0.5) pinched lightly (15 N class) at the fingertips 9 cm from
     # its centre: the pinch holds the end but cannot resist the bar's gravity torque, so the bar turns

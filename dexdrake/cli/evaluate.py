@@ -58,6 +58,9 @@ def register(subparsers) -> None:
     parser.add_argument("--approach-distance", type=float_range(0.0, 0.1), default=0.025, metavar="M",
                         help="guarded approach: the hand starts this far behind each grasp and moves in until "
                              "just before contact (default 0.025, the paper's pull-back; 0 places it at the grasp)")
+    parser.add_argument("--approach-overshoot", type=float_range(0.0, 0.1), default=0.0, metavar="M",
+                        help="let the guarded approach go on up to this far past each grasp until the hand meets "
+                             "the object (a move-until-contact; default 0: it ends at the grasp)")
     parser.add_argument("--press-depth", type=float_range(0.0, 0.05), default=0.0, metavar="M",
                         help="compliant press: while the fingers close, the hand hangs on a vertical wrist "
                              "spring whose top moves down this far (m), so fingertips that reach the table slide "
@@ -144,7 +147,8 @@ def run(args) -> int:
         from dexdrake.learning import dataset
 
         dataset.open_dataset(args.data).split(args.metrics_split)
-    lift = LiftTrialConfig(approach_distance=args.approach_distance, press_depth=args.press_depth)
+    lift = LiftTrialConfig(approach_distance=args.approach_distance, approach_overshoot=args.approach_overshoot,
+                           press_depth=args.press_depth)
     if args.time_step is not None:
         lift = dc.replace(lift, time_step=args.time_step)
     if args.methods is None:
@@ -157,6 +161,7 @@ def run(args) -> int:
         methods = evaluation.check_methods(args.methods, args.model)
     config = evaluation.EvaluationConfig(trials=args.trials, batch=args.batch, device=args.device, lift=lift,
                                          approach_distance=args.approach_distance,
+                                         approach_overshoot=args.approach_overshoot,
                                          scene_check=not args.no_scene_check)
     objects = evaluation.resolve_objects(args.objects)
     if args.report is None:

@@ -168,6 +168,11 @@ class LiftTrialConfig:
     # 2.5 cm pull-back distance for this, for every method alike.
     approach_distance: float = 0.0
     approach_step: float = 0.002
+    # The guarded approach may go on past the grasp (m; 0 = it ends at the grasp at the latest): up to
+    # this far beyond X_OG along the approach axis, still stopping at the last pose before contact, so
+    # a grasp proposed short of the surface closes from where the hand meets the object, as a real
+    # arm's move-until-contact ends at contact rather than at a pose.
+    approach_overshoot: float = 0.0
     # Compliant press (m; 0 = off, the gantry holds the hand still while the fingers close): the palm
     # hangs from the gantry on a vertical spring (W's z, ``wrist_stiffness`` N/m, ``wrist_damping``
     # N·s/m), and while the fingers close the gantry's target moves down by ``press_depth`` over
@@ -194,6 +199,8 @@ class LiftTrialConfig:
                 raise DexdrakeError(f"lift trial {name} must be within [0, 1] (the request byte / 255), got {value!r}")
         if not self.time_step > 0.0:
             raise DexdrakeError(f"lift trial time_step must be positive (s), got {self.time_step!r}")
+        if not 0.0 <= self.approach_overshoot <= 0.1:
+            raise DexdrakeError(f"lift trial approach_overshoot must be within [0, 0.1] m, got {self.approach_overshoot!r}")
         if not 0.0 <= self.press_depth <= 0.05:
             raise DexdrakeError(f"lift trial press_depth must be within [0, 0.05] m, got {self.press_depth!r}")
         if self.press_depth > 0.0 and not (self.wrist_stiffness > 0.0 and self.press_duration > 0.0):
@@ -237,7 +244,8 @@ class TrialResult:
     # Why the trial ended as it did, in words (deepest penetration pair, early stop, ...).
     note: str = ""
     # How far (m) short of X_OG a guarded approach stopped (LiftTrialConfig.approach_distance); 0 when
-    # the hand reached the grasp or no approach was used.
+    # the hand reached the grasp or no approach was used; negative when it went on past the grasp
+    # (LiftTrialConfig.approach_overshoot).
     approach_offset: float = 0.0
     # The paper's success criterion: the object rose more than LiftTrialConfig.min_rise (held in the
     # hand or not); False for collisions.
@@ -471,13 +479,17 @@ def _deepest_hand_penetration(scene, query) -> tuple[float, str]:
 
 def _guarded_approach(scene, plant_context, X_WG: np.ndarray, config: LiftTrialConfig):
     """Move the hand from ``approach_distance`` behind X_WG toward it along the approach axis (W-frame
-    offsets of the gantry's prismatic joints) -> (offset (m) of the last collision-free pose before
-    contact, 0 when the grasp itself is free; or None when the start pose collides, depth (m), pair)."""
+    offsets of the gantry's prismatic joints), and on up to ``approach_overshoot`` past it -> (offset (m)
+    behind X_WG of the last collision-free pose before contact: 0 at the grasp, negative past it; or None
+    when the start pose collides, depth (m), pair)."""
     plant = scene.plant
     gantry = [plant.GetJointByName(f"gantry_{axis}") for axis in ("x", "y", "z")]
     approach_W = np.asarray(X_WG[:3, 0], dtype=float)
     steps = max(int(math.ceil(config.approach_distance / config.approach_step - 1e-9)), 1)
     offsets = np.linspace(config.approach_distance, 0.0, steps + 1)
+    if config.approach_overshoot > 0.0:  # the same steps to the grasp, then on past it
+        beyond = max(int(math.ceil(config.approach_overshoot / config.approach_step - 1e-9)), 1)
+        offsets = np.concatenate([offsets, -np.linspace(0.0, config.approach_overshoot, beyond + 1)[1:]])
     previous = None
     depth, pair = 0.0, ""
     for offset in offsets:
@@ -556,18 +568,18 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
                            risen=outcome != "collision" and float(rise) > config.min_rise,
                            hand_contacts=dict(contacts or {}), pressed=pressed)
 
-    if config.approach_distance > 0.0:
+    if config.approach_distance > 0.0 or config.approach_overshoot > 0.0:
         approach_offset, depth, pair = _guarded_approach(scene, plant_context, X_WG, config)
         if approach_offset is None:
             approach_offset = config.approach_distance
             return result("collision", joints, note=f"approach start pose collides, penetration {depth * 1000:.1f} mm: {pair}")
-        if approach_offset > 0.0:
+        if approach_offset != 0.0:
             X_WG = X_WG.copy()
             X_WG[:3, 3] -= approach_offset * X_WG[:3, 0]
     trial_config = still
     if config.press_depth > 0.0 and lowest_hand_height(X_WG, joints) <= config.press_below:
         trial_config, pressed = config, True
-    if approach_offset > 0.0 or pressed:
+    if approach_offset != 0.0 or pressed:
         scene, context, plant_context = prepare(X_WG, trial_config)
     plant, diagram = scene.plant, scene.diagram
     RigidTransform = scene.RigidTransform

@@ -112,6 +112,9 @@ class ProposalSettings:
     candidates: int = 200
     # The guarded approach of the executing lift trial (m); dexdrake evaluate's default.
     approach_distance: float = 0.025
+    # How far past each grasp that approach may go on until contact (m; LiftTrialConfig.approach_overshoot).
+    # Not stored in plan.json while 0 (plans made before it stay valid).
+    approach_overshoot: float = 0.0
     # The scene check on the candidates (false: the ablation; every drawn candidate may be kept).
     scene_check: bool = True
     # Camera draws per scene until the segmented cloud has enough points.
@@ -123,8 +126,9 @@ class ProposalSettings:
 
     def to_json(self) -> dict:
         data = dc.asdict(self)
-        if not data["part_aimed_per_scene"]:
-            del data["part_aimed_per_scene"]
+        for key in ("part_aimed_per_scene", "approach_overshoot"):
+            if not data[key]:
+                del data[key]
         data["kind"] = "proposals"
         data["objects"] = list(self.objects)
         data["view_config"] = {key: list(value) if isinstance(value, tuple) else value
@@ -182,6 +186,8 @@ def plan_proposals(objects, settings: ProposalSettings) -> ProposalPlan:
                             f"--part-aimed-per-scene are >= 0 and not all 0 (got {', '.join(map(str, counts))})")
     if not math.isfinite(settings.approach_distance) or settings.approach_distance < 0:
         raise DexdrakeError(f"the approach distance must be >= 0 m (got {settings.approach_distance})")
+    if not 0.0 <= settings.approach_overshoot <= 0.1:
+        raise DexdrakeError(f"the approach overshoot must be within [0, 0.1] m (got {settings.approach_overshoot})")
     if not objects:
         raise DexdrakeError("no objects to propose grasps for; pass --objects NAMES or a split with objects")
     if len(objects) != len(settings.objects):
@@ -224,11 +230,13 @@ _SUITES: dict = {}
 def _evaluation_config(settings: ProposalSettings):
     return EvaluationConfig(batch=settings.candidates, max_view_attempts=settings.max_view_attempts,
                             view=ViewConfig(**shard_lib._view_kwargs(settings.view_config)),
-                            approach_distance=settings.approach_distance, scene_check=settings.scene_check)
+                            approach_distance=settings.approach_distance,
+                            approach_overshoot=settings.approach_overshoot, scene_check=settings.scene_check)
 
 
 def _suite(model_dir: str, settings: ProposalSettings):
     key = (str(model_dir), settings.model_fingerprint, settings.candidates, settings.approach_distance,
+           settings.approach_overshoot,
            settings.scene_check, settings.max_view_attempts, json.dumps(settings.to_json()["view_config"], sort_keys=True))
     if key not in _SUITES:
         _SUITES.clear()
