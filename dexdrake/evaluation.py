@@ -120,8 +120,10 @@ class EvaluationConfig:
     # 2 cm lift 77 % / 47 % of the time when placed, 80 % / 57 % with this approach (docs/training.md).
     approach_distance: float = 0.025
     # How far past the grasp the guarded approach may go on while no hand geometry touches
-    # (LiftTrialConfig.approach_overshoot, m; 0: it ends at the grasp at the latest).
-    approach_overshoot: float = 0.0
+    # (LiftTrialConfig.approach_overshoot, m; 0: it ends at the grasp at the latest), for every method
+    # alike: a move-until-contact. 2 cm, chosen on 80 paired scenes of 16 training objects (docs/trials.md):
+    # the v3 set generator lifted 48 -> 53, the heuristic 26 -> 34 (4 and 6 cm: no more).
+    approach_overshoot: float = 0.02
     # The scene-consistency check before ranking (dexdrake.scene_check), for every method alike:
     # candidates whose hand meets the table, the observed cloud or occluded space along the approach
     # are dropped first. False turns it off (ablation).

@@ -41,6 +41,9 @@ PYTHON=${PYTHON:-.venv/bin/python}
 DATASETS=${RETRAIN_DATASETS:-datasets}
 MODEL=${RETRAIN_MODEL:-runs/model_v3}
 WORKERS=${RETRAIN_WORKERS:-2}
+# The guarded approach may go on this far past each grasp until the hand meets the object (m): the
+# benchmark's execution (dexdrake evaluate's default), so the proposals are labelled with it too.
+OVERSHOOT=0.02
 TRAIN=$DATASETS/sim_train_v3
 TEST=$DATASETS/sim_test_v3
 GENERATOR=$MODEL/runs/generator
@@ -139,9 +142,10 @@ for step in "${steps[@]}"; do
             ffhnet_job=$!
             train "$GENERATOR" gan --data "$TRAIN" --config "$CONFIG" --config_name generator ;;
         proposals)
-            datagen "$DATASETS/proposals_train_v3" --proposals "$GENERATOR" --split train &&
+            datagen "$DATASETS/proposals_train_v3" --proposals "$GENERATOR" --split train \
+                --approach-overshoot "$OVERSHOOT" &&
             datagen "$DATASETS/proposals_parts_train_v3" --proposals "$GENERATOR" --split train \
-                --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
+                --approach-overshoot "$OVERSHOOT" --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         test_proposals)
             wait_for_ffhnet
             if complete "$DATASETS/proposals_train_v3" && complete "$DATASETS/proposals_parts_train_v3"; then
@@ -149,9 +153,10 @@ for step in "${steps[@]}"; do
                 train "$MODEL" all --data "$TRAIN" --config "$MODEL/recipes.yaml" &
                 evaluator_job=$!
             fi
-            datagen "$DATASETS/proposals_test_v3" --proposals "$GENERATOR" --split test --scenes-per-object 10 &&
+            datagen "$DATASETS/proposals_test_v3" --proposals "$GENERATOR" --split test --scenes-per-object 10 \
+                --approach-overshoot "$OVERSHOOT" &&
             datagen "$DATASETS/proposals_parts_test_v3" --proposals "$GENERATOR" --split test \
-                --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
+                --approach-overshoot "$OVERSHOOT" --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         model)
             wait_for_ffhnet
             wait_for_evaluator
@@ -170,6 +175,7 @@ for step in "${steps[@]}"; do
                 # shellcheck disable=SC2086  # the object names are words
                 timeout --signal=INT "$(( left + 5 ))m" "$DEXDRAKE" evaluate --objects $TEST_OBJECTS --trials 20 \
                     --seeds 0 1 2 --workers "$WORKERS" --model "$MODEL" --report "$report" --metrics --data "$TEST" \
+                    --approach-overshoot "$OVERSHOOT" \
                     --stop-after "$(( left - 5 ))" --no-progress
             fi ;;
         *)

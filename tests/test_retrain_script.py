@@ -103,6 +103,8 @@ def test_every_step_runs_once_in_order_and_a_second_run_resumes_or_skips(tmp_pat
     assert "--resume" not in calls[2] and "--force" not in calls[2] and "--config_name generator" in calls[2]
     assert _value(calls[2], "--stop-after") in ("29", "30")
     assert "--proposals " + f"{model}/runs/generator" in calls[3] and "--part-aimed-per-scene 8" in calls[4]
+    # Proposals and benchmark execute alike: the guarded approach may go on 2 cm past the grasp.
+    assert all(_value(calls[k], "--approach-overshoot") == "0.02" for k in (3, 4, 5, 6, 8)), calls
     assert calls[7].startswith("train all") and f"--out {model} --resume" in calls[7]
     recipes = (model / "recipes.yaml").read_text()
     assert f"proposals: {datasets}/proposals_train_v3,{datasets}/proposals_parts_train_v3" in recipes

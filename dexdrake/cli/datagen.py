@@ -11,7 +11,7 @@ from dexdrake.cli.arguments import MAX_SEED, float_range, int_range, positive_in
 
 # Flags only a proposal run reads (argparse dest), and their defaults (dexdrake.datagen.proposals.ProposalSettings).
 PROPOSAL_FLAGS = {"scenes_per_object": 40, "scenes_per_shard": 4, "generated_per_scene": 8, "heuristic_per_scene": 4,
-                  "part_aimed_per_scene": 0, "candidates": 200, "approach_distance": 0.025, "approach_overshoot": 0.0}
+                  "part_aimed_per_scene": 0, "candidates": 200, "approach_distance": 0.025, "approach_overshoot": 0.02}
 
 
 def register(subparsers) -> None:
@@ -90,7 +90,7 @@ def register(subparsers) -> None:
                                 f"(default {PROPOSAL_FLAGS['approach_distance']}, dexdrake evaluate's)")
     proposals.add_argument("--approach-overshoot", type=float_range(0.0, 0.1), default=None, metavar="M",
                            help="let that approach go on up to this far past each grasp until the hand meets the "
-                                "object (m; default 0, dexdrake evaluate's)")
+                                f"object (m; default {PROPOSAL_FLAGS['approach_overshoot']}, dexdrake evaluate's)")
     parser.add_argument("--stop-after", type=float_range(0.01, 1e6), default=None, metavar="MINUTES",
                         help="stop generating after this many minutes: the shards still running are dropped, the "
                              "finished ones kept (and compacted with --compact); the same command resumes")

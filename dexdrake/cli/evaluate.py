@@ -58,9 +58,10 @@ def register(subparsers) -> None:
     parser.add_argument("--approach-distance", type=float_range(0.0, 0.1), default=0.025, metavar="M",
                         help="guarded approach: the hand starts this far behind each grasp and moves in until "
                              "just before contact (default 0.025, the paper's pull-back; 0 places it at the grasp)")
-    parser.add_argument("--approach-overshoot", type=float_range(0.0, 0.1), default=0.0, metavar="M",
+    parser.add_argument("--approach-overshoot", type=float_range(0.0, 0.1), default=0.02, metavar="M",
                         help="let the guarded approach go on up to this far past each grasp until the hand meets "
-                             "the object (a move-until-contact; default 0: it ends at the grasp)")
+                             "the object (a move-until-contact; default 0.02; 0: it ends at the grasp, as before "
+                             "session 16)")
     parser.add_argument("--press-depth", type=float_range(0.0, 0.05), default=0.0, metavar="M",
                         help="compliant press: while the fingers close, the hand hangs on a vertical wrist "
                              "spring whose top moves down this far (m), so fingertips that reach the table slide "
