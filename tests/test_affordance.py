@@ -520,17 +520,21 @@ def test_the_task_summary_reports_the_oracle_ceiling_and_the_flat_poses():
     assert "| any kept grasp does the task (oracle) | 50 % | - |" in markdown_table(mixed, "cmd", "t")
 
 
-def test_no_kept_grasp_lifts_a_hammer_lying_flat():
-    """The oracle of the floating protocol executes every kept grasp: on a hammer lying on its side
-    (3 cm high) none of them raises it (docs/dataset.md: the fingertips rise over a flat object)."""
+def test_a_hammer_lying_flat_is_lifted_by_its_handle_only_when_the_approach_goes_on_until_contact():
+    """The oracle of the floating protocol executes every kept grasp. On a hammer lying on its side
+    (3 cm high), with the approach ending at each grasp, none of the 3 kept raises it (the fingertips
+    rise over a flat object, docs/dataset.md); going on up to 2 cm past until the hand meets the hammer
+    (the default since session 16, docs/trials.md section 6), the second does the task by the handle."""
     from dexdrake.affordance.floating import run_floating_task_trial
 
-    record = run_floating_task_trial("hammer use", 1, 0, "closing", "heuristic", None, part_samples=100,
-                                     oracle=True, num_nearest=3)
-    assert record["resting_height_cm"] < 4.0
-    assert record["oracle"]["kept"] == 3
-    assert record["oracle"]["lifted"] == 0 and record["oracle"]["first_success_rank"] is None
-    assert not record["task_success"]
+    arguments = ("hammer use", 1, 0, "closing", "heuristic", None)
+    stopped = run_floating_task_trial(*arguments, part_samples=100, oracle=True, num_nearest=3, approach_overshoot=0.0)
+    assert stopped["resting_height_cm"] < 4.0
+    assert stopped["oracle"]["kept"] == 3
+    assert stopped["oracle"]["lifted"] == 0 and stopped["oracle"]["first_success_rank"] is None
+    moved_on = run_floating_task_trial(*arguments, part_samples=100, oracle=True, num_nearest=3)
+    assert moved_on["oracle"]["task_success"] == 1 and moved_on["oracle"]["first_success_rank"] == 1
+    assert not moved_on["task_success"]  # the evaluator's pick is not that one
 
 
 def test_the_oracle_needs_the_floating_protocol(capsys):

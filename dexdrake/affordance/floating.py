@@ -21,6 +21,7 @@ Frames: the camera C of the view, the evaluator's centroid frame, the world W; m
 
 from __future__ import annotations
 
+import dataclasses as dc
 import functools
 import time
 
@@ -64,7 +65,7 @@ def on_part(contacts: dict, part: str) -> bool:
 def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method: str = "palm",
                             generator: str = "heuristic", model: str | None = None,
                             part_samples: int | None = None, oracle: bool = False,
-                            num_nearest: int = DEFAULT_NUM_NEAREST) -> dict:
+                            num_nearest: int = DEFAULT_NUM_NEAREST, approach_overshoot: float | None = None) -> dict:
     """One trial (module docstring) -> the record `dexdrake.affordance.evaluate.summarize` reads.
     ``part_samples`` heuristic grasps aimed at the part's points join the candidates
     (`dexdrake.affordance.part_grasps`; None: the scenario default, DEFAULT_PART_SAMPLES).
@@ -73,7 +74,8 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
     every kept grasp, not only the evaluator's best (about k times the cost), and add
     ``record["oracle"]``: the number kept, and how many of them lift with the contacts on the part
     (``task_success``; ``task_success_rise`` with the paper's criterion), lift at all, and the rank of
-    the evaluator's first that does the task (None: none does)."""
+    the evaluator's first that does the task (None: none does). ``approach_overshoot`` (m): the guarded
+    approach's overshoot past each grasp (None: the evaluation's default, EvaluationConfig)."""
     from dexdrake.datagen.lift_trial import run_lift_trial
     from dexdrake.evaluation import grasps_camera_to_object, sample_scene, trial_rng, trial_seed_sequence
     from dexdrake.learning.bps import PointCloudError
@@ -144,12 +146,15 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
     kept_Centroid = kept_W.transformed(X_CentroidW, "centroid")
     scores = suite.sampler(None, "evaluator").scores(bps_vector, kept_Centroid)
     ranked = kept_W.with_scores(scores).sorted_by_score()
+    lift_config = config.lift_config()
+    if approach_overshoot is not None:
+        lift_config = dc.replace(lift_config, approach_overshoot=float(approach_overshoot))
     outcomes = []
     for rank in range(len(ranked) if oracle else 1):
         grasp = ranked[rank:rank + 1]
         grasp_O = grasps_camera_to_object(grasp.transformed(np.linalg.inv(X_WC), "camera"), scene.X_WO, X_WC)
         result = run_lift_trial(obj, grasp_O.poses[0], grasp_O.joints[0], stable_pose_index=scene.stable_pose_index,
-                                yaw=scene.yaw, config=config.lift_config())
+                                yaw=scene.yaw, config=lift_config)
         outcomes.append((result, on_part(result.hand_contacts, part)))
     result, touching = outcomes[0]
     record.update(lifted=bool(result.success), on_part=touching, task_success=bool(result.success) and touching,
