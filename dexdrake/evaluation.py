@@ -23,7 +23,8 @@ One trial of object o, trial index k, seed s:
 3. the grasp goes to the object frame, X_OG = X_OCamera · X_CameraG with X_OCamera = X_WO⁻¹ · X_WCamera
    (equivalently X_OG = X_CO⁻¹ · X_CentroidG, `grasps_centroid_to_object`), and is executed by
    `run_lift_trial` at the same stable pose and yaw, by a guarded approach from
-   ``approach_distance`` behind it (`EvaluationConfig`). Success = outcome ``lifted``.
+   ``approach_distance`` behind it, on up to ``approach_overshoot`` past it until the hand meets the
+   object (`EvaluationConfig`). Success = outcome ``lifted``.
 A trial where no grasp comes out (no usable view, no heuristic grasp) counts as a failure with outcome
 ``no_view`` or ``no_grasp``.
 
