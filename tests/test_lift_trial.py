@@ -104,7 +104,9 @@ def test_an_approach_that_may_overshoot_closes_from_contact_a_grasp_proposed_sho
     # It stops at contact, not at the limit, and changes nothing for a grasp that stops before the pose.
     deep = run_lift_trial(obj, _top_down_grasp(obj, 0.08), hand.OPEN, config=config)
     assert deep.outcome == "lifted" and 0.018 < deep.approach_offset <= 0.025
-    with pytest.raises(Exception, match="approach_overshoot"):
+    from dexdrake.errors import DexdrakeError
+
+    with pytest.raises(DexdrakeError, match="approach_overshoot"):
         LiftTrialConfig(approach_overshoot=-0.01)
 
 
