@@ -89,6 +89,10 @@ METHOD_NEEDS = {
     "heuristic": (),
     "heuristic+evaluator": ("evaluator",),
 }
+# The guarded approach's overshoot past each grasp (m) of `dexdrake evaluate` and of the proposal runs
+# whose labels train the evaluator (EvaluationConfig.approach_overshoot says why 2 cm).
+APPROACH_OVERSHOOT = 0.02
+
 # Trial outcomes beyond the lift trial's own (dexdrake.datagen.lift_trial.OUTCOMES).
 NO_VIEW = "no_view"
 NO_GRASP = "no_grasp"
@@ -124,7 +128,7 @@ class EvaluationConfig:
     # (LiftTrialConfig.approach_overshoot, m; 0: it ends at the grasp at the latest), for every method
     # alike: a move-until-contact. 2 cm, chosen on 80 paired scenes of 16 training objects (docs/trials.md):
     # the v3 set generator lifted 48 -> 53, the heuristic 26 -> 34 (4 and 6 cm: no more).
-    approach_overshoot: float = 0.02
+    approach_overshoot: float = APPROACH_OVERSHOOT
     # The scene-consistency check before ranking (dexdrake.scene_check), for every method alike:
     # candidates whose hand meets the table, the observed cloud or occluded space along the approach
     # are dropped first. False turns it off (ablation).
@@ -546,9 +550,9 @@ def journal_settings(methods, config: EvaluationConfig, model_dir=None) -> dict:
     directory, _ = model_directory(model_dir)
     protocol = dc.replace(config, trials=0, lift=config.lift_config(), scene_check_config=config.check_config())
     protocol = {key: value for key, value in dc.asdict(protocol).items() if key != "trials"}
-    learned = any(METHOD_NEEDS[method] for method in methods)
+    subdirs = [_REQUIREMENTS[need][0] for method in methods for need in METHOD_NEEDS[method]]
     return json_ready({"methods": list(methods), "protocol": protocol,
-                       "model_fingerprint": checkpoints_fingerprint(directory) if learned else ""})
+                       "model_fingerprint": checkpoints_fingerprint(directory, subdirs)})
 
 
 def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: EvaluationConfig | None = None,

@@ -34,20 +34,23 @@ JOURNAL_VERSION = 1
 _CHECKPOINT_FILES = ("config.yaml", "weights.pt")
 
 
-def checkpoints_fingerprint(model_dir) -> str:
-    """16 hex digits of sha256 over every checkpoint file (config.yaml, weights.pt) under `model_dir`'s
-    sub-directories, with their relative paths; '' when there are none."""
+def checkpoints_fingerprint(model_dir, subdirs) -> str:
+    """16 hex digits of sha256 over the checkpoint files (config.yaml, weights.pt) of `model_dir`'s
+    checkpoint folders `subdirs` (e.g. "generator", "evaluator"), with their relative paths; '' when
+    there are none. Only those folders are read: a training run's folder also holds its snapshots."""
     root = Path(model_dir)
     digest = hashlib.sha256()
     found = False
-    for path in sorted(root.rglob("*")):
-        if path.name not in _CHECKPOINT_FILES or not path.is_file():
-            continue
-        found = True
-        digest.update(str(path.relative_to(root)).encode())
-        with open(path, "rb") as stream:
-            for block in iter(lambda: stream.read(1 << 20), b""):
-                digest.update(block)
+    for subdir in sorted(set(subdirs)):
+        for name in _CHECKPOINT_FILES:
+            path = root / subdir / name
+            if not path.is_file():
+                continue
+            found = True
+            digest.update(f"{subdir}/{name}".encode())
+            with open(path, "rb") as stream:
+                for block in iter(lambda: stream.read(1 << 20), b""):
+                    digest.update(block)
     return digest.hexdigest()[:16] if found else ""
 
 

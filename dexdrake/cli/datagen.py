@@ -8,10 +8,13 @@ import json
 import sys
 
 from dexdrake.cli.arguments import MAX_SEED, float_range, int_range, positive_int, seed
+from dexdrake.evaluation import APPROACH_OVERSHOOT
 
-# Flags only a proposal run reads (argparse dest), and their defaults (dexdrake.datagen.proposals.ProposalSettings).
+# Flags only a proposal run reads (argparse dest), and their defaults (dexdrake.datagen.proposals.ProposalSettings',
+# but the overshoot: ProposalSettings keeps 0 for plans made before it, a new run executes as dexdrake evaluate).
 PROPOSAL_FLAGS = {"scenes_per_object": 40, "scenes_per_shard": 4, "generated_per_scene": 8, "heuristic_per_scene": 4,
-                  "part_aimed_per_scene": 0, "candidates": 200, "approach_distance": 0.025, "approach_overshoot": 0.02}
+                  "part_aimed_per_scene": 0, "candidates": 200, "approach_distance": 0.025,
+                  "approach_overshoot": APPROACH_OVERSHOOT}
 
 
 def register(subparsers) -> None:

@@ -22,7 +22,7 @@ MAX_BATCH = 100_000
 
 
 def register(subparsers) -> None:
-    from dexdrake.evaluation import METHODS
+    from dexdrake.evaluation import APPROACH_OVERSHOOT, METHODS
 
     parser = subparsers.add_parser(
         "evaluate", help="the paper's simulated grasp success protocol (per-object success, MAGD, coverage)",
@@ -58,10 +58,10 @@ def register(subparsers) -> None:
     parser.add_argument("--approach-distance", type=float_range(0.0, 0.1), default=0.025, metavar="M",
                         help="guarded approach: the hand starts this far behind each grasp and moves in until "
                              "just before contact (default 0.025, the paper's pull-back; 0 places it at the grasp)")
-    parser.add_argument("--approach-overshoot", type=float_range(0.0, 0.1), default=0.02, metavar="M",
+    parser.add_argument("--approach-overshoot", type=float_range(0.0, 0.1), default=APPROACH_OVERSHOOT, metavar="M",
                         help="let the guarded approach go on up to this far past each grasp until the hand meets "
-                             "the object (a move-until-contact; default 0.02; 0: it ends at the grasp, as before "
-                             "session 16)")
+                             f"the object (a move-until-contact; default {APPROACH_OVERSHOOT}; 0: it ends at the "
+                             "grasp, as before session 16)")
     parser.add_argument("--press-depth", type=float_range(0.0, 0.05), default=0.0, metavar="M",
                         help="compliant press: while the fingers close, the hand hangs on a vertical wrist "
                              "spring whose top moves down this far (m), so fingertips that reach the table slide "
