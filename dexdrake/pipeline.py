@@ -57,16 +57,20 @@ TIMING_KEYS = ("perception", "generation", "ranking", "planning", "execution")
 @dc.dataclass(frozen=True)
 class ChosenGrasp:
     """The grasp a run executed: ``X_WG`` (4, 4) grasp frame in world (m), ``joints`` (12,) hand joint
-    targets (rad), its ranking ``score`` and ``index`` (its rank among the ranked candidates)."""
+    targets (rad), its ranking ``score`` and ``index`` (its rank among the ranked candidates), and
+    ``approach_advance`` (m): how far past X_WG along its approach axis the planned approach went on
+    until the hand met the object (`dexdrake.planning.PlannerOptions.approach_overshoot`)."""
 
     X_WG: np.ndarray
     joints: np.ndarray
     score: float
     index: int
+    approach_advance: float = 0.0
 
     def to_json(self) -> dict:
         return {"X_WG": np.asarray(self.X_WG).round(6).tolist(), "joints": np.asarray(self.joints).round(6).tolist(),
-                "score": float(self.score), "index": int(self.index)}
+                "score": float(self.score), "index": int(self.index),
+                "approach_advance_mm": round(1e3 * float(self.approach_advance), 1)}
 
 
 @dc.dataclass(frozen=True)
@@ -382,7 +386,8 @@ def _run(scenario, pipeline, meshcat, num_candidates_drawn: int, hardware: bool)
     if plan is not None and plan.success:
         index = int(plan.chosen_index)
         grasp = ChosenGrasp(X_WG=np.array(plan.X_WG, dtype=float), joints=np.array(plan.hand_joints, dtype=float),
-                            score=float(ranked.scores[index]), index=index)
+                            score=float(ranked.scores[index]), index=index,
+                            approach_advance=float(plan.approach_advance))
     message = _message(cloud, generator_status, generated, ranked, plan, phase, lift, context.get_time())
     if phase == Phase.FAILED and plan is not None and plan.success:
         reason = _eval(pipeline.sequencer, "status", context).reason
@@ -431,5 +436,6 @@ def _message(cloud, generator_status, generated, ranked, plan, phase, lift, sim_
     hand = "and stayed in the hand" if lift.in_hand else \
         f"and slipped in the hand ({100.0 * lift.slip_distance:.1f} cm, {np.degrees(lift.slip_angle):.0f} deg)"
     verdict = "lifted" if lift.success else "not lifted"
-    return (f"{verdict}: grasp {plan.chosen_index} reachable after {plan.num_tried} tried ({counts}); "
+    onward = f", {plan.approach_summary}" if plan.approach_summary else ""
+    return (f"{verdict}: grasp {plan.chosen_index} reachable after {plan.num_tried} tried ({counts}){onward}; "
             f"{rise} {hand}; sequencer {phase.name} at t = {sim_time:.2f} s")

@@ -1,14 +1,19 @@
 """Approach planning for the iiwa + Robotiq 3F: inverse kinematics per grasp candidate, then a trajectory.
 
 Given grasp candidates in the world frame (X_WG of the grasp frame G = ``palm_link_robotiq``, +x of G
-= approach direction, with the hand's 12 preshape joints) in rank order, `plan_approach` solves three
-InverseKinematics problems per candidate until one has all three:
+= approach direction, with the hand's 12 preshape joints) in rank order, `plan_approach` solves
+InverseKinematics problems per candidate until one has a pre-grasp, a grasp and a lift:
 
 - pre-grasp: G at X_WG shifted ``pregrasp_distance`` back along the approach axis (-x of G); every
   robot geometry at least ``minimum_distance`` from everything (table, objects, itself);
 - grasp: G at X_WG; the hand-vs-target pairs are excluded from the distance constraint (the hand must
   touch the object there) and checked afterwards against ``max_hand_penetration``; the rest of the
   robot keeps ``grasp_minimum_distance`` from everything;
+- the approach on until contact (``approach_overshoot`` > 0, a target known): G up to that far past
+  the grasp along +x of G (hand-target excluded), and the joint-space line from the grasp towards it
+  walked in ``approach_step`` steps up to the last configuration before a hand geometry meets the
+  target (deeper than ``contact_depth``) or anything else: that configuration becomes the grasp, as the
+  lift trial's guarded approach ends where the hand meets the object (``ApproachPlan.approach_advance``);
 - lift: G raised ``lift_height`` in world +z from the grasp, same orientation (hand-target excluded).
 
 The hand's joints are held at the candidate's preshape (locked joints) and every free body (the
@@ -28,6 +33,7 @@ A scene with nothing reachable yields an `ApproachPlan` with ``success`` False a
 
 # No `from __future__ import annotations`: Drake's yaml_load_typed reads PlannerOptions' field types (it is
 # the scenario's grasping.ik).
+import contextlib
 import dataclasses as dc
 import math
 import time
@@ -45,6 +51,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from dexdrake import arm, hand
 from dexdrake.errors import DexdrakeError
+from dexdrake.evaluation import APPROACH_OVERSHOOT
 from dexdrake.learning.grasps import GraspCandidates
 from dexdrake.paths import register_package
 
@@ -72,6 +79,18 @@ class PlannerOptions:
     grasp_minimum_distance: float = 0.0
     # The deepest (m) any hand geometry may overlap the target at the grasp ("grasp in collision" beyond).
     max_hand_penetration: float = 0.01
+    # How far (m) past the candidate's grasp pose the approach may go on while the hand touches nothing
+    # (0: it ends at the grasp): a move-until-contact planned on the planning scene's target, as the
+    # lift trial's guarded approach of `dexdrake evaluate` goes on (the same 2 cm default,
+    # dexdrake.evaluation.APPROACH_OVERSHOOT), so a grasp proposed short of the surface closes where the
+    # hand meets the object. It trusts the target's pose in the planning scene (the station's measured
+    # body poses in simulation; on hardware the scenario's pose, as the grasp's collision check does):
+    # set 0 where that pose is not known to a few mm.
+    approach_overshoot: float = APPROACH_OVERSHOOT
+    # Step (m) of that walk (the lift trial's approach_step).
+    approach_step: float = 0.002
+    # The hand-target overlap (m) that ends it: contact (the lift trial's collision_tolerance).
+    contact_depth: float = 0.001
     # Distance (m) beyond a pair's bound at which it stops influencing the distance constraint.
     influence_distance: float = 0.02
     # Position tolerance (m) of each IK goal, per axis.
@@ -119,8 +138,10 @@ class PlannerOptions:
             raise DexdrakeError(f"{prefix}solver must be 'snopt' or 'ipopt', got {self.solver!r}")
         if not 0.0 < self.velocity_scale <= 1.0:
             raise DexdrakeError(f"{prefix}velocity_scale must be in (0, 1], got {self.velocity_scale}")
+        if not 0.0 <= self.approach_overshoot <= 0.1:
+            raise DexdrakeError(f"{prefix}approach_overshoot must be within [0, 0.1] m, got {self.approach_overshoot}")
         for name in ("pregrasp_distance", "position_tolerance", "orientation_tolerance", "influence_distance",
-                     "approach_speed", "lift_speed", "min_segment_duration"):
+                     "approach_speed", "lift_speed", "min_segment_duration", "approach_step", "contact_depth"):
             if not getattr(self, name) > 0.0:
                 raise DexdrakeError(f"{prefix}{name} must be > 0, got {getattr(self, name)}")
         for name in ("lift_height", "minimum_distance", "grasp_minimum_distance", "max_hand_penetration",
@@ -356,6 +377,11 @@ class ApproachPlan:
     q_grasp: np.ndarray | None = None
     q_lift: np.ndarray | None = None
     trajectory: ApproachTrajectory | None = None
+    # How far (m) past the candidate's X_WG, along its approach axis, the planned approach ends (q_grasp):
+    # 0 unless it went on (PlannerOptions.approach_overshoot), and whether it ended there because the
+    # hand would have met something next (False: it went the whole overshoot, or not at all).
+    approach_advance: float = 0.0
+    approach_contact: bool = False
 
     @property
     def num_tried(self) -> int:
@@ -381,7 +407,18 @@ class ApproachPlan:
             "failures": {str(k): v for k, v in self.failures.items()},
             "planning_time_ms": round(1e3 * self.planning_time, 3),
             "trajectory_duration_s": None if self.trajectory is None else round(self.trajectory.end_time, 3),
+            "approach_advance_mm": round(1e3 * self.approach_advance, 1),
+            "approach_contact": self.approach_contact,
         }
+
+    @property
+    def approach_summary(self) -> str:
+        """How the approach ended past the grasp, for messages ("" when it ended at the grasp)."""
+        if self.approach_contact:
+            return f"the approach went on {1e3 * self.approach_advance:.0f} mm past it until contact"
+        if self.approach_advance > 0.0:
+            return f"the approach went on {1e3 * self.approach_advance:.0f} mm past it, touching nothing"
+        return ""
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -439,6 +476,11 @@ def _pregrasp_pose(X_WG: RigidTransform, distance: float) -> RigidTransform:
     return RigidTransform(X_WG.rotation(), X_WG.translation() - distance * x_W)
 
 
+def _advanced_pose(X_WG: RigidTransform, distance: float) -> RigidTransform:
+    # On along G's +x: p = p_WG + distance * x_WG.
+    return _pregrasp_pose(X_WG, -distance)
+
+
 def _lift_pose(X_WG: RigidTransform, height: float) -> RigidTransform:
     return RigidTransform(X_WG.rotation(), X_WG.translation() + np.array([0.0, 0.0, height]))
 
@@ -465,28 +507,29 @@ def _plan_candidate(scene, context, X_WG, joints, q_start, options, solver):
     times.append(elapsed)
     if q_pregrasp is None:
         return "pregrasp IK infeasible", None, tuple(times)
-    target = scene.target_geometries()
-    sg_context = scene.scene_graph.GetMyMutableContextFromRoot(context)
-    manager = scene.scene_graph.collision_filter_manager(sg_context)
-    filter_id = None
-    if target:
-        filter_id = manager.ApplyTransient(
-            CollisionFilterDeclaration().ExcludeBetween(GeometrySet(scene._hand_geometries), GeometrySet(target))
-        )
-    try:
+    overshoot = options.approach_overshoot if scene.target_geometries() else 0.0
+    q_overshoot = None
+    with _hand_may_touch_target(scene, context):
         q_grasp, elapsed = _solve_ik(scene, context, X_WG, q_pregrasp, options.grasp_minimum_distance, options, solver)
         times.append(elapsed)
         if q_grasp is None:
             return "grasp IK infeasible", None, tuple(times)
-        q_lift, elapsed = _solve_ik(scene, context, _lift_pose(X_WG, options.lift_height), q_grasp,
-                                    options.grasp_minimum_distance, options, solver)
-        times.append(elapsed)
-    finally:
-        if filter_id is not None:
-            manager.RemoveDeclaration(filter_id)
+        if overshoot > 0.0:
+            q_overshoot, elapsed = _solve_ik(scene, context, _advanced_pose(X_WG, overshoot), q_grasp,
+                                             options.grasp_minimum_distance, options, solver)
+            times.append(elapsed)
     penetration = scene.hand_target_penetration(context, q_grasp)
     if penetration > options.max_hand_penetration:
         return f"grasp in collision (hand {1e3 * penetration:.0f} mm inside the object)", None, tuple(times)
+    advance, contact = 0.0, False
+    if q_overshoot is not None and penetration <= options.contact_depth:
+        q_grasp, fraction = _walk_until_contact(scene, context, q_grasp, q_overshoot, overshoot, options)
+        advance, contact = fraction * overshoot, fraction < 1.0
+        X_WG = _advanced_pose(X_WG, advance)
+    with _hand_may_touch_target(scene, context):
+        q_lift, elapsed = _solve_ik(scene, context, _lift_pose(X_WG, options.lift_height), q_grasp,
+                                    options.grasp_minimum_distance, options, solver)
+        times.append(elapsed)
     if q_lift is None:
         return "lift IK infeasible", None, tuple(times)
     for name, q_from, q_to in (("approach", q_pregrasp, q_grasp), ("lift", q_grasp, q_lift)):
@@ -511,7 +554,43 @@ def _plan_candidate(scene, context, X_WG, joints, q_start, options, solver):
             via_failure = _path_failure(scene, context, q_from, q_to, False, options.path_check_samples)
             if via_failure is not None:
                 return f"path to pregrasp in collision ({via_failure}, also through via points)", None, tuple(times)
-    return None, (tuple(vias), q_pregrasp, q_grasp, q_lift), tuple(times)
+    return None, (tuple(vias), q_pregrasp, q_grasp, q_lift, advance, contact), tuple(times)
+
+
+@contextlib.contextmanager
+def _hand_may_touch_target(scene, context):
+    """Within: the hand-target pairs are filtered out of ``context``'s collisions (the IK distance
+    constraints at the grasp and the lift, where the hand holds the target)."""
+    target = scene.target_geometries()
+    if not target:
+        yield
+        return
+    manager = scene.scene_graph.collision_filter_manager(scene.scene_graph.GetMyMutableContextFromRoot(context))
+    filter_id = manager.ApplyTransient(
+        CollisionFilterDeclaration().ExcludeBetween(GeometrySet(scene._hand_geometries), GeometrySet(target)))
+    try:
+        yield
+    finally:
+        manager.RemoveDeclaration(filter_id)
+
+
+def _walk_until_contact(scene, context, q_grasp, q_overshoot, overshoot: float, options: PlannerOptions):
+    """(q, fraction): the last configuration on the joint-space line q_grasp -> q_overshoot, walked in
+    steps of about ``approach_step`` along the ``overshoot`` m it spans, before a hand geometry overlaps
+    the target by more than ``contact_depth`` or the robot meets anything else (closer than at q_grasp
+    and below zero), and how far along the line it is (0: q_grasp itself)."""
+    start, _ = scene.min_robot_distance(context, q_grasp, exclude_target=True)
+    allowed = min(0.0, start) - 1e-3
+    steps = max(int(math.ceil(overshoot / options.approach_step - 1e-9)), 1)
+    q_last, fraction = q_grasp, 0.0
+    for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
+        q = (1.0 - s) * q_grasp + s * q_overshoot
+        if scene.hand_target_penetration(context, q) > options.contact_depth:
+            break
+        if scene.min_robot_distance(context, q, exclude_target=True)[0] < allowed:
+            break
+        q_last, fraction = q, float(s)
+    return q_last, fraction
 
 
 def _path_failure(scene, context, q_from, q_to, exclude_target: bool, samples: int) -> str | None:
@@ -582,16 +661,17 @@ def plan_approach(
         outcomes.append(CandidateOutcome(index=index, failure=failure, solve_times=times))
         if solution is None:
             continue
-        vias, q_pregrasp, q_grasp, q_lift = solution
-        trajectory = make_approach_trajectory(q_start, q_pregrasp, q_grasp, q_lift, options, vias=vias)
-        return ApproachPlan(
-            success=True,
-            message=f"grasp {index} reachable ({len(outcomes)} of {len(grasps)} candidates tried)",
-            q_start=q_start, outcomes=tuple(outcomes), planning_time=time.perf_counter() - started,
-            num_candidates=len(grasps), chosen_index=index, X_WG=grasps.poses[index],
-            hand_joints=grasps.joints[index].copy(), q_vias=vias, q_pregrasp=q_pregrasp, q_grasp=q_grasp, q_lift=q_lift,
-            trajectory=trajectory,
-        )
+        vias, q_pregrasp, q_grasp, q_lift, advance, contact = solution
+        trajectory = make_approach_trajectory(q_start, q_pregrasp, q_grasp, q_lift, options, vias=vias,
+                                              approach_length=options.pregrasp_distance + advance)
+        plan = ApproachPlan(
+            success=True, message="", q_start=q_start, outcomes=tuple(outcomes),
+            planning_time=time.perf_counter() - started, num_candidates=len(grasps), chosen_index=index,
+            X_WG=grasps.poses[index], hand_joints=grasps.joints[index].copy(), q_vias=vias, q_pregrasp=q_pregrasp,
+            q_grasp=q_grasp, q_lift=q_lift, trajectory=trajectory, approach_advance=advance, approach_contact=contact)
+        onward = f"; {plan.approach_summary}" if plan.approach_summary else ""
+        tried = f"grasp {index} reachable ({len(outcomes)} of {len(grasps)} candidates tried){onward}"
+        return dc.replace(plan, message=tried)
     if not len(grasps):
         detail = "no grasp candidates were given"
     else:
@@ -620,16 +700,18 @@ def rest_to_rest_duration(q_from, q_to, velocity_limits, velocity_scale: float, 
 
 
 def make_approach_trajectory(q_start, q_pregrasp, q_grasp, q_lift, options: PlannerOptions | None = None,
-                             velocity_limits=None, vias=()) -> ApproachTrajectory:
+                             velocity_limits=None, vias=(), approach_length: float | None = None) -> ApproachTrajectory:
     """The iiwa trajectory start -> [vias] -> pre-grasp -> (slow) grasp -> pause while closing -> lift -> hold.
 
     Each move is a cubic with zero velocity at both ends (CubicHermite), long enough that no joint
     exceeds ``options.velocity_scale`` times ``velocity_limits`` (default dexdrake.arm.VELOCITY_LIMITS,
     rad/s), the approach no faster than ``approach_speed`` and the lift no faster than ``lift_speed``
-    (m/s, measured on the planned straight-line distance), and no segment shorter than
+    (m/s, measured on the planned straight-line distance: ``approach_length``, default
+    ``options.pregrasp_distance``, and ``lift_height``), and no segment shorter than
     ``min_segment_duration``.
     """
     options = options or PlannerOptions()
+    approach_length = options.pregrasp_distance if approach_length is None else float(approach_length)
     limits = arm.VELOCITY_LIMITS if velocity_limits is None else np.asarray(velocity_limits, dtype=float)
     scale, shortest = options.velocity_scale, options.min_segment_duration
     moves = [np.asarray(q, dtype=float).reshape(-1) for q in (q_start, *vias, q_pregrasp)]
@@ -638,7 +720,7 @@ def make_approach_trajectory(q_start, q_pregrasp, q_grasp, q_lift, options: Plan
     first = len(durations)  # index of the pre-grasp knot
     durations += [
         rest_to_rest_duration(knots[first], knots[first + 1], limits, scale,
-                              max(shortest, 1.5 * options.pregrasp_distance / options.approach_speed)),
+                              max(shortest, 1.5 * approach_length / options.approach_speed)),
         max(options.close_duration, 1e-3),
         rest_to_rest_duration(knots[first + 2], knots[first + 3], limits, scale,
                               max(shortest, 1.5 * options.lift_height / options.lift_speed)),

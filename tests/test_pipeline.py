@@ -113,6 +113,8 @@ def test_default_scenario_lifts_the_object():
     printed = json.loads(json.dumps(result.to_json()))  # JSON-serialisable as `--json` prints it
     assert list(printed) == JSON_KEYS and np.allclose(printed["grasp"]["X_WG"], X_WG, atol=1e-6)
     assert printed["grasp"]["index"] == grasp.index and len(printed["grasp"]["joints"]) == 12
+    assert 0.0 <= grasp.approach_advance <= 0.02 + 1e-9
+    assert printed["grasp"]["approach_advance_mm"] == round(1e3 * grasp.approach_advance, 1)
     assert result.success is True and result.affordance is None
 
 

@@ -63,7 +63,8 @@ def assert_pose_close(X_actual: RigidTransform, p_expected, R_expected, position
 
 def test_top_grasp_is_reachable_and_satisfies_the_constraints(scene):
     grasps = top_grasp()
-    result = plan(scene, grasps)
+    # The approach ends at the grasp here (the next test goes on past it).
+    result = plan(scene, grasps, approach_overshoot=0.0)
     assert result.success, result.message
     assert result.chosen_index == 0 and result.num_tried == 1 and result.failures == {}
     # Pre-grasp, grasp, lift and the two via points around the box.
@@ -85,6 +86,48 @@ def test_top_grasp_is_reachable_and_satisfies_the_constraints(scene):
     assert distance > -1e-4, pair
     assert scene.hand_target_penetration(context, result.q_grasp) <= options.max_hand_penetration
     assert result.to_json()["chosen_index"] == 0
+
+
+def hand_target_distance(scene, context, q_iiwa) -> float:
+    """The smallest signed distance (m) between a hand geometry and the box at ``q_iiwa``."""
+    scene.plant.SetPositions(scene.plant.GetMyMutableContextFromRoot(context), scene.iiwa, q_iiwa)
+    query = scene.query_object(context)
+    return min(query.ComputeSignedDistancePairClosestPoints(a, b).distance
+               for a in scene._hand_geometries for b in scene.target_geometries())
+
+
+def test_the_approach_goes_on_past_a_grasp_short_of_the_box_until_the_hand_touches_it(scene):
+    # The palm's front face 1.5 cm above the box top: the planned grasp moves down onto it.
+    gap = hand.FINGERTIP_REACH - 0.10 - hand.PALM_FRONT_X
+    assert 0.01 < gap < 0.02
+    grasps = top_grasp(depth=0.10)
+    options = planning.PlannerOptions()
+    assert options.approach_overshoot == 0.02
+    result = plan(scene, grasps)
+    assert result.success, result.message
+    assert 0.005 < result.approach_advance <= gap + 1e-3, result.approach_advance
+    assert result.approach_contact and "mm past it until contact" in result.message
+    assert result.to_json()["approach_advance_mm"] == round(1e3 * result.approach_advance, 1)
+    context = context_at(scene, result.hand_joints)
+    p_WG, R_WG = grasps.translations[0], grasps.rotations[0]
+    p_WAdvanced = p_WG - [0, 0, result.approach_advance]
+    assert_pose_close(scene.grasp_frame_pose(context, result.q_grasp), p_WAdvanced, R_WG, position=0.001)
+    assert_pose_close(scene.grasp_frame_pose(context, result.q_lift), p_WAdvanced + [0, 0, options.lift_height], R_WG)
+    # Touching (within a step of the walk), not inside it.
+    distance = hand_target_distance(scene, context, result.q_grasp)
+    assert -options.contact_depth <= distance <= options.approach_step + 1e-3, distance
+    np.testing.assert_allclose(result.trajectory.value(result.trajectory.grasp_time), result.q_grasp, atol=1e-9)
+    # Without the overshoot the hand closes from above the box, its nearest geometry (an open finger
+    # beside it) farther away.
+    short = plan(scene, grasps, approach_overshoot=0.0)
+    assert short.success and short.approach_advance == 0.0
+    assert hand_target_distance(scene, context, short.q_grasp) > max(distance, 0.0) + 0.002
+    # Nothing in the way: the approach goes on the whole overshoot.
+    clear = plan(scene, top_grasp(depth=0.04))
+    assert clear.approach_advance == pytest.approx(0.02) and not clear.approach_contact
+    assert clear.message.endswith("the approach went on 20 mm past it, touching nothing")
+    with pytest.raises(DexdrakeError, match="approach_overshoot must be within"):
+        plan(scene, grasps, approach_overshoot=0.2)
 
 
 def test_far_candidate_is_reported_and_nothing_is_reachable(scene):
