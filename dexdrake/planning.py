@@ -9,8 +9,8 @@ InverseKinematics problems per candidate until one has a pre-grasp, a grasp and 
 - grasp: G at X_WG; the hand-vs-target pairs are excluded from the distance constraint (the hand must
   touch the object there) and checked afterwards against ``max_hand_penetration``; the rest of the
   robot keeps ``grasp_minimum_distance`` from everything;
-- the approach on until contact (``approach_overshoot`` > 0, a target known): G up to that far past
-  the grasp along +x of G (hand-target excluded), and the joint-space line from the grasp towards it
+- the approach on until contact (``approach_overshoot`` > 0, a target known): G that far past the
+  grasp along +x of G (no distance constraint), and the joint-space line from the grasp towards it
   walked in ``approach_step`` steps up to the last configuration before a hand geometry meets the
   target (deeper than ``contact_depth``) or anything else: that configuration becomes the grasp, as the
   lift trial's guarded approach ends where the hand meets the object (``ApproachPlan.approach_advance``);
@@ -439,9 +439,11 @@ def _make_solver(options: PlannerOptions):
     return solver, solver_options
 
 
-def _solve_ik(scene: PlanningScene, context, X_WG: RigidTransform, q_seed: np.ndarray, minimum_distance: float,
-              options: PlannerOptions, solver) -> tuple[np.ndarray | None, float]:
-    """One IK solve for the iiwa joints putting G at X_WG; (q (7,) or None, wall seconds)."""
+def _solve_ik(scene: PlanningScene, context, X_WG: RigidTransform, q_seed: np.ndarray,
+              minimum_distance: float | None, options: PlannerOptions, solver) -> tuple[np.ndarray | None, float]:
+    """One IK solve for the iiwa joints putting G at X_WG, every robot geometry at least
+    ``minimum_distance`` (m) from what it may collide with (None: no distance constraint);
+    (q (7,) or None, wall seconds)."""
     plant = scene.plant
     plant_context = plant.GetMyMutableContextFromRoot(context)
     started = time.perf_counter()
@@ -456,7 +458,8 @@ def _solve_ik(scene: PlanningScene, context, X_WG: RigidTransform, q_seed: np.nd
                        options.position_cost_weight * np.eye(3))
     ik.AddOrientationCost(plant.world_frame(), X_WG.rotation(), scene.grasp_frame, RotationMatrix(),
                           options.orientation_cost_weight)
-    ik.AddMinimumDistanceLowerBoundConstraint(minimum_distance, options.influence_distance)
+    if minimum_distance is not None:
+        ik.AddMinimumDistanceLowerBoundConstraint(minimum_distance, options.influence_distance)
     q_guess = plant.GetPositions(plant_context).copy()
     q_guess[scene.iiwa_position_indices] = q_seed
     iiwa_variables = q[scene.iiwa_position_indices]
@@ -515,8 +518,10 @@ def _plan_candidate(scene, context, X_WG, joints, q_start, options, solver):
         if q_grasp is None:
             return "grasp IK infeasible", None, tuple(times)
         if overshoot > 0.0:
-            q_overshoot, elapsed = _solve_ik(scene, context, _advanced_pose(X_WG, overshoot), q_grasp,
-                                             options.grasp_minimum_distance, options, solver)
+            # The end of the walk, free of the distance constraint: where a walk that goes on to the end
+            # would meet the table, it stops before (the walk checks every configuration itself).
+            q_overshoot, elapsed = _solve_ik(scene, context, _advanced_pose(X_WG, overshoot), q_grasp, None,
+                                             options, solver)
             times.append(elapsed)
     penetration = scene.hand_target_penetration(context, q_grasp)
     if penetration > options.max_hand_penetration:

@@ -2,6 +2,8 @@
 #   dexdrake sim-hardware scenarios/hardware.yaml        # the simulated robot (iiwa LCM, Robotiq 3F Modbus TCP)
 #   dexdrake run --hardware scenarios/hardware.yaml      # the controller, in a second process
 # For the real robot copy "Loopback" and change the hand's hostname / port and the LCM URLs (README).
+# The planner's approach goes on past the grasp until the hand meets the object where the scenario
+# places it (grasping.ik.approach_overshoot, 2 cm): give the object's real pose, or set it to 0.
 # In plain simulation (`dexdrake run scenarios/hardware.yaml`) it is the default scenario.
 Loopback:
   random_seed: 0

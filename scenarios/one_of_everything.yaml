@@ -121,6 +121,9 @@ OneOfEverything:
       minimum_distance: 0.005
       grasp_minimum_distance: 0.0
       max_hand_penetration: 0.01
+      approach_overshoot: 0.02
+      approach_step: 0.002
+      contact_depth: 0.001
       influence_distance: 0.02
       position_tolerance: 0.005
       orientation_tolerance: 0.05

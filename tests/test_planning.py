@@ -130,6 +130,22 @@ def test_the_approach_goes_on_past_a_grasp_short_of_the_box_until_the_hand_touch
         plan(scene, grasps, approach_overshoot=0.2)
 
 
+def test_the_approach_that_goes_on_stops_where_the_fingertips_meet_the_table(scene):
+    # Beside the box, fingertips 8 mm above the table: 2 cm further would put them into it (the end of
+    # the walk is solved without the distance constraint, so the walk is what stops there).
+    grasps = top_grasp(y=0.25, depth=0.21)
+    context = context_at(scene, grasps.joints[0])
+    short = plan(scene, grasps, approach_overshoot=0.0)
+    assert short.success, short.message
+    gap, pair = scene.min_robot_distance(context, short.q_grasp, exclude_target=True)
+    assert "table" in pair and 0.004 < gap < 0.015, (gap, pair)
+    result = plan(scene, grasps)
+    assert result.success and result.approach_contact, result.message
+    assert gap - 0.004 < result.approach_advance < gap + 0.001, (result.approach_advance, gap)
+    distance, pair = scene.min_robot_distance(context, result.q_grasp, exclude_target=True)
+    assert "table" in pair and -1e-3 <= distance <= 0.003, (distance, pair)
+
+
 def test_far_candidate_is_reported_and_nothing_is_reachable(scene):
     grasps = top_grasp(x=2.6)
     result = plan(scene, grasps)
