@@ -462,6 +462,30 @@ def test_a_task_scenario_end_to_end_lifts_by_the_part():
     pytest.fail("no scene lifted the spray bottle by its trigger head: " + "; ".join(r.message[:80] for r in results))
 
 
+@pytest.mark.slow
+def test_the_diagram_raises_a_flat_hammer_by_its_handle_only_when_the_arm_approaches_until_contact():
+    """Hammer use, scene 0 of the task table: the hammer lies flat; the evaluator's pick closes 1 cm
+    above its handle when the arm stops at the planned grasp, and lifts it by the handle when the
+    planned approach goes on until the hand meets it (grasping.ik.approach_overshoot)."""
+    from dexdrake.affordance.evaluate import trial_scenario
+    from dexdrake.pipeline import run
+
+    outcomes = {}
+    for overshoot in (0.02, 0.0):
+        scenario = trial_scenario("hammer use", 0, 0)
+        scenario.grasping.ik.approach_overshoot = overshoot
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            outcomes[overshoot] = run(scenario)
+    onward, stopped = outcomes[0.02], outcomes[0.0]
+    assert onward.grasp.index == stopped.grasp.index, "the same grasp in both runs"
+    assert 0.005 < onward.grasp.approach_advance < 0.02 and "until contact" in onward.message
+    assert onward.success and onward.affordance["contacts_on_part"], onward.message
+    assert set(onward.affordance["hand_contacts"]) == {"handle"}
+    assert stopped.grasp.approach_advance == 0.0
+    assert not stopped.success and not stopped.affordance["hand_contacts"], stopped.message
+
+
 def test_meshcat_shows_the_part_points_and_the_kept_grasps_by_score():
     from pydrake.geometry import StartMeshcat
 
