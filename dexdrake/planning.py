@@ -414,6 +414,8 @@ class ApproachPlan:
     @property
     def approach_summary(self) -> str:
         """How the approach ended past the grasp, for messages ("" when it ended at the grasp)."""
+        if self.approach_contact and self.approach_advance == 0.0:
+            return "the approach ended at it, the hand touching next"
         if self.approach_contact:
             return f"the approach went on {1e3 * self.approach_advance:.0f} mm past it until contact"
         if self.approach_advance > 0.0:
@@ -528,8 +530,9 @@ def _plan_candidate(scene, context, X_WG, joints, q_start, options, solver):
         return f"grasp in collision (hand {1e3 * penetration:.0f} mm inside the object)", None, tuple(times)
     advance, contact = 0.0, False
     if q_overshoot is not None and penetration <= options.contact_depth:
-        q_grasp, fraction = _walk_until_contact(scene, context, q_grasp, q_overshoot, overshoot, options)
-        advance, contact = fraction * overshoot, fraction < 1.0
+        q_grasp, fraction, contact = _walk_until_contact(scene, context, X_WG, q_grasp, q_overshoot, overshoot,
+                                                         options)
+        advance = fraction * overshoot
         X_WG = _advanced_pose(X_WG, advance)
     with _hand_may_touch_target(scene, context):
         q_lift, elapsed = _solve_ik(scene, context, _lift_pose(X_WG, options.lift_height), q_grasp,
@@ -579,23 +582,29 @@ def _hand_may_touch_target(scene, context):
         manager.RemoveDeclaration(filter_id)
 
 
-def _walk_until_contact(scene, context, q_grasp, q_overshoot, overshoot: float, options: PlannerOptions):
-    """(q, fraction): the last configuration on the joint-space line q_grasp -> q_overshoot, walked in
-    steps of about ``approach_step`` along the ``overshoot`` m it spans, before a hand geometry overlaps
-    the target by more than ``contact_depth`` or the robot meets anything else (closer than at q_grasp
-    and below zero), and how far along the line it is (0: q_grasp itself)."""
+def _walk_until_contact(scene, context, X_WG: RigidTransform, q_grasp, q_overshoot, overshoot: float,
+                        options: PlannerOptions):
+    """(q, fraction, contact): the last configuration on the joint-space line q_grasp -> q_overshoot,
+    walked in steps of about ``approach_step`` along the ``overshoot`` m it spans, before a hand geometry
+    overlaps the target by more than ``contact_depth`` or the robot meets anything else (closer than at
+    q_grasp and below zero); how far along the line it is (0: q_grasp itself); whether such contact
+    ended it. (q_grasp, 0, False) when the grasp frame leaves the straight approach from X_WG by more
+    than ``position_tolerance`` on the way (q_overshoot on another IK branch: the line is no approach)."""
     start, _ = scene.min_robot_distance(context, q_grasp, exclude_target=True)
     allowed = min(0.0, start) - 1e-3
     steps = max(int(math.ceil(overshoot / options.approach_step - 1e-9)), 1)
     q_last, fraction = q_grasp, 0.0
     for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
         q = (1.0 - s) * q_grasp + s * q_overshoot
+        p_WG = _advanced_pose(X_WG, s * overshoot).translation()
+        if np.linalg.norm(scene.grasp_frame_pose(context, q).translation() - p_WG) > options.position_tolerance:
+            return q_grasp, 0.0, False
         if scene.hand_target_penetration(context, q) > options.contact_depth:
-            break
+            return q_last, fraction, True
         if scene.min_robot_distance(context, q, exclude_target=True)[0] < allowed:
-            break
+            return q_last, fraction, True
         q_last, fraction = q, float(s)
-    return q_last, fraction
+    return q_last, fraction, False
 
 
 def _path_failure(scene, context, q_from, q_to, exclude_target: bool, samples: int) -> str | None:

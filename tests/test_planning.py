@@ -146,6 +146,18 @@ def test_the_approach_that_goes_on_stops_where_the_fingertips_meet_the_table(sce
     assert "table" in pair and -1e-3 <= distance <= 0.003, (distance, pair)
 
 
+def test_the_walk_past_the_grasp_is_refused_when_its_end_is_on_another_ik_branch(scene):
+    grasps = top_grasp(depth=0.10)
+    result = plan(scene, grasps, approach_overshoot=0.0)
+    context = context_at(scene, result.hand_joints)
+    X_WG = RigidTransform(grasps.poses[0])
+    options = planning.PlannerOptions()
+    elsewhere = result.q_grasp + np.array([0.4, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])  # the base turned 0.4 rad
+    q, fraction, contact = planning._walk_until_contact(scene, context, X_WG, result.q_grasp, elsewhere, 0.02,
+                                                        options)
+    assert fraction == 0.0 and not contact and np.array_equal(q, result.q_grasp)
+
+
 def test_far_candidate_is_reported_and_nothing_is_reachable(scene):
     grasps = top_grasp(x=2.6)
     result = plan(scene, grasps)
