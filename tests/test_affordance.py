@@ -583,6 +583,10 @@ def test_task_scenes_rest_in_a_pose_drawn_by_its_probability():
     np.testing.assert_allclose(counts / 4000, [0.6, 0.3, 0.1, 0.0], atol=0.03)
     poses = [trial_scenario("hammer use", trial).objects[0].resting_pose for trial in range(10)]
     assert poses == [trial_scenario("hammer use", trial).objects[0].resting_pose for trial in range(10)]
+    # The planner's budget does not depend on the machine's load in the table's trials.
+    from dexdrake.affordance.evaluate import EVALUATION_PLANNING_TIME
+
+    assert trial_scenario("hammer use", 0).grasping.ik.max_planning_time == EVALUATION_PLANNING_TIME
     from dexdrake.objects import get_object
 
     assert len(set(poses)) > 1 and set(poses) <= set(range(len(get_object("hammer").stable_poses())))

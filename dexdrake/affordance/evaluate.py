@@ -63,6 +63,10 @@ POSITION_JITTER = 0.03
 CAMERA_AZIMUTH_DEG = 35.0
 CAMERA_DISTANCE = (0.38, 0.50)
 CAMERA_HEIGHT = (0.65, 0.80)
+# The planner's wall-clock budget in the table's trials (s): long enough that every trial tries up to
+# grasping.ik.max_candidates whatever the machine's load (with the scenarios' 2 s, a loaded machine
+# tried 13 of 30 candidates and found no plan where an idle one may).
+EVALUATION_PLANNING_TIME = 60.0
 
 
 def tasks_file() -> Path:
@@ -110,6 +114,8 @@ def trial_scenario(task: str, trial: int, seed: int = 0, *, filter_method: str |
     p_WC = p_WT + [distance * math.cos(azimuth), distance * math.sin(azimuth), height]
     camera = scenario.cameras[scenario.grasping.camera]
     camera.X_PB = Transform(RigidTransform(RotationMatrix(look_at(p_WC, p_WT)), p_WC))
+    ik = scenario.grasping.ik
+    ik.max_planning_time = max(ik.max_planning_time, EVALUATION_PLANNING_TIME)
     if part_samples is not None:
         scenario.grasping.affordance.part_samples = int(part_samples)
     if filter_method == "none":
