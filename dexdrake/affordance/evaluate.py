@@ -27,6 +27,7 @@ import argparse
 import concurrent.futures
 import json
 import math
+import multiprocessing
 import os
 import shlex
 import sys
@@ -67,6 +68,10 @@ CAMERA_HEIGHT = (0.65, 0.80)
 # grasping.ik.max_candidates whatever the machine's load (with the scenarios' 2 s, a loaded machine
 # tried 13 of 30 candidates and found no plan where an idle one may).
 EVALUATION_PLANNING_TIME = 60.0
+# Trials a worker process runs before a fresh one replaces it, per protocol. Drake 1.51's Python
+# bindings keep part of every diagram built: a worker of the diagram protocol grew by ~160 MB a trial
+# (11 GB after 68 trials, when the machine ran out of memory); a floating trial builds far less.
+TRIALS_PER_WORKER = {"diagram": 10, "floating": 100}
 
 
 def tasks_file() -> Path:
@@ -302,7 +307,9 @@ def main(argv=None) -> int:
             for method in args.filters for task in args.tasks for trial in range(args.trials)]
     records = {method: [] for method in args.filters}
     started = time.perf_counter()
-    with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers) as pool:
+    spawn = multiprocessing.get_context("spawn")  # max_tasks_per_child needs it
+    with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers, mp_context=spawn,
+                                                max_tasks_per_child=TRIALS_PER_WORKER[args.protocol]) as pool:
         for job, record in zip(jobs, pool.map(_worker, jobs)):
             record["filter"] = job[4]
             records[job[4]].append(record)
