@@ -93,6 +93,11 @@ METHOD_NEEDS = {
 # whose labels train the evaluator (EvaluationConfig.approach_overshoot says why 2 cm).
 APPROACH_OVERSHOOT = 0.02
 
+# Scenes a worker process runs before a fresh one (which loads the models again, a few seconds) replaces
+# it: Drake 1.51's Python bindings keep part of every diagram built (~1 MB a lift trial's scene), so a
+# worker of a whole benchmark (~480 scenes, one trial per method each) would grow by gigabytes.
+SCENES_PER_WORKER = 100
+
 # Trial outcomes beyond the lift trial's own (dexdrake.datagen.lift_trial.OUTCOMES).
 NO_VIEW = "no_view"
 NO_GRASP = "no_grasp"
@@ -623,6 +628,7 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
             with concurrent.futures.ProcessPoolExecutor(
                 max_workers=int(workers), mp_context=context, initializer=_worker_init,
                 initargs=(methods, None if model_dir is None else str(model_dir), config, 1),
+                max_tasks_per_child=SCENES_PER_WORKER,
             ) as pool:
                 # A few trials queued per worker, so that --stop-after leaves none half-submitted.
                 waiting, running = iter(todo), {}

@@ -249,13 +249,15 @@ def test_seeds_make_results_reproducible():
 
 
 @pytest.mark.slow
-def test_workers_give_the_same_records_as_one_process():
+def test_workers_give_the_same_records_as_one_process(monkeypatch):
     objects = [get_object("tomato_soup_can"), get_object("mug")]
     strip = lambda records: [{k: v for k, v in r.items() if k != "wall_time"} for r in records]
     _, serial = evaluation.run_protocol(objects, ["heuristic"], seeds=[0], config=small_config(), progress=False)
+    # Each worker replaced after every scene (SCENES_PER_WORKER, against the bindings' leak): the same records.
+    monkeypatch.setattr(evaluation, "SCENES_PER_WORKER", 1)
     _, parallel = evaluation.run_protocol(objects, ["heuristic"], seeds=[0], config=small_config(), workers=2,
                                           progress=False)
-    assert strip(serial) == strip(parallel)
+    assert len(serial) > 2 and strip(serial) == strip(parallel)
 
 
 def test_a_generator_that_outputs_a_known_grasp_reproduces_it_in_the_lift_trial(tmp_path):
