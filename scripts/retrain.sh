@@ -61,16 +61,28 @@ complete() {
         "$1/summary.json" 2>/dev/null
 }
 
-# A datagen run (its arguments after --out DIR) until it completes or the time is up; 1 when not complete.
+# Minutes one datagen process runs at most before the next one goes on (a fresh Dask cluster): Drake's
+# Python bindings keep part of every diagram built, ~90 MB a proposal shard in each worker (9 GB each
+# after two hours, with 24 GB on the machine), and a new process gives it back.
+CHUNK=${RETRAIN_DATAGEN_CHUNK:-60}
+
+# A datagen run (its arguments after --out DIR) until it completes or the time is up, in slices of at
+# most CHUNK minutes while each slice adds shards; 1 when not complete.
 datagen() {
     local out=$1
     shift
     complete "$out" && return 0
-    local left
-    left=$(minutes_left)
-    (( left >= 2 )) || { log "no time left for $out"; return 1; }
-    "$DEXDRAKE" datagen --out "$out" "$@" --workers "$WORKERS" --stop-after "$left" || true
-    complete "$out"
+    local left before
+    while true; do
+        left=$(minutes_left)
+        (( left >= 2 )) || { log "no time left for $out"; return 1; }
+        (( left <= CHUNK )) || left=$CHUNK
+        before=$(find "$out" -maxdepth 1 -name '*.h5' 2>/dev/null | wc -l)
+        "$DEXDRAKE" datagen --out "$out" "$@" --workers "$WORKERS" --stop-after "$left" || true
+        complete "$out" && return 0
+        # A slice that added no shard failed rather than ran out of time: stop here.
+        (( $(find "$out" -maxdepth 1 -name '*.h5' 2>/dev/null | wc -l) > before )) || return 1
+    done
 }
 
 # A training run: `dexdrake train ARGS... --out DIR` under the time limit. A single model resumes from

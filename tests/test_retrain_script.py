@@ -12,7 +12,8 @@ REPOSITORY = Path(__file__).resolve().parents[1]
 SCRIPT = REPOSITORY / "scripts" / "retrain.sh"
 
 # Records every call; a datagen run (but --render-views) marks its --out complete unless
-# STUB_INCOMPLETE names that folder; a training run leaves a checkpoint in its --out; an evaluation
+# STUB_INCOMPLETE names that folder, or (STUB_SLICES=N) writes one more shard per call and completes at
+# the Nth; a training run leaves a checkpoint in its --out; an evaluation
 # writes its --report's sim_benchmark.json, or (its folder named by STUB_INCOMPLETE) a journal and exits 1.
 STUB = r"""#!/usr/bin/env bash
 echo "$*" >> "$STUB_LOG"
@@ -26,7 +27,11 @@ case $1 in
     datagen)
         if [[ " $* " != *" --render-views "* ]]; then
             mkdir -p "$out"
-            if [[ "$out" == *"${STUB_INCOMPLETE:-none}" ]]; then
+            shards=$(find "$out" -maxdepth 1 -name '*.h5' | wc -l)
+            if [[ -n "${STUB_SLICES:-}" ]]; then touch "$out/shard-$shards.h5"; fi
+            if [[ -n "${STUB_SLICES:-}" && $(( shards + 1 )) -lt ${STUB_SLICES:-0} ]]; then
+                echo '{"complete": false}' > "$out/summary.json"
+            elif [[ "$out" == *"${STUB_INCOMPLETE:-none}" ]]; then
                 echo '{"complete": false}' > "$out/summary.json"
             else
                 echo '{"complete": true}' > "$out/summary.json"
@@ -145,3 +150,16 @@ def test_a_step_left_unfinished_stops_the_script_before_the_next(tmp_path):
     assert result.returncode == 0 and len(calls) == 1
     result, calls = _run(tmp_path, "30", "benchmark")
     assert result.returncode == 0 and calls == [] and "the benchmark is complete" in result.stderr
+
+
+def test_a_long_datagen_run_goes_in_slices_each_a_fresh_process(tmp_path):
+    # 3 slices of at most 2 minutes (RETRAIN_DATAGEN_CHUNK) complete the training split: each datagen
+    # process (a fresh Dask cluster, whose workers have not grown by the bindings' leak) adds shards.
+    result, calls = _run(tmp_path, "30", "data", STUB_SLICES="3", RETRAIN_DATAGEN_CHUNK="2")
+    runs = [call for call in calls if call.startswith("datagen")]
+    assert result.returncode == 0, result.stderr
+    assert len(runs) == 3 and all(call.endswith("--stop-after 2") for call in runs), runs
+    # A slice that adds nothing is a failure, not a slice: one call (the stub writes no shard then).
+    (tmp_path / "again").mkdir()
+    result, calls = _run(tmp_path / "again", "30", "data", STUB_INCOMPLETE="sim_train_v3")
+    assert result.returncode == 1 and len(calls) == 1
