@@ -590,8 +590,7 @@ def _walk_until_contact(scene, context, X_WG: RigidTransform, q_grasp, q_oversho
     q_grasp and below zero); how far along the line it is (0: q_grasp itself); whether such contact
     ended it. (q_grasp, 0, False) when the grasp frame leaves the straight approach from X_WG by more
     than ``position_tolerance`` on the way (q_overshoot on another IK branch: the line is no approach)."""
-    start, _ = scene.min_robot_distance(context, q_grasp, exclude_target=True)
-    allowed = min(0.0, start) - 1e-3
+    allowed = _collision_bound(scene, context, q_grasp, exclude_target=True)
     steps = max(int(math.ceil(overshoot / options.approach_step - 1e-9)), 1)
     q_last, fraction = q_grasp, 0.0
     for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
@@ -607,14 +606,21 @@ def _walk_until_contact(scene, context, X_WG: RigidTransform, q_grasp, q_oversho
     return q_last, fraction, False
 
 
+def _collision_bound(scene, context, q_from, exclude_target: bool) -> float:
+    """The robot distance (m) below which a configuration moved to from ``q_from`` collides anew: below
+    zero and below q_from's own (a start already touching something, e.g. fingertips resting on the
+    table, is not a new collision)."""
+    start, _ = scene.min_robot_distance(context, q_from, exclude_target=exclude_target)
+    return min(0.0, start) - 1e-3
+
+
 def _path_failure(scene, context, q_from, q_to, exclude_target: bool, samples: int) -> str | None:
     """The colliding pair on the joint-space segment q_from -> q_to, or None. A configuration counts as
     colliding when its distance is below zero and below the segment start's (a start already touching
     something, e.g. fingertips resting on the table, is not a new collision)."""
     if samples <= 0:
         return None
-    start, _ = scene.min_robot_distance(context, q_from, exclude_target=exclude_target)
-    allowed = min(0.0, start) - 1e-3
+    allowed = _collision_bound(scene, context, q_from, exclude_target)
     for s in np.linspace(0.0, 1.0, samples + 1)[1:]:
         distance, pair = scene.min_robot_distance(context, (1.0 - s) * q_from + s * q_to, exclude_target=exclude_target)
         if distance < allowed:
