@@ -527,3 +527,35 @@ def test_json_stdout_holds_only_the_json_when_a_c_library_prints():
     assert completed.returncode == 0, completed.stderr
     assert len(json.loads(completed.stdout)["objects"]) > 0
     assert "noise from C" in completed.stderr
+
+
+@pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGINT"])
+def test_sigterm_and_sigint_stop_a_command_through_its_cleanup(signal_name, monkeypatch, capsys):
+    """Both signals end a command as an interrupt where it is, so its `finally` blocks run; SIGINT even where
+    the process inherited it ignored (`nohup ... &` from a script), and the previous handlers come back."""
+    import signal
+    import time
+
+    from dexdrake.cli import objects
+
+    number = getattr(signal, signal_name)
+    cleaned_up = []
+
+    def run(args):
+        try:
+            os.kill(os.getpid(), number)
+            time.sleep(30)  # the handler raises long before this ends
+            return 0
+        finally:
+            cleaned_up.append(True)
+
+    monkeypatch.setattr(objects, "run", run)
+    previous = signal.signal(number, signal.SIG_IGN)
+    try:
+        assert main(["objects"]) == 128 + number
+        assert signal.getsignal(number) == signal.SIG_IGN
+    finally:
+        signal.signal(number, previous)
+    assert cleaned_up
+    expected = "terminated (SIGTERM)" if signal_name == "SIGTERM" else "interrupted"
+    assert capsys.readouterr().err.strip() == f"dexdrake objects: {expected}"

@@ -280,6 +280,40 @@ def test_a_proposal_run_on_two_local_worker_processes(tmp_path, capsys):
     assert proposals.num_scenes == 2 and proposals.num_grasps == summary["totals"]["trials"]
 
 
+
+@pytest.mark.slow
+def test_sigterm_stops_a_proposal_run_with_its_summary_written_and_nothing_left_behind(tmp_path):
+    """`kill` (SIGTERM) on a running `dexdrake datagen`: the finished shards stay, summary.json describes
+    them (interrupted, incomplete), the cluster's scratch and the staging folders go, and exit status 143."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "props"
+    args = _cli_args(out, "--scenes-per-object", "30", "--workers", "1")
+    process = subprocess.Popen([sys.executable, "-m", "dexdrake", *args], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not list(out.glob("*.h5")) and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert process.poll() is None, process.communicate()[1]
+        assert list(out.glob("*.h5")), "no shard finished within 4 minutes"
+        process.send_signal(signal.SIGTERM)
+        _, err = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    assert process.returncode == 128 + signal.SIGTERM, err
+    assert "dexdrake datagen: terminated (SIGTERM)" in err and "summary written" in err
+    summary = json.loads((out / "summary.json").read_text())
+    done = len(list(out.glob("*.h5")))
+    assert summary["shards"]["interrupted"] and not summary["complete"]
+    assert 1 <= summary["shards"]["done"] == done < 30 and summary["shards"]["planned"] == 30
+    assert "(interrupted)" in (out / "summary.md").read_text()
+    assert not list(out.glob(".staging.*")) and not (out / ".dask-scratch").exists()
+
 def test_part_aimed_proposals_on_an_object_with_parts_and_none_on_one_without():
     """--part-aimed-per-scene: heuristic grasps aimed at one named part the view sees, stored with the
     proposer "part"; an object of one part gets none. A plan without them keeps its old plan.json form."""

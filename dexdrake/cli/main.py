@@ -9,6 +9,11 @@ status 2: a value argparse rejects (the types in `dexdrake.cli.arguments`), a `D
 library, or a request too large for this machine's memory. Warnings are one line each too
 (``dexdrake COMMAND: warning: ...``), on stderr; with ``--json`` whatever C/C++ libraries print to
 stdout (Open3D's warnings) goes to stderr as well, so stdout holds the JSON document only.
+
+SIGINT (Ctrl-C) and SIGTERM (`kill`) stop a command as a KeyboardInterrupt raised where it is, so its
+cleanup runs (a datagen run writes its summary, Dask clusters close, temporary files go): exit status
+130 and 143, with one line naming the signal. SIGINT is restored even where the process inherited it
+ignored (a background job of a non-interactive shell, as `nohup ... &` starts it).
 """
 
 from __future__ import annotations
@@ -17,7 +22,9 @@ import argparse
 import contextlib
 import importlib
 import os
+import signal
 import sys
+import threading
 import warnings
 
 from dexdrake.errors import DexdrakeError
@@ -102,6 +109,32 @@ def _stdout_reserved_for_json(enabled: bool):
         sys.stdout = original
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C's KeyboardInterrupt, so whatever handles an interrupt
+    (writing a summary, closing a cluster) handles it too."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _signals_stop_the_command():
+    """While a command runs, SIGINT raises KeyboardInterrupt and SIGTERM raises `Terminated`; the previous
+    handlers come back afterwards. Only in the main thread (the only one Python delivers signals to)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler if handler is not None else signal.SIG_DFL)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -109,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return 2
     try:
-        with warnings.catch_warnings(), _stdout_reserved_for_json(bool(getattr(args, "json", False))):
+        with (warnings.catch_warnings(), _signals_stop_the_command(),
+              _stdout_reserved_for_json(bool(getattr(args, "json", False)))):
             warnings.showwarning = _one_line_warnings(args.command)
             return int(args.handler(args) or 0)
     except DexdrakeError as error:
@@ -124,9 +158,12 @@ def main(argv: list[str] | None = None) -> int:
         # The reader went away (`dexdrake objects --json | head`): not an error of ours.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except Terminated:
+        print(f"dexdrake {args.command}: terminated (SIGTERM)", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print(f"dexdrake {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return 128 + signal.SIGINT
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ checks the output locations first, and prints the result (``--json``: `RunResult
 from __future__ import annotations
 
 import json
-import signal
 import sys
 import time
 
@@ -89,9 +88,7 @@ def handle(args) -> int:
     else:
         print(format_result(result))
     if args.meshcat:
-        # A process started in the background by a non-interactive shell inherits SIGINT as ignored, and
-        # Python then never raises KeyboardInterrupt: restore the default so Ctrl-C (SIGINT) always quits.
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        # Ctrl-C or SIGTERM ends it (dexdrake.cli.main raises both as KeyboardInterrupt).
         try:
             print("dexdrake run: Meshcat stays up; press Ctrl-C to quit", file=sys.stderr, flush=True)
             while True:

@@ -481,11 +481,17 @@ def run_proposals(options: ProposalOptions) -> dict:
     if resumed:
         runner._log(f"resuming: {len(finished)} of {len(plan.shards)} proposal shards already done")
     run = {"trials": 0, "shards": 0, "workers": 0, "failed": {}}
+
+    def summarize() -> dict:
+        summary = build_proposal_summary(out, plan, run, time.perf_counter() - start, corrupt=sorted(corrupt),
+                                         resumed=resumed)
+        write_proposal_summary(out, summary)
+        return summary
+
     if pending:
-        _run_pending(options, out, pending, run)
-    summary = build_proposal_summary(out, plan, run, time.perf_counter() - start, corrupt=sorted(corrupt), resumed=resumed)
-    write_proposal_summary(out, summary)
-    return summary
+        with runner.summary_if_interrupted(run, summarize):
+            _run_pending(options, out, pending, run)
+    return summarize()
 
 
 def _run_pending(options: ProposalOptions, out: Path, pending, run: dict) -> None:
@@ -561,7 +567,7 @@ def build_proposal_summary(out: Path, plan: ProposalPlan, run: dict, wall_time: 
         "out": str(out), "kind": "proposals", "settings": plan.settings.to_json(),
         "shards": {"planned": len(plan.shards), "done": done, "generated_this_run": run["shards"],
                    "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed),
-                   "stopped": bool(run.get("stopped", False))},
+                   "stopped": bool(run.get("stopped", False)), "interrupted": bool(run.get("interrupted", False))},
         "totals": {"objects": len(per_object), "trials": trials, "scenes": scenes,
                    "scenes_with_a_lift": sum(e["scenes_with_a_lift"] for e in per_object.values()),
                    "proposers": totals},
@@ -579,7 +585,8 @@ def proposal_summary_markdown(summary: dict) -> str:
         "# dexdrake datagen proposals summary", "",
         f"- model {settings['model']} (generator {settings['model_fingerprint']}), seed {settings['seed']}, "
         f"{totals['objects']} objects, {shards['done']}/{shards['planned']} shards"
-        + ("" if summary["complete"] else " (incomplete: rerun the same command)"),
+        + ("" if summary["complete"] else " (incomplete: rerun the same command)")
+        + (" (interrupted)" if shards.get("interrupted") else ""),
         f"- {totals['trials']} executed proposals in {totals['scenes']} scenes; a proposal lifted in "
         f"{totals['scenes_with_a_lift']} of them (the oracle)",
         f"- this run: {timing['wall_time_s']:.1f} s wall, {timing['trials_this_run']} trials, {timing['workers']} workers, "

@@ -12,6 +12,7 @@ Dask's scratch files go under ``<out>/.dask-scratch`` (DASK_TEMPORARY_DIRECTORY)
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses as dc
 import json
 import logging
@@ -125,16 +126,35 @@ def run_datagen(options: DatagenOptions) -> dict:
         _log(f"resuming: {len(finished)} of {len(plan.shards)} shards already done")
     writer = DatasetWriter(out, generator_version=shard_lib.GENERATOR_VERSION, seed=settings.seed)
     run = {"trials": 0, "lifted": 0, "simulated": 0, "shards": 0, "workers": 0, "failed": {}}
+
+    def summarize() -> dict:
+        summary = build_summary(out, plan, run, time.perf_counter() - start, corrupt=sorted(corrupt), resumed=resumed)
+        write_summary(out, summary)
+        return summary
+
     if pending:
-        _run_pending(options, out, pending, settings, writer, run)
+        with summary_if_interrupted(run, summarize):
+            _run_pending(options, out, pending, settings, writer, run)
     if options.compact:
         compacted = compact_dataset(out)
         if compacted:
             _log(f"compacted {compacted} shards (view BPS in {out}/.view-cache)")
-    wall_time = time.perf_counter() - start
-    summary = build_summary(out, plan, run, wall_time, corrupt=sorted(corrupt), resumed=resumed)
-    write_summary(out, summary)
-    return summary
+    return summarize()
+
+
+@contextlib.contextmanager
+def summary_if_interrupted(run: dict, summarize):
+    """Around a run's generating: an interrupt (Ctrl-C; SIGTERM too under the `dexdrake` command) first has
+    ``summarize()`` write the summary of the shards on disk (``shards.interrupted``: true; the same command
+    resumes), then goes on up, so summary.json never describes an older state than the folder."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        run["interrupted"] = True
+        summary = summarize()
+        _log(f"interrupted with {summary['shards']['done']} of {summary['shards']['planned']} shards done "
+             "(summary written); rerun the same command to resume")
+        raise
 
 
 def interleave_by_object(specs) -> list[tuple[int, "shard_lib.ShardSpec"]]:
@@ -295,7 +315,7 @@ def build_summary(out: Path, plan, run: dict, wall_time: float, corrupt=(), resu
         "trial": trial,
         "shards": {"planned": len(plan.shards), "done": done, "generated_this_run": run["shards"],
                    "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed),
-                   "stopped": bool(run.get("stopped", False))},
+                   "stopped": bool(run.get("stopped", False)), "interrupted": bool(run.get("interrupted", False))},
         "totals": {"objects": len(per_object), "trials": trials, "outcomes": totals, "views": sum(e["views"] for e in per_object.values()),
                    "positive_rate": round(totals["lifted"] / simulated, 4) if simulated else 0.0,
                    "risen_rate": round(sum(e["risen"] for e in per_object.values()) / simulated, 4) if simulated else 0.0,
@@ -386,6 +406,7 @@ def summary_markdown(summary: dict) -> str:
         f"- seed {summary['settings']['seed']}, {totals['objects']} objects, {shards['done']}/{shards['planned']} shards"
         + ("" if summary["complete"] else " (incomplete: rerun the same command)")
         + (" (stopped by --stop-after)" if summary["shards"].get("stopped") else ""),
+        + (" (interrupted)" if summary["shards"].get("interrupted") else ""),
         f"- {totals['trials']} trials: " + ", ".join(f"{k} {v}" for k, v in totals["outcomes"].items()),
         f"- positive rate (lifted / simulated) {totals['positive_rate']:.1%}, by the paper's criterion (rose > 15 cm) "
         f"{totals.get('risen_rate', 0.0):.1%}, collision rate {totals['collision_rate']:.1%}",
