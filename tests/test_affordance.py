@@ -559,6 +559,13 @@ def test_a_hammer_lying_flat_is_lifted_by_its_handle_only_when_the_approach_goes
     moved_on = run_floating_task_trial(*arguments, part_samples=100, oracle=True, num_nearest=3)
     assert moved_on["oracle"]["task_success"] == 1 and moved_on["oracle"]["first_success_rank"] == 1
     assert not moved_on["task_success"]  # the evaluator's pick is not that one
+    # Each executed grasp is recorded, in the evaluator's order, with the filter's cost: the offline
+    # comparison of rankings reads these.
+    grasps = moved_on["oracle"]["grasps"]
+    scores = [grasp["score"] for grasp in grasps]
+    assert len(grasps) == 3 and scores == sorted(scores, reverse=True)
+    assert [grasp["lifted"] and grasp["on_part"] for grasp in grasps].index(True) == 1
+    assert all(0.0 <= grasp["filter_cost"] < 400.0 for grasp in grasps)  # the closing cost's range
 
 
 def test_the_oracle_needs_the_floating_protocol(capsys):

@@ -137,15 +137,17 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
         return done("no candidate passed the scene check")
     grasps_W = grasps_C.distinct().transformed(X_WC, "world")
     if filter_method == "none":
-        kept_W = grasps_W
+        kept_W, costs = grasps_W, np.zeros(len(grasps_W))
     else:
-        kept_W, _ = knn.filter_grasps(grasps_W, points_W[part_mask], method=filter_method,
+        kept_W, costs = knn.filter_grasps(grasps_W, points_W[part_mask], method=filter_method,
                                       num_nearest=num_nearest, object_points_W=points_W, part_mask=part_mask,
                                       p_W_object=points_W.mean(axis=0))
     X_CentroidW = np.linalg.inv(X_WC @ X_CameraCentroid)
     kept_Centroid = kept_W.transformed(X_CentroidW, "centroid")
     scores = suite.sampler(None, "evaluator").scores(bps_vector, kept_Centroid)
-    ranked = kept_W.with_scores(scores).sorted_by_score()
+    scored = kept_W.with_scores(scores)
+    order = scored.score_order()
+    ranked = scored[order]
     lift_config = config.lift_config()
     if approach_overshoot is not None:
         lift_config = dc.replace(lift_config, approach_overshoot=float(approach_overshoot))
@@ -164,10 +166,21 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
         record["oracle"] = {"kept": len(outcomes), "task_success": sum(done_task),
                             "task_success_rise": sum(bool(r.risen) and t for r, t in outcomes),
                             "lifted": sum(bool(r.success) for r, _ in outcomes),
-                            "first_success_rank": done_task.index(True) if any(done_task) else None}
+                            "first_success_rank": done_task.index(True) if any(done_task) else None,
+                            "grasps": [_oracle_grasp(float(ranked.scores[rank]), float(costs[order[rank]]), r, t)
+                                       for rank, (r, t) in enumerate(outcomes)]}
     return done(f"{result.outcome} (rose {100 * result.object_rise:.1f} cm), contacts {result.hand_contacts}, "
                 f"{len(grasps_W)} distinct candidates past the scene check, best of {len(kept_W)} kept "
                 f"(score {float(ranked.scores[0]):.2f}); {result.note}")
+
+
+def _oracle_grasp(score: float, cost: float, result, touching: bool) -> dict:
+    """One executed kept grasp of an --oracle trial, in the evaluator's order: its score, the filter's cost
+    (for ``closing``: 100 x the fingers predicted off the part + 10 x the touches off it + the palm's
+    squared distance to the part, m², `dexdrake.affordance.knn.closing_costs`) and what the trial did,
+    so rankings of the kept grasps can be compared offline."""
+    return {"score": round(score, 4), "filter_cost": round(cost, 5), "lifted": bool(result.success),
+            "risen": bool(result.risen), "on_part": bool(touching), "hand_contacts": dict(result.hand_contacts)}
 
 
 def resting_height(obj, X_WO) -> float:

@@ -95,10 +95,13 @@ class GraspCandidates:
         _, first = np.unique(np.ascontiguousarray(rows), axis=0, return_index=True)
         return self if len(first) == len(self) else self[np.sort(first)]
 
+    def score_order(self) -> np.ndarray:
+        """The indices that sort the grasps best first, unscored (NaN) ones last (ties keep their order)."""
+        return np.argsort(np.where(np.isnan(self.scores), -np.inf, -self.scores), kind="stable")
+
     def sorted_by_score(self) -> "GraspCandidates":
         """Best first; unscored (NaN) grasps last."""
-        order = np.argsort(np.where(np.isnan(self.scores), -np.inf, -self.scores), kind="stable")
-        return self[order]
+        return self[self.score_order()]
 
     def filter(self, threshold: float | None = None, top_k: int | None = None) -> "GraspCandidates":
         """Grasps with score >= threshold (when given), best first, at most top_k of them."""
