@@ -184,6 +184,13 @@ for step in "${steps[@]}"; do
                 left=$(minutes_left)
                 # The metrics (MAGD, coverage) come after the last trial: leave them a few minutes.
                 (( left >= 10 )) || { log "no time left for the benchmark"; false; } &&
+                # The set generator's samples past its existing slots are its other slots, by existence
+                # probability, instead of repeats (GeneratorConfig.fill_slots; docs/training.md). `train all`
+                # writes generator/ without it (the run predates the field): set it before every slice, in
+                # the same bytes each time, so the journal's model fingerprint stays.
+                { [[ ! -f $MODEL/generator/config.yaml ]] || "$PYTHON" -c \
+                    'import sys; from dexdrake.learning.checkpoints import set_fill_slots; set_fill_slots(sys.argv[1])' \
+                    "$MODEL/generator"; } &&
                 # shellcheck disable=SC2086  # the object names are words
                 timeout --signal=INT "$(( left + 5 ))m" "$DEXDRAKE" evaluate --objects $TEST_OBJECTS --trials 20 \
                     --seeds 0 1 2 --workers "$WORKERS" --model "$MODEL" --report "$report" --metrics --data "$TEST" \

@@ -223,6 +223,49 @@ def test_set_samples_are_distinct_until_every_existing_slot_is_drawn():
     assert counts[0] > counts[2] > counts[1] > 0
 
 
+def test_fill_slots_draws_every_slot_once_the_existing_first_before_any_repeats(tmp_path):
+    from dexdrake.learning import checkpoints
+    from dexdrake.learning.networks import draw_slots
+
+    weights = torch.tensor([[0.9, 0.0, 0.6, 0.0, 0.0]])
+    then = torch.tensor([[0.9, 0.3, 0.6, 0.01, 0.2]])
+    index = draw_slots(weights, 12, torch.Generator().manual_seed(3), then=then)[0].tolist()
+    assert sorted(index[:2]) == [0, 2] and sorted(index[2:5]) == [1, 3, 4] and index[5:10] == index[:5]
+    # The others in an order drawn by `then`: the likelier slot 1 before the unlikely slot 3, mostly.
+    rows = draw_slots(weights.expand(2000, -1), 5, torch.Generator().manual_seed(0), then=then.expand(2000, -1))
+    third = torch.bincount(rows[:, 2], minlength=5)
+    assert third[1] > third[4] > third[3] and third[0] == third[2] == 0
+
+    # A set generator: without the option its samples past the existing slots repeat them; with it, all K
+    # slots are distinct samples. The same network otherwise (the same slots, the existing ones first).
+    plain = DexGenerator(GeneratorConfig(**TINY, slots=16)).eval()
+    bps = torch.rand(32, generator=torch.Generator().manual_seed(1))
+    existing = int((torch.sigmoid(plain.slots(bps[None]).existence) >= 0.5).sum())
+    assert 0 < existing < 16  # the seed gives a network with some slots under the threshold
+    repeated = plain.sample(bps, 16, torch.Generator().manual_seed(2)).z[:, 0].tolist()
+    assert len(set(repeated)) == existing
+    filled = DexGenerator(GeneratorConfig(**TINY, slots=16, fill_slots=True)).eval()
+    filled.load_state_dict(plain.state_dict())
+    drawn = filled.sample(bps, 16, torch.Generator().manual_seed(2)).z[:, 0].tolist()
+    assert sorted(drawn) == list(range(16)) and set(drawn[:existing]) == set(repeated)
+
+    # Stored in config.yaml when set; left out when false, so re-saving an older checkpoint keeps its bytes.
+    checkpoints.save(tmp_path / "filled", filled)
+    checkpoints.save(tmp_path / "plain", plain)
+    assert "fill_slots: true" in (tmp_path / "filled" / "config.yaml").read_text()
+    assert "fill_slots" not in (tmp_path / "plain" / "config.yaml").read_text()
+    assert checkpoints.load(tmp_path / "filled", "generator").config.fill_slots
+    assert not checkpoints.load(tmp_path / "plain", "generator").config.fill_slots
+    # set_fill_slots turns it on in a checkpoint (config.yaml only), once; a z-conditioned generator refuses it.
+    weights = (tmp_path / "plain" / "weights.pt").read_bytes()
+    assert checkpoints.set_fill_slots(tmp_path / "plain") and not checkpoints.set_fill_slots(tmp_path / "plain")
+    assert (tmp_path / "plain" / "config.yaml").read_text() == (tmp_path / "filled" / "config.yaml").read_text()
+    assert (tmp_path / "plain" / "weights.pt").read_bytes() == weights
+    checkpoints.save(tmp_path / "z", DexGenerator(GeneratorConfig(**TINY)))
+    with pytest.raises(checkpoints.CheckpointError, match="not a set generator"):
+        checkpoints.set_fill_slots(tmp_path / "z")
+
+
 def test_with_no_slot_above_the_threshold_every_slot_is_drawn():
     from dexdrake.learning.networks import slot_weights
 

@@ -44,7 +44,11 @@ case $1 in
         if [[ " $* " == *" all "* && ! -e "$out/training_state.pt" ]]; then
             sleep 1; echo "finished $out" >> "$STUB_LOG"
         fi
-        mkdir -p "$out"; touch "$out/training_state.pt" ;;
+        mkdir -p "$out"; touch "$out/training_state.pt"
+        # `train all` writes the model folder's generator/ (a set generator's config, without fill_slots).
+        if [[ " $* " == *" all "* ]]; then
+            mkdir -p "$out/generator"; printf 'kind: generator\nconfig: {slots: 4}\n' > "$out/generator/config.yaml"
+        fi ;;
     evaluate)
         mkdir -p "$report"
         if [[ "$report" == *"${STUB_INCOMPLETE:-none}" ]]; then touch "$report/evaluate_journal.jsonl"; exit 1; fi
@@ -113,6 +117,8 @@ def test_every_step_runs_once_in_order_and_a_second_run_resumes_or_skips(tmp_pat
     assert calls[7].startswith("train all") and f"--out {model} --resume" in calls[7]
     recipes = (model / "recipes.yaml").read_text()
     assert f"proposals: {datasets}/proposals_train_v3,{datasets}/proposals_parts_train_v3" in recipes
+    # The benchmark samples the set generator with fill_slots, set in the folder `train all` wrote.
+    assert "fill_slots: true" in (model / "generator" / "config.yaml").read_text()
 
     # Again: complete datagen runs are skipped, the generator and FFHNet resume from their checkpoints.
     result, calls = _run(tmp_path, "30", "data", "generator", "proposals")

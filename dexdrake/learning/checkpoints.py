@@ -51,8 +51,19 @@ def kind_of(network: nn.Module) -> str:
     raise TypeError(f"cannot checkpoint a {type(network).__name__}; expected one of {sorted(KINDS)}")
 
 
+# Config fields added after checkpoints were first written, left out of config.yaml while they hold these
+# defaults: a checkpoint saved again keeps its bytes (and so its fingerprint, which a proposal dataset's plan
+# records: dexdrake.datagen.proposals.model_fingerprint).
+LATER_FIELD_DEFAULTS = {"fill_slots": False}
+
+
 def _config_to_dict(config) -> dict:
-    return dc.asdict(config)
+    def without_later_defaults(values: dict) -> dict:
+        return {key: without_later_defaults(value) if isinstance(value, dict) else value
+                for key, value in values.items()
+                if not (key in LATER_FIELD_DEFAULTS and value == LATER_FIELD_DEFAULTS[key])}
+
+    return without_later_defaults(dc.asdict(config))
 
 
 def _config_from_dict(kind: str, data, source: Path):
@@ -112,6 +123,29 @@ def save(directory, network: nn.Module, metadata: dict | None = None, half: bool
         yaml.safe_dump(document, stream, sort_keys=False)
     os.replace(temporary, directory / CONFIG_FILE)
     return directory
+
+
+def set_fill_slots(directory, fill: bool = True) -> bool:
+    """Set `networks.GeneratorConfig.fill_slots` (the order of a set generator's samples past its existing
+    slots) in the config.yaml of the generator checkpoint `directory`; its weights stay as they are.
+    -> whether the file changed. The same input gives the same bytes (a fingerprint of the folder
+    changes once, not on every call)."""
+    kind, config, _ = read_config(directory)
+    if kind != "generator" or not getattr(config, "slots", 0):
+        raise CheckpointError(f"{directory} is not a set generator checkpoint (kind {kind}, slots "
+                              f"{getattr(config, 'slots', 0)}); fill_slots orders a set generator's samples")
+    if bool(config.fill_slots) == bool(fill):
+        return False
+    path = Path(directory) / CONFIG_FILE
+    with open(path, encoding="utf-8") as stream:
+        document = yaml.safe_load(stream)
+    document["config"]["fill_slots"] = bool(fill)
+    document["config"] = _config_to_dict(_config_from_dict(kind, document["config"], path))
+    temporary = Path(directory) / f".{CONFIG_FILE}.tmp"
+    with open(temporary, "w", encoding="utf-8") as stream:
+        yaml.safe_dump(document, stream, sort_keys=False)
+    os.replace(temporary, path)
+    return True
 
 
 # metadata["source"] of a generator checkpoint holding an FFHNet cVAE's decoder (`save_decoder`).

@@ -71,8 +71,16 @@ class GeneratorConfig:
     # the objective that fits: a z-conditioned generator has to carve z-space into one plateau per
     # grasp, a slot only has to regress one (docs/training.md, "The fitting gate").
     slots: int = 0
+    # A set generator's samples past its existing slots: false repeats the existing ones in their drawn
+    # order (duplicates: nothing new for the scene check or the ranking); true draws the other slots
+    # next, by existence probability, so up to K samples are distinct grasps before any repeats
+    # (`draw_slots`' ``then``). Only the sampling order; the network and its training are the same.
+    # Measured on the v3 generator (docs/training.md): coverage 85.7 -> 92.1 %, MAGD translation
+    # 3.75 -> 3.91 cm. False where a checkpoint's config.yaml predates the field.
+    fill_slots: bool = False
 
     def __post_init__(self):
+        self.fill_slots = bool(self.fill_slots)
         if self.normalization not in NORMALIZATIONS:
             raise ValueError(f"GeneratorConfig.normalization must be one of {', '.join(NORMALIZATIONS)}, "
                              f"got {self.normalization!r}")
@@ -302,7 +310,8 @@ class DexGenerator(nn.Module):
         A set generator (`config.slots` > 0) returns its existing slots (existence probability at or
         above SLOT_EXISTENCE_THRESHOLD; all slots where none is) in a random order drawn by existence
         probability (`draw_slots`): the first samples of a cloud are distinct slots, and past the number
-        of existing slots the order repeats. `z` then holds the slot indices, (M, 1) float.
+        of existing slots the order repeats (with `config.fill_slots` the other slots come first, by
+        probability, then the order repeats). `z` then holds the slot indices, (M, 1) float.
         """
         bps = torch.as_tensor(bps, dtype=self.rb1.fc1.weight.dtype, device=self.rb1.fc1.weight.device)
         if bps.dim() == 1:
@@ -317,7 +326,8 @@ class DexGenerator(nn.Module):
 
     def _sample_slots(self, bps: torch.Tensor, num_samples: int, generator) -> GeneratorSample:
         slots = self.slots(bps)
-        index = draw_slots(slot_weights(slots.existence), num_samples, generator)  # (B, N)
+        then = torch.sigmoid(slots.existence.float()) if self.config.fill_slots else None
+        index = draw_slots(slot_weights(slots.existence), num_samples, generator, then=then)  # (B, N)
         picked = [gather_slots(value, index) for value in (slots.rotation_6d, slots.translation, slots.joints)]
         rotation_6d, translation, joints = (value.reshape(-1, value.shape[-1]) for value in picked)
         z = index.reshape(-1, 1).to(rotation_6d.dtype)
@@ -335,16 +345,26 @@ def slot_weights(existence: torch.Tensor) -> torch.Tensor:
     return torch.where(kept, probability.clamp_min(1e-12), torch.zeros_like(probability))
 
 
-def draw_slots(weights: torch.Tensor, count: int, generator: torch.Generator | None = None) -> torch.Tensor:
+def draw_slots(weights: torch.Tensor, count: int, generator: torch.Generator | None = None,
+               then: torch.Tensor | None = None) -> torch.Tensor:
     """(B, K) sampling weights (`slot_weights`) -> (B, count) slot indices: each row's slots of positive
     weight in a random order drawn without replacement with probability proportional to the weight
     (Gumbel top-k), repeated in that order when `count` exceeds them. So no slot repeats before every
-    existing slot has been drawn, which spares the scene check and the scorer duplicates."""
+    existing slot has been drawn, which spares the scene check and the scorer duplicates. With ``then``
+    (B, K) (GeneratorConfig.fill_slots: the existence probabilities), the slots of zero weight follow
+    those, drawn the same way by ``then``, so every one of the K slots comes once before any repeats."""
     weights = weights.float()
     uniform = torch.rand(weights.shape, generator=generator, device=weights.device).clamp_(1e-12, 1.0 - 1e-7)
-    keys = torch.log(weights) - torch.log(-torch.log(uniform))  # log w + Gumbel noise; -inf where w = 0
-    order = torch.argsort(keys, dim=1, descending=True)
+    gumbel = -torch.log(-torch.log(uniform))  # within [-3.4, 16.2]
+    keys = torch.log(weights) + gumbel  # -inf where w = 0
     existing = (weights > 0).sum(dim=1, keepdim=True)  # >= 1 per row (slot_weights keeps one at least)
+    if then is not None:
+        # The others after every one of positive weight: their keys (log w >= -69 + Gumbel) sit 1000 lower
+        # than any positive weight's (log w >= -28 + Gumbel).
+        later = torch.log(then.float().clamp_min(1e-30)) + gumbel - 1000.0
+        keys = torch.where(weights > 0, keys, later)
+        existing = torch.full_like(existing, weights.shape[1])
+    order = torch.argsort(keys, dim=1, descending=True)
     positions = torch.arange(int(count), device=weights.device).unsqueeze(0) % existing
     return torch.gather(order, 1, positions)
 
