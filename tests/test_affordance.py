@@ -566,6 +566,9 @@ def test_a_hammer_lying_flat_is_lifted_by_its_handle_only_when_the_approach_goes
     assert len(grasps) == 3 and scores == sorted(scores, reverse=True)
     assert [grasp["lifted"] and grasp["on_part"] for grasp in grasps].index(True) == 1
     assert all(0.0 <= grasp["filter_cost"] < 400.0 for grasp in grasps)  # the closing cost's range
+    inputs = moved_on["oracle_inputs"]  # the view and those grasps, for rescoring them offline
+    assert inputs["bps"].shape == (4096,) and inputs["translations"].shape == (3, 3)
+    assert inputs["rotations"].shape == (3, 3, 3) and inputs["joints"].shape == (3, 12)
 
 
 def test_the_oracle_needs_the_floating_protocol(capsys):

@@ -52,3 +52,41 @@ def test_trial_files_without_the_oracle_are_refused(tmp_path, capsys):
     path.write_text(json.dumps({"closing": [_record("mug pour", [_grasp(0.5, 0, lifted=True, on_part=True)])]}))
     assert rankings.main([str(path)]) == 0
     assert "| ceiling (any kept grasp) | 100 % | **100.0 %** |" in capsys.readouterr().out
+
+
+def test_an_oracle_run_s_grasps_are_rescored_offline_by_another_evaluator(tmp_path):
+    """write_oracle_inputs moves the views and grasps out of the records into an npz; rescore puts another
+    evaluator's scores on the same grasps (what the rules then compare), equal to scoring them directly."""
+    import numpy as np
+
+    from dexdrake.learning import checkpoints
+    from dexdrake.learning.grasps import GraspCandidates
+    from dexdrake.learning.inference import GraspSampler
+    from dexdrake.learning.networks import DexEvaluator, EvaluatorConfig
+    from dexdrake.learning.rotations import euler_to_matrix
+
+    rng = np.random.default_rng(0)
+    checkpoints.save(tmp_path / "model" / "evaluator", DexEvaluator(EvaluatorConfig(bps_dim=16, hidden_width=8, block_width=16)))
+    rotations = euler_to_matrix(rng.uniform(-3, 3, size=(3, 3)))
+    inputs = {"bps": rng.random(16).astype(np.float32), "rotations": rotations.astype(np.float32),
+              "translations": rng.normal(scale=0.1, size=(3, 3)).astype(np.float32),
+              "joints": rng.uniform(0, 0.5, size=(3, 12)).astype(np.float32)}
+    grasps = [_grasp(0.5, 0, lifted=k == 2, on_part=True) for k in range(3)]
+    trials = {"closing": [_record("mug pour", None), {**_record("mug pour", grasps), "oracle_inputs": inputs}]}
+    path = tmp_path / "task_oriented_floating_oracle_inputs.npz"
+    assert rankings.write_oracle_inputs(path, trials)
+    assert all("oracle_inputs" not in record for record in trials["closing"])  # the JSON stays plain
+    assert not rankings.write_oracle_inputs(tmp_path / "none.npz", {"closing": [_record("mug pour", None)]})
+
+    rankings.rescore(trials, path, tmp_path / "model")
+    scorer = GraspSampler(scorer=tmp_path / "model" / "evaluator", scorer_kind="evaluator", precision="float32")
+    expected = scorer.scores(inputs["bps"], GraspCandidates.unscored(
+        inputs["rotations"].astype(float), inputs["translations"].astype(float), inputs["joints"].astype(float),
+        frame="centroid"))
+    np.testing.assert_allclose([g["score"] for g in trials["closing"][1]["oracle"]["grasps"]], expected, atol=1e-4)
+    # The command reads the npz beside the trials file; a trials file without one is refused for --rescore.
+    (tmp_path / "task_oriented_floating_trials.json").write_text(json.dumps(trials))
+    assert rankings.main([str(tmp_path / "task_oriented_floating_trials.json"), "--rescore", str(tmp_path / "model")]) == 0
+    (tmp_path / "other_trials.json").write_text(json.dumps(trials))
+    with pytest.raises(SystemExit, match="--rescore needs"):
+        rankings.main([str(tmp_path / "other_trials.json"), "--rescore", str(tmp_path / "model")])

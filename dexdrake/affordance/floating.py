@@ -169,6 +169,13 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
                             "first_success_rank": done_task.index(True) if any(done_task) else None,
                             "grasps": [_oracle_grasp(float(ranked.scores[rank]), float(costs[order[rank]]), r, t)
                                        for rank, (r, t) in enumerate(outcomes)]}
+        # What another evaluator needs to score the same grasps offline (dexdrake.affordance.rankings):
+        # the view's BPS and the executed grasps in its centroid frame, in the order above.
+        executed = kept_Centroid[order]
+        record["oracle_inputs"] = {"bps": np.asarray(bps_vector, dtype=np.float32),
+                                   "rotations": executed.rotations.astype(np.float32),
+                                   "translations": executed.translations.astype(np.float32),
+                                   "joints": executed.joints.astype(np.float32)}
     return done(f"{result.outcome} (rose {100 * result.object_rise:.1f} cm), contacts {result.hand_contacts}, "
                 f"{len(grasps_W)} distinct candidates past the scene check, best of {len(kept_W)} kept "
                 f"(score {float(ranked.scores[0]):.2f}); {result.note}")

@@ -10,7 +10,11 @@ then be scored on those same trials without simulating again:
     python -m dexdrake.affordance.rankings runs/oracle/task_oriented_floating_trials.json [...]
 
 prints, per rule and task, how often its pick does the task (lifted, most contacts on the part), beside
-the ceiling (any kept grasp does it) and a random pick (the mean over the kept grasps).
+the ceiling (any kept grasp does it) and a random pick (the mean over the kept grasps). The run also
+writes ``task_oriented_floating_oracle_inputs.npz`` (each trial's BPS and its executed grasps in the
+view's centroid frame), so ``--rescore MODEL`` puts another evaluator's scores on the same grasps and
+compares the rules with it, in seconds instead of an hour of lift trials: the outcomes do not depend
+on the evaluator, only the filter chose the grasps.
 
 The ``closing`` filter's cost (`knn.closing_costs`) encodes what the rules read: 100 x the fingers
 predicted to land off the part (0-3) + 10 x the touches off it (0-4) + the palm's squared distance
@@ -21,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 
 import numpy as np
@@ -121,11 +126,82 @@ def markdown(comparison: dict) -> str:
     return "\n".join(lines)
 
 
-def read_records(paths) -> list[dict]:
-    """The trial records of ``task_oriented_floating_trials.json`` files (every filter's), in order."""
+INPUT_ARRAYS = ("rotations", "translations", "joints")
+
+
+def write_oracle_inputs(path, trials: dict) -> bool:
+    """Move every record's ``oracle_inputs`` (`dexdrake.affordance.floating`) out of ``trials`` ({filter:
+    [record, ...]}, as the trials JSON holds them) into the npz file ``path``: per filter F, ``F.rows``
+    (the records that have them), ``F.bps`` (one row each), ``F.first`` / ``F.count`` (their grasps in
+    ``F.rotations``, ``F.translations``, ``F.joints``, in the records' grasp order). -> whether any was
+    written (no file without them)."""
+    arrays = {}
+    for method, records in trials.items():
+        rows, bps, first, count, grasps = [], [], [], [], {name: [] for name in INPUT_ARRAYS}
+        total = 0
+        for row, record in enumerate(records):
+            inputs = record.pop("oracle_inputs", None)
+            if inputs is None:
+                continue
+            rows.append(row)
+            bps.append(inputs["bps"])
+            first.append(total)
+            count.append(len(inputs["translations"]))
+            total += count[-1]
+            for name in INPUT_ARRAYS:
+                grasps[name].append(inputs[name])
+        if rows:
+            arrays.update({f"{method}.rows": np.array(rows), f"{method}.bps": np.stack(bps),
+                           f"{method}.first": np.array(first), f"{method}.count": np.array(count),
+                           **{f"{method}.{name}": np.concatenate(values) for name, values in grasps.items()}})
+    if not arrays:
+        return False
+    np.savez_compressed(path, **arrays)
+    return True
+
+
+def rescore(trials: dict, inputs_path, model) -> None:
+    """Replace the ``score`` of every executed grasp in ``trials`` ({filter: [record, ...]}) by the
+    DexEvaluator of ``model`` (an evaluator checkpoint, or a model folder with evaluator/), on the
+    views and grasps stored in ``inputs_path`` (`write_oracle_inputs`)."""
+    from pathlib import Path
+
+    from dexdrake.learning.grasps import GraspCandidates
+    from dexdrake.learning.inference import GraspSampler
+
+    directory = Path(model)
+    if (directory / "evaluator").is_dir():
+        directory = directory / "evaluator"
+    scorer = GraspSampler(scorer=directory, scorer_kind="evaluator", device="cpu", precision="float32")
+    stored = np.load(inputs_path)
+    for method, records in trials.items():
+        if f"{method}.rows" not in stored:
+            raise SystemExit(f"{inputs_path} has no inputs of filter '{method}'; it is not this run's file")
+        for k, row in enumerate(stored[f"{method}.rows"]):
+            grasps = records[int(row)]["oracle"]["grasps"]
+            first, count = int(stored[f"{method}.first"][k]), int(stored[f"{method}.count"][k])
+            if count != len(grasps):
+                raise SystemExit(f"{inputs_path}: trial {int(row)} of '{method}' has {count} stored grasps, the "
+                                 f"records {len(grasps)}; pass the inputs of the same run")
+            part = slice(first, first + count)
+            candidates = GraspCandidates.unscored(*(stored[f"{method}.{name}"][part].astype(float) for name in INPUT_ARRAYS),
+                                                  frame="centroid")
+            for grasp, score in zip(grasps, scorer.scores(stored[f"{method}.bps"][k], candidates)):
+                grasp["score"] = round(float(score), 4)
+
+
+def read_records(paths, rescore_with=None) -> list[dict]:
+    """The trial records of ``task_oriented_floating_trials.json`` files (every filter's), in order;
+    ``rescore_with`` an evaluator (`rescore`) whose scores replace the run's, read from the
+    ``..._oracle_inputs.npz`` beside each file."""
     records = []
     for path in paths:
         document = json.loads(open(path).read())
+        if rescore_with is not None:
+            inputs = str(path).replace("_trials.json", "_oracle_inputs.npz")
+            if inputs == str(path) or not os.path.isfile(inputs):
+                raise SystemExit(f"--rescore needs {inputs} beside {path} (written by an --oracle run since session 18)")
+            rescore(document, inputs, rescore_with)
         for value in document.values():
             records.extend(value["records"] if isinstance(value, dict) else value)
     missing = sum(1 for record in records if "oracle" not in record)
@@ -138,9 +214,12 @@ def read_records(paths) -> list[dict]:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m dexdrake.affordance.rankings", description=__doc__.split("\n\n")[0])
     parser.add_argument("trials", nargs="+", help="task_oriented_floating_trials.json files of --oracle runs")
+    parser.add_argument("--rescore", metavar="MODEL", default=None,
+                        help="score the executed grasps with this evaluator (a checkpoint, or a model folder with "
+                        "evaluator/) instead of the run's, from the _oracle_inputs.npz beside each trials file")
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
     args = parser.parse_args(argv)
-    comparison = compare(read_records(args.trials))
+    comparison = compare(read_records(args.trials, rescore_with=args.rescore))
     print(json.dumps(comparison, indent=1) if args.json else markdown(comparison))
     return 0
 
