@@ -569,6 +569,7 @@ def test_a_hammer_lying_flat_is_lifted_by_its_handle_only_when_the_approach_goes
     inputs = moved_on["oracle_inputs"]  # the view and those grasps, for rescoring them offline
     assert inputs["bps"].shape == (4096,) and inputs["translations"].shape == (3, 3)
     assert inputs["rotations"].shape == (3, 3, 3) and inputs["joints"].shape == (3, 12)
+    assert inputs["X_WCentroid"].shape == (4, 4) and grasps[1]["approach_advance_mm"] > 0.0
 
 
 def test_the_oracle_needs_the_floating_protocol(capsys):

@@ -175,7 +175,8 @@ def run_floating_task_trial(task: str, trial: int, seed: int = 0, filter_method:
         record["oracle_inputs"] = {"bps": np.asarray(bps_vector, dtype=np.float32),
                                    "rotations": executed.rotations.astype(np.float32),
                                    "translations": executed.translations.astype(np.float32),
-                                   "joints": executed.joints.astype(np.float32)}
+                                   "joints": executed.joints.astype(np.float32),
+                                   "X_WCentroid": (X_WC @ X_CameraCentroid).astype(np.float32)}
     return done(f"{result.outcome} (rose {100 * result.object_rise:.1f} cm), contacts {result.hand_contacts}, "
                 f"{len(grasps_W)} distinct candidates past the scene check, best of {len(kept_W)} kept "
                 f"(score {float(ranked.scores[0]):.2f}); {result.note}")
@@ -187,7 +188,9 @@ def _oracle_grasp(score: float, cost: float, result, touching: bool) -> dict:
     squared distance to the part, m², `dexdrake.affordance.knn.closing_costs`) and what the trial did,
     so rankings of the kept grasps can be compared offline."""
     return {"score": round(score, 4), "filter_cost": round(cost, 5), "lifted": bool(result.success),
-            "risen": bool(result.risen), "on_part": bool(touching), "hand_contacts": dict(result.hand_contacts)}
+            "risen": bool(result.risen), "on_part": bool(touching), "hand_contacts": dict(result.hand_contacts),
+            # How far (mm) the guarded approach went on past the grasp before the hand met the object.
+            "approach_advance_mm": round(-1000.0 * float(result.approach_offset), 2)}
 
 
 def resting_height(obj, X_WO) -> float:

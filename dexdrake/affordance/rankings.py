@@ -132,12 +132,13 @@ INPUT_ARRAYS = ("rotations", "translations", "joints")
 def write_oracle_inputs(path, trials: dict) -> bool:
     """Move every record's ``oracle_inputs`` (`dexdrake.affordance.floating`) out of ``trials`` ({filter:
     [record, ...]}, as the trials JSON holds them) into the npz file ``path``: per filter F, ``F.rows``
-    (the records that have them), ``F.bps`` (one row each), ``F.first`` / ``F.count`` (their grasps in
-    ``F.rotations``, ``F.translations``, ``F.joints``, in the records' grasp order). -> whether any was
-    written (no file without them)."""
+    (the records that have them), ``F.bps`` and ``F.X_WCentroid`` (the view's centroid frame in the world;
+    one row each), ``F.first`` / ``F.count`` (their grasps in ``F.rotations``, ``F.translations``,
+    ``F.joints``, centroid frame, in the records' grasp order). -> whether any was written (no file
+    without them)."""
     arrays = {}
     for method, records in trials.items():
-        rows, bps, first, count, grasps = [], [], [], [], {name: [] for name in INPUT_ARRAYS}
+        rows, bps, frames, first, count, grasps = [], [], [], [], [], {name: [] for name in INPUT_ARRAYS}
         total = 0
         for row, record in enumerate(records):
             inputs = record.pop("oracle_inputs", None)
@@ -145,6 +146,7 @@ def write_oracle_inputs(path, trials: dict) -> bool:
                 continue
             rows.append(row)
             bps.append(inputs["bps"])
+            frames.append(inputs.get("X_WCentroid", np.full((4, 4), np.nan, dtype=np.float32)))
             first.append(total)
             count.append(len(inputs["translations"]))
             total += count[-1]
@@ -152,6 +154,7 @@ def write_oracle_inputs(path, trials: dict) -> bool:
                 grasps[name].append(inputs[name])
         if rows:
             arrays.update({f"{method}.rows": np.array(rows), f"{method}.bps": np.stack(bps),
+                           f"{method}.X_WCentroid": np.stack(frames),
                            f"{method}.first": np.array(first), f"{method}.count": np.array(count),
                            **{f"{method}.{name}": np.concatenate(values) for name, values in grasps.items()}})
     if not arrays:
