@@ -165,14 +165,16 @@ def write_oracle_inputs(path, trials: dict) -> bool:
 
 def rescore(trials: dict, inputs_path, model) -> None:
     """Replace the ``score`` of every executed grasp in ``trials`` ({filter: [record, ...]}) by the
-    DexEvaluator of ``model`` (an evaluator checkpoint, or a model folder with evaluator/), on the
+    DexEvaluator of ``model`` (an evaluator checkpoint, a model folder with evaluator/, or "pretrained":
+    the shipped one), on the
     views and grasps stored in ``inputs_path`` (`write_oracle_inputs`)."""
     from pathlib import Path
 
     from dexdrake.learning.grasps import GraspCandidates
     from dexdrake.learning.inference import GraspSampler
+    from dexdrake.paths import pretrained_dir
 
-    directory = Path(model)
+    directory = pretrained_dir() if str(model) == "pretrained" else Path(model)
     if (directory / "evaluator").is_dir():
         directory = directory / "evaluator"
     scorer = GraspSampler(scorer=directory, scorer_kind="evaluator", device="cpu", precision="float32")
@@ -218,8 +220,8 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m dexdrake.affordance.rankings", description=__doc__.split("\n\n")[0])
     parser.add_argument("trials", nargs="+", help="task_oriented_floating_trials.json files of --oracle runs")
     parser.add_argument("--rescore", metavar="MODEL", default=None,
-                        help="score the executed grasps with this evaluator (a checkpoint, or a model folder with "
-                        "evaluator/) instead of the run's, from the _oracle_inputs.npz beside each trials file")
+                        help="score the executed grasps with this evaluator (a checkpoint, a model folder with "
+                        "evaluator/, or 'pretrained') instead of the run's, from the _oracle_inputs.npz beside each trials file")
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
     args = parser.parse_args(argv)
     comparison = compare(read_records(args.trials, rescore_with=args.rescore))
