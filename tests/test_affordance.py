@@ -377,27 +377,6 @@ def test_closing_finds_the_finger_that_reaches_a_point_cluster():
     assert not touches.any()
 
 
-def test_the_approach_advance_is_the_distance_the_open_hand_moves_on_until_it_meets_the_cloud():
-    """A wall of points across the approach, `gap` in front of the open hand's foremost box: the hand
-    moves on about `gap` (within the 5 mm spacing of the cloud's points), up to the overshoot; a wall
-    behind the palm does not stop it. The same for a hand turned to approach along world -z."""
-    from dexdrake.affordance.closing import advanced, approach_advances
-    from dexdrake.hand_boxes import hand_boxes
-
-    centers, rotations, half = hand_boxes().boxes(hand.OPEN)
-    front = float(np.max(centers[:, 0] + np.einsum("kj,kj->k", np.abs(rotations[:, 0, :]), half)))  # along +x of G
-    across = np.stack(np.meshgrid(np.linspace(-0.15, 0.15, 61), np.linspace(-0.15, 0.15, 61)), axis=-1).reshape(-1, 2)
-    down = np.column_stack([[0.0, 0.0, -1.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # x of G along world -z
-    for R_WG in (np.eye(3), down):
-        grasp = GraspCandidates.unscored(R_WG[None], np.zeros((1, 3)), hand.OPEN[None], frame="world")
-        for gap, expected in ((0.005, 0.005), (0.012, 0.012), (0.05, 0.02), (-0.3, 0.02)):
-            wall_G = np.column_stack([np.full(len(across), front + gap), across])
-            advance = approach_advances(grasp, wall_G @ R_WG.T, overshoot=0.02)[0]
-            assert expected <= advance <= expected + 0.003, (gap, advance)
-        moved = advanced(grasp, np.array([0.01]))
-        np.testing.assert_allclose(moved.translations[0], 0.01 * R_WG[:, 0])
-
-
 def test_closing_filter_prefers_the_grasp_whose_fingers_land_on_the_part():
     """Two grasps with the same palm position over the hammer's head (the palm cost cannot tell them
     apart): the scissor fingers closing along the handle land on the head, the thumb on the handle;

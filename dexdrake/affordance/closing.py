@@ -17,7 +17,6 @@ Frames: the grasps X_WG and the points in the world frame W, metres; boxes are p
 
 from __future__ import annotations
 
-import dataclasses as dc
 import functools
 
 import numpy as np
@@ -80,66 +79,6 @@ def closing_joints(joints: np.ndarray, steps: int = CLOSING_STEPS) -> np.ndarray
 
 # Grasps per batch of the search (bounds the memory: ~60 MB per 100 grasps).
 GRASPS_PER_BATCH = 100
-
-
-def approach_advances(grasps: GraspCandidates, object_points_W, overshoot: float) -> np.ndarray:
-    """(N,) how far (m, within [0, overshoot]) each hand, in its preshape, moves on along its approach
-    (+x of G) past the grasp pose before one of its collision boxes first holds an observed point: the
-    kinematic counterpart of the guarded approach that goes on until contact (the lift trial's
-    ``approach_overshoot``, the planner's walk). Exact for the swept boxes (each point's interval of
-    advance inside each box, intersected over the box's axes); ``overshoot`` where nothing is met."""
-    count = len(grasps)
-    advances = np.full(count, float(overshoot))
-    points, _ = thin_points(object_points_W, np.zeros(len(np.asarray(object_points_W).reshape(-1, 3)), bool))
-    if count == 0 or len(points) == 0 or overshoot <= 0.0:
-        return advances
-    tree = cKDTree(points)
-    for start in range(0, count, GRASPS_PER_BATCH):
-        rows = slice(start, start + GRASPS_PER_BATCH)
-        advances[rows] = _batch_advances(grasps[rows], points, tree, float(overshoot))
-    return advances
-
-
-def _batch_advances(grasps: GraspCandidates, points, tree, overshoot: float) -> np.ndarray:
-    count = len(grasps)
-    centers_G, rotations_G, half = hand_boxes().boxes_batch(grasps.joints)  # (N, K, 3), (N, K, 3, 3), (K, 3)
-    boxes = half.shape[0]
-    R_WG, p_WG = grasps.rotations, grasps.translations
-    centers_W = (np.einsum("nij,nkj->nki", R_WG, centers_G) + p_WG[:, None, :]).reshape(-1, 3)
-    axes_W = np.einsum("nij,nkjl->nkil", R_WG, rotations_G).reshape(-1, 3, 3)  # box axes as columns, in W
-    approach_W = np.repeat(R_WG[:, :, 0], boxes, axis=0)  # (N K, 3)
-    half_rows = np.tile(half, (count, 1))  # (N K, 3)
-    # Every point a box can reach over the sweep lies within its half diagonal plus half the sweep of
-    # the sweep's midpoint.
-    radius = np.linalg.norm(half_rows, axis=1) + 0.5 * overshoot
-    found = tree.query_ball_point(centers_W + 0.5 * overshoot * approach_W, radius, return_sorted=False)
-    lengths = np.fromiter((len(items) for items in found), dtype=np.int64, count=len(found))
-    contact = np.full(count, np.inf)
-    if lengths.sum() == 0:
-        return np.full(count, overshoot)
-    pair_box = np.repeat(np.arange(len(found)), lengths)
-    pair_point = np.concatenate([np.asarray(items, dtype=np.int64) for items in found if len(items)])
-    # Each point in its box's axes, and the approach in those axes: the point is inside the box advanced
-    # by d when |local - d * direction| <= half on every axis.
-    axes = axes_W[pair_box]
-    local = np.einsum("mj,mji->mi", points[pair_point] - centers_W[pair_box], axes)
-    direction = np.einsum("mj,mji->mi", approach_W[pair_box], axes)
-    extent = half_rows[pair_box]
-    moving = np.abs(direction) > 1e-12
-    safe = np.where(moving, direction, 1.0)
-    low, high = (local - extent) / safe, (local + extent) / safe
-    inside = np.abs(local) <= extent  # for an axis the approach does not move along: always or never
-    entering = np.where(moving, np.minimum(low, high), np.where(inside, -np.inf, np.inf)).max(axis=1)
-    leaving = np.where(moving, np.maximum(low, high), np.where(inside, np.inf, -np.inf)).min(axis=1)
-    met = (entering <= leaving) & (leaving >= 0.0) & (entering <= overshoot)
-    np.minimum.at(contact, pair_box[met] // boxes, np.maximum(entering[met], 0.0))
-    return np.minimum(contact, overshoot)
-
-
-def advanced(grasps: GraspCandidates, advances: np.ndarray) -> GraspCandidates:
-    """The grasps moved on by ``advances`` (N,) (m) along their approach axes (+x of G)."""
-    moved = grasps.translations + np.asarray(advances, dtype=float)[:, None] * grasps.rotations[:, :, 0]
-    return dc.replace(grasps, translations=moved)
 
 
 def predict_contacts(grasps: GraspCandidates, object_points_W, part_mask, *, steps: int = CLOSING_STEPS,
