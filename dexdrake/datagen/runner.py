@@ -405,7 +405,7 @@ def summary_markdown(summary: dict) -> str:
         "# dexdrake datagen summary", "",
         f"- seed {summary['settings']['seed']}, {totals['objects']} objects, {shards['done']}/{shards['planned']} shards"
         + ("" if summary["complete"] else " (incomplete: rerun the same command)")
-        + (" (stopped by --stop-after)" if summary["shards"].get("stopped") else ""),
+        + (" (stopped by --stop-after)" if summary["shards"].get("stopped") else "")
         + (" (interrupted)" if summary["shards"].get("interrupted") else ""),
         f"- {totals['trials']} trials: " + ", ".join(f"{k} {v}" for k, v in totals["outcomes"].items()),
         f"- positive rate (lifted / simulated) {totals['positive_rate']:.1%}, by the paper's criterion (rose > 15 cm) "
