@@ -70,7 +70,7 @@ def test_an_oracle_run_s_grasps_are_rescored_offline_by_another_evaluator(tmp_pa
     rotations = euler_to_matrix(rng.uniform(-3, 3, size=(3, 3)))
     inputs = {"bps": rng.random(16).astype(np.float32), "rotations": rotations.astype(np.float32),
               "translations": rng.normal(scale=0.1, size=(3, 3)).astype(np.float32),
-              "joints": rng.uniform(0, 0.5, size=(3, 12)).astype(np.float32)}
+              "joints": rng.uniform(0, 0.5, size=(3, 12)).astype(np.float32), "X_WCentroid": np.eye(4, dtype=np.float32)}
     grasps = [_grasp(0.5, 0, lifted=k == 2, on_part=True) for k in range(3)]
     trials = {"closing": [_record("mug pour", None), {**_record("mug pour", grasps), "oracle_inputs": inputs}]}
     path = tmp_path / "task_oriented_floating_oracle_inputs.npz"

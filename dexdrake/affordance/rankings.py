@@ -30,6 +30,8 @@ import sys
 
 import numpy as np
 
+from dexdrake.errors import DexdrakeError
+
 
 def fingers_off_part(cost: float) -> int:
     """The fingers (0-3) the closing cost predicts to land off the part."""
@@ -146,7 +148,7 @@ def write_oracle_inputs(path, trials: dict) -> bool:
                 continue
             rows.append(row)
             bps.append(inputs["bps"])
-            frames.append(inputs.get("X_WCentroid", np.full((4, 4), np.nan, dtype=np.float32)))
+            frames.append(inputs["X_WCentroid"])
             first.append(total)
             count.append(len(inputs["translations"]))
             total += count[-1]
@@ -165,19 +167,15 @@ def write_oracle_inputs(path, trials: dict) -> bool:
 
 def rescore(trials: dict, inputs_path, model) -> None:
     """Replace the ``score`` of every executed grasp in ``trials`` ({filter: [record, ...]}) by the
-    DexEvaluator of ``model`` (an evaluator checkpoint, a model folder with evaluator/, or "pretrained":
-    the shipped one), on the
-    views and grasps stored in ``inputs_path`` (`write_oracle_inputs`)."""
-    from pathlib import Path
-
+    DexEvaluator of ``model`` (`checkpoints.checkpoint_folder`: an evaluator checkpoint, a model folder
+    with evaluator/, or "pretrained"), on the views and grasps stored in ``inputs_path``
+    (`write_oracle_inputs`)."""
+    from dexdrake.learning.checkpoints import checkpoint_folder
     from dexdrake.learning.grasps import GraspCandidates
     from dexdrake.learning.inference import GraspSampler
-    from dexdrake.paths import pretrained_dir
 
-    directory = pretrained_dir() if str(model) == "pretrained" else Path(model)
-    if (directory / "evaluator").is_dir():
-        directory = directory / "evaluator"
-    scorer = GraspSampler(scorer=directory, scorer_kind="evaluator", device="cpu", precision="float32")
+    scorer = GraspSampler(scorer=checkpoint_folder(model, "evaluator"), scorer_kind="evaluator", device="cpu",
+                          precision="float32")
     stored = np.load(inputs_path)
     for method, records in trials.items():
         if f"{method}.rows" not in stored:
@@ -208,7 +206,7 @@ def read_records(paths, rescore_with=None) -> list[dict]:
                 raise SystemExit(f"--rescore needs {inputs} beside {path} (written by an --oracle run since session 18)")
             rescore(document, inputs, rescore_with)
         for value in document.values():
-            records.extend(value["records"] if isinstance(value, dict) else value)
+            records.extend(value)
     missing = sum(1 for record in records if "oracle" not in record)
     if missing:
         raise SystemExit(f"{missing} of {len(records)} trial records have no oracle: run the evaluation with "
@@ -224,7 +222,10 @@ def main(argv=None) -> int:
                         "evaluator/, or 'pretrained') instead of the run's, from the _oracle_inputs.npz beside each trials file")
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
     args = parser.parse_args(argv)
-    comparison = compare(read_records(args.trials, rescore_with=args.rescore))
+    try:
+        comparison = compare(read_records(args.trials, rescore_with=args.rescore))
+    except DexdrakeError as error:  # a --rescore model that is not an evaluator checkpoint
+        raise SystemExit(f"{parser.prog}: error: {error}") from None
     print(json.dumps(comparison, indent=1) if args.json else markdown(comparison))
     return 0
 

@@ -104,15 +104,7 @@ def _run_evaluator(args) -> int:
     from dexdrake.learning import checkpoints, evaluator_report
     from dexdrake.learning.proposal_data import read_proposals
 
-    if args.model is None:
-        from dexdrake.paths import pretrained_dir
-
-        model = pretrained_dir()
-    else:
-        model = Path(args.model)
-    path = model if (model / "config.yaml").is_file() else model / "evaluator"
-    if not (path / "config.yaml").is_file():
-        raise DexdrakeError(f"no evaluator checkpoint in {model}; pass an evaluator/ checkpoint or a model folder with one")
+    path = checkpoints.checkpoint_folder(args.model, "evaluator")
     network = checkpoints.load(path, "evaluator", args.device)
     proposals = read_proposals(args.data, split=args.split)
     if network.config.bps_dim != proposals[0].record.bps_dim:

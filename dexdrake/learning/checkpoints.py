@@ -118,11 +118,29 @@ def save(directory, network: nn.Module, metadata: dict | None = None, half: bool
     temporary = directory / f".{WEIGHTS_FILE}.tmp"
     torch.save(state, temporary)
     os.replace(temporary, directory / WEIGHTS_FILE)
+    _write_config(directory, document)
+    return directory
+
+
+def _write_config(directory: Path, document: dict) -> None:
+    """config.yaml of checkpoint `directory`, written beside its final name and moved there."""
     temporary = directory / f".{CONFIG_FILE}.tmp"
     with open(temporary, "w", encoding="utf-8") as stream:
         yaml.safe_dump(document, stream, sort_keys=False)
     os.replace(temporary, directory / CONFIG_FILE)
-    return directory
+
+
+def checkpoint_folder(model, kind: str) -> Path:
+    """The checkpoint of `kind` that `model` names: a checkpoint folder (with config.yaml), a model folder
+    holding ``kind``/ (as `dexdrake train all` writes), a ``pretrained://NAME`` URI, or None / "pretrained"
+    (the shipped model's). CheckpointError when there is none."""
+    from dexdrake.paths import pretrained_dir, resolve_package_uri  # lazy: paths is light, but keep the graph flat
+
+    directory = pretrained_dir() if model is None or str(model) == "pretrained" else resolve_package_uri(str(model))
+    path = directory if (directory / CONFIG_FILE).is_file() else directory / kind
+    if not (path / CONFIG_FILE).is_file():
+        raise CheckpointError(f"no {kind} checkpoint in {directory}; pass a {kind}/ checkpoint or a model folder with one")
+    return path
 
 
 def set_fill_slots(directory, fill: bool = True) -> bool:
@@ -141,10 +159,7 @@ def set_fill_slots(directory, fill: bool = True) -> bool:
         document = yaml.safe_load(stream)
     document["config"]["fill_slots"] = bool(fill)
     document["config"] = _config_to_dict(_config_from_dict(kind, document["config"], path))
-    temporary = Path(directory) / f".{CONFIG_FILE}.tmp"
-    with open(temporary, "w", encoding="utf-8") as stream:
-        yaml.safe_dump(document, stream, sort_keys=False)
-    os.replace(temporary, path)
+    _write_config(Path(directory), document)
     return True
 
 
