@@ -139,7 +139,7 @@ def checkpoint_folder(model, kind: str) -> Path:
     directory = pretrained_dir() if model is None or str(model) == "pretrained" else resolve_package_uri(str(model))
     path = directory if (directory / CONFIG_FILE).is_file() else directory / kind
     if not (path / CONFIG_FILE).is_file():
-        raise CheckpointError(f"no {kind} checkpoint in {directory}; pass a {kind}/ checkpoint or a model folder with one")
+        raise CheckpointError(f"no {kind} checkpoint in {directory}; pass a checkpoint folder ({kind}/) or a model folder with one")
     return path
 
 
