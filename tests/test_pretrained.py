@@ -121,6 +121,17 @@ def test_metrics_command_takes_the_shipped_generator_by_its_uri(test_split_dir, 
     document = json.loads(capsys.readouterr().out)
     assert document["kind"] == "generator" and Path(document["model"]) == pretrained_dir() / "generator"
     assert document["num_items"] == 2 and document["num_generated"] == 20
+    # Without --model: the shipped generator too.
+    assert main(["metrics", "--data", str(test_split_dir), "--items", "2", "--n", "10", "--json"]) == 0
+    assert Path(json.loads(capsys.readouterr().out)["model"]) == pretrained_dir() / "generator"
+
+
+def test_a_model_folder_without_the_checkpoint_is_named_with_the_folders_it_needs(tmp_path):
+    (tmp_path / "evaluator").mkdir()
+    with pytest.raises(checkpoints.CheckpointError, match=r"no generator or ffhnet checkpoint in .*generator/ or ffhnet/"):
+        checkpoints.checkpoint_folder(tmp_path, ("generator", "ffhnet"))
+    assert checkpoints.checkpoint_folder(None, ("generator", "ffhnet")) == pretrained_dir() / "generator"
+    assert checkpoints.checkpoint_folder("pretrained", "ffhnet") == pretrained_dir() / "ffhnet"
 
 
 def test_model_options_take_the_pretrained_uri(tmp_path, capsys):

@@ -10,9 +10,8 @@ from pathlib import Path
 
 from dexdrake.cli.arguments import check_device, device, int_range, model_path, positive_int, seed
 
-# Sub-directories of a training --out directory that hold a generator, in the order they are tried.
+# The folders of a model folder that hold a generator, in the order they are tried.
 GENERATOR_DIRECTORIES = ("generator", "ffhnet")
-
 
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
@@ -26,9 +25,8 @@ def register(subparsers) -> None:
     parser.add_argument("--data", required=True, help="dataset directory (HDF5 shards; for evaluator a proposal "
                         "dataset, or several separated by commas)")
     parser.add_argument("--model", type=model_path, default=None,
-                        help="a generator/ffhnet checkpoint (a path or pretrained://NAME), or a training --out directory "
-                             "(required for generator); "
-                             "evaluator: an evaluator checkpoint or a model folder with evaluator/ (default: the shipped model)")
+                        help="generator: a generator/ffhnet checkpoint (a path or pretrained://NAME) or a model folder "
+                             "with generator/ or ffhnet/ (default: the shipped generator); evaluator: an evaluator checkpoint or a model folder with evaluator/ (default: the shipped model)")
     parser.add_argument("--criterion", choices=("lifted", "risen"), default="lifted",
                         help="evaluator only: success = lifted and held (default) or the paper's rise > 15 cm")
     parser.add_argument("--report", default=None, metavar="FILE",
@@ -44,18 +42,6 @@ def register(subparsers) -> None:
     parser.set_defaults(handler=run)
 
 
-def resolve_generator(model: Path) -> Path:
-    """The checkpoint directory of the generator inside `model` (or `model` itself)."""
-    from dexdrake.errors import DexdrakeError
-
-    if (model / "config.yaml").is_file():
-        return model
-    for name in GENERATOR_DIRECTORIES:
-        if (model / name / "config.yaml").is_file():
-            return model / name
-    raise DexdrakeError(f"no generator checkpoint in {model}; pass a directory with generator/ or ffhnet/ (dexdrake train)")
-
-
 def run(args) -> int:
     import torch
 
@@ -65,9 +51,7 @@ def run(args) -> int:
     check_device(args.device)
     if args.what == "evaluator":
         return _run_evaluator(args)
-    if args.model is None:
-        raise DexdrakeError("dexdrake metrics needs --model DIR (a generator/ffhnet checkpoint or a training --out directory)")
-    path = resolve_generator(Path(args.model))
+    path = checkpoints.checkpoint_folder(args.model, GENERATOR_DIRECTORIES)
     kind, _, _ = checkpoints.read_config(path)
     if kind not in ("generator", "ffhnet"):
         raise DexdrakeError(f"{path} holds a {kind} checkpoint; metrics need a generator or an ffhnet checkpoint")

@@ -25,6 +25,7 @@ from torch import nn
 
 from dexdrake.errors import DexdrakeError
 from dexdrake.learning import networks
+from dexdrake.paths import pretrained_dir, resolve_package_uri
 
 FORMAT_VERSION = 1
 WEIGHTS_FILE = "weights.pt"
@@ -130,17 +131,20 @@ def _write_config(directory: Path, document: dict) -> None:
     os.replace(temporary, directory / CONFIG_FILE)
 
 
-def checkpoint_folder(model, kind: str) -> Path:
-    """The checkpoint of `kind` that `model` names: a checkpoint folder (with config.yaml), a model folder
-    holding ``kind``/ (as `dexdrake train all` writes), a ``pretrained://NAME`` URI, or None / "pretrained"
-    (the shipped model's). CheckpointError when there is none."""
-    from dexdrake.paths import pretrained_dir, resolve_package_uri  # lazy: paths is light, but keep the graph flat
-
+def checkpoint_folder(model, kinds: str | tuple[str, ...]) -> Path:
+    """The checkpoint that `model` names: a checkpoint folder (with config.yaml), a model folder holding one
+    of ``kinds``/ (as `dexdrake train all` writes; tried in order), a ``pretrained://NAME`` URI, or None /
+    "pretrained" (the shipped model's). CheckpointError when there is none."""
+    kinds = (kinds,) if isinstance(kinds, str) else tuple(kinds)
     directory = pretrained_dir() if model is None or str(model) == "pretrained" else resolve_package_uri(str(model))
-    path = directory if (directory / CONFIG_FILE).is_file() else directory / kind
-    if not (path / CONFIG_FILE).is_file():
-        raise CheckpointError(f"no {kind} checkpoint in {directory}; pass a checkpoint folder ({kind}/) or a model folder with one")
-    return path
+    if (directory / CONFIG_FILE).is_file():
+        return directory
+    for kind in kinds:
+        if (directory / kind / CONFIG_FILE).is_file():
+            return directory / kind
+    folders = " or ".join(f"{kind}/" for kind in kinds)
+    raise CheckpointError(f"no {' or '.join(kinds)} checkpoint in {directory}; pass a checkpoint folder or a model "
+                          f"folder with {folders}")
 
 
 def set_fill_slots(directory, fill: bool = True) -> bool:
