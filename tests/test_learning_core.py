@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses as dc
 import json
 import warnings
 
@@ -19,6 +20,7 @@ from dexdrake.learning.inference import (
     FastEvaluator,
     FastGenerator,
     GraspModel,
+    GraspSampler,
     pull_back,
 )
 from dexdrake.learning.networks import (
@@ -275,6 +277,43 @@ def test_fast_evaluator_and_discriminator_match_naive(config):
     with torch.no_grad():
         naive = discriminator(features.expand(40, -1), R.reshape(40, 9), t, joints)
     _close(FastDiscriminator(discriminator)(features, R, t, joints), naive)
+
+
+def test_an_evaluator_that_reads_the_joints_folds_them_as_per_sample_inputs():
+    config = dc.replace(TINY_EVALUATOR, joint_inputs=12)
+    rows = 64
+    evaluator = make_non_trivial(
+        DexEvaluator(config),
+        lambda: (torch.rand(rows, TINY_BPS) * 0.2, torch.randn(rows, 9), torch.randn(rows, 3) * 0.1, torch.randn(rows, 12)),
+    )
+    features = torch.rand(TINY_BPS) * 0.2
+    R = rotations.quaternion_to_matrix(torch.randn(40, 4))
+    t = torch.randn(40, 3) * 0.1
+    joints = torch.randn(40, 12) * 0.3
+    with torch.no_grad():
+        naive = evaluator(features.expand(40, -1), R.reshape(40, 9), t, joints)
+        other_joints = evaluator(features.expand(40, -1), R.reshape(40, 9), t, joints.flip(0))
+    assert (naive - other_joints).abs().max() > 0.01  # the joints change the score
+    _close(FastEvaluator(evaluator)(features, R, t, joints), naive)
+    with pytest.raises(ValueError, match="reads 12 hand joints"):
+        evaluator(features.expand(40, -1), R.reshape(40, 9), t)
+    with pytest.raises(ValueError, match="reads 12 hand joints"):
+        FastEvaluator(evaluator)(features, R, t)
+    # The sampler hands every grasp's joints to it, on the folded path and the plain one alike.
+    grasps = GraspCandidates.unscored(R.numpy().astype(np.float64), t.numpy().astype(np.float64),
+                                      joints.numpy().astype(np.float64), frame="centroid")
+    for fast in (True, False):
+        scores = GraspSampler(scorer=evaluator, fast=fast, precision="float32").scores(features.numpy(), grasps)
+        np.testing.assert_allclose(scores, torch.sigmoid(naive).numpy(), atol=1e-5)
+    # The paper's evaluator (the pose alone) ignores joints it is given.
+    pose_only = make_non_trivial(
+        DexEvaluator(TINY_EVALUATOR),
+        lambda: (torch.rand(rows, TINY_BPS) * 0.2, torch.randn(rows, 9), torch.randn(rows, 3) * 0.1),
+    )
+    with torch.no_grad():
+        torch.testing.assert_close(pose_only(features.expand(40, -1), R.reshape(40, 9), t, joints),
+                                   pose_only(features.expand(40, -1), R.reshape(40, 9), t))
+    torch.testing.assert_close(FastEvaluator(pose_only)(features, R, t, joints), FastEvaluator(pose_only)(features, R, t))
 
 
 def test_fused_onednn_path_matches_the_addmm_path():

@@ -332,6 +332,48 @@ def test_evaluator_separates_positives_from_negatives():
     assert metrics.roc_auc(scores.numpy(), batch["label"].numpy()) >= 0.9
 
 
+def _grasps_whose_success_is_the_preshape(seed: int, count: int = 12, views: int = 4, bps_dim: int = 64):
+    """Records in which every pose is executed twice, once lifted and once failed: the lifted copy has its
+    first joint open (+0.3 rad), the failed one closed (-0.3 rad). The pose alone cannot tell them apart."""
+    rng = np.random.default_rng(seed)
+    records = []
+    for index in range(count):
+        poses = 20
+        R = toy._random_rotations(poses, rng)
+        p = rng.normal(size=(poses, 3)) * 0.04
+        joints = rng.normal(size=(2 * poses, 12)) * 0.05
+        joints[:poses, 0] += 0.3
+        joints[poses:, 0] -= 0.3
+        records.append(dataset.ObjectRecord(
+            name=f"preshape_{index}", split="train", grasp_rotations=np.concatenate([R, R]),
+            grasp_translations=np.concatenate([p, p]), grasp_joints=joints,
+            grasp_outcomes=["lifted"] * poses + ["dropped"] * poses,
+            view_bps=rng.uniform(0, 0.2, (views, bps_dim)).astype(np.float16),
+            view_X_CO=np.tile(np.eye(4), (views, 1, 1)), seed=index,
+        ))
+    return records
+
+
+def test_an_evaluator_that_reads_the_joints_learns_what_the_preshape_decides():
+    # Lifted and failed grasps only (no perturbed positives, which the pose alone would tell apart).
+    mix = dataset.EvaluatorMix(positive_fraction=0.5, failure_fraction=0.5, hard_negative_fraction=0.0)
+    held_out = dataset.EvaluatorTrainingSet(_grasps_whose_success_is_the_preshape(seed=2, count=4), seed=3, mix=mix)
+    batch = held_out.batch(np.arange(len(held_out)))
+    assert batch["joints"].shape == (len(held_out), 12)
+    auc = {}
+    for joint_inputs in (0, 12):
+        run = training.train_evaluator(
+            dataset.EvaluatorTrainingSet(_grasps_whose_success_is_the_preshape(seed=1), seed=0, mix=mix),
+            config=training.TrainingConfig(epochs=12, **FAST),
+            network_config=EvaluatorConfig(bps_dim=64, joint_inputs=joint_inputs, **SMALL),
+        )
+        network = run.networks["evaluator"].eval()
+        with torch.no_grad():
+            scores = network(batch["bps"], batch["rotation"], batch["translation"], batch["joints"])
+        auc[joint_inputs] = metrics.roc_auc(scores.numpy(), batch["label"].numpy())
+    assert auc[12] >= 0.95 and auc[0] <= 0.7, auc
+
+
 def test_vae_trains_and_reduces_reconstruction_error(toy_train):
     from dexdrake.learning.networks import FFHNetConfig
 

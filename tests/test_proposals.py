@@ -76,14 +76,15 @@ def test_report_picks_against_the_oracle_for_perfect_and_reversed_scores():
     # The scorer sees each grasp in its own scene's centroid frame: R_CG = R_CO R_OG.
     seen = []
 
-    def scorer(bps, rotation, translation):
-        seen.append((bps.copy(), rotation.copy()))
+    def scorer(bps, rotation, translation, joints):
+        seen.append((bps.copy(), rotation.copy(), joints.copy()))
         return np.zeros(len(bps))
 
     score_proposals(proposals[:1], scorer)
-    bps, rotation = seen[0]
+    bps, rotation, joints = seen[0]
     p = proposals[0]
     np.testing.assert_allclose(bps, p.record.view_bps[p.grasp_view])
+    np.testing.assert_allclose(joints, p.record.grasp_joints)  # each grasp's own preshape
     expected = p.record.view_X_CO[p.grasp_view, :3, :3] @ p.record.grasp_rotations
     np.testing.assert_allclose(rotation.reshape(-1, 3, 3), expected, atol=1e-6)
 
@@ -170,6 +171,20 @@ def test_recipe_keys_and_train_evaluator_with_proposals_store_them(tmp_path, cap
     report = json.loads(capsys.readouterr().out)
     assert code == 0 and report["objects"] == ["z_00"] and report["pools"]["all"]["scenes"] == 2
     assert (tmp_path / "report.md").read_text().startswith("# Evaluator")
+
+    # An evaluator that reads the joints: trained, stored (config.yaml says so; the pose-only one's stays
+    # without the key) and scored on the proposals with each grasp's joints.
+    with pytest.raises(DexdrakeError, match="--reads-joints applies to `train evaluator` only"):
+        recipes.load_recipe("gan", overrides={"reads_joints": True})
+    code = main(["train", "evaluator", "--data", str(tmp_path / "data"), "--out", str(tmp_path / "joints"),
+                 "--proposals", str(tmp_path / "props"), "--reads-joints", "--epochs", "1", "--batch-size", "8",
+                 "--hidden-width", "8", "--block-width", "8", "--no-progress", "--json"])
+    assert code == 0 and json.loads(capsys.readouterr().out)["recipe"]["reads_joints"] is True
+    assert checkpoints.load(tmp_path / "joints" / "evaluator", "evaluator").config.joint_inputs == 12
+    assert "joint_inputs: 12" in (tmp_path / "joints" / "evaluator" / "config.yaml").read_text()
+    assert "joint_inputs" not in (tmp_path / "run" / "evaluator" / "config.yaml").read_text()
+    code = main(["metrics", "evaluator", "--data", str(tmp_path / "props"), "--model", str(tmp_path / "joints"), "--json"])
+    assert code == 0 and json.loads(capsys.readouterr().out)["pools"]["all"]["scenes"] == 2
 
 
 def test_proposal_shards_read_back_with_their_scenes_and_proposers(tmp_path):

@@ -25,7 +25,7 @@ RECIPE_FLAGS = {
     "checkpoint_every": "checkpoint_every", "distance_losses": "distance_losses", "distance_target": "distance_target",
     "latent_samples": "latent_samples", "positives_per_item": "positives_per_item",
     "samples_per_view": "samples_per_view", "approach_negatives": "approach_negatives", "mix_poses": "mix_poses",
-    "proposals": "proposals", "proposal_share": "proposal_share",
+    "proposals": "proposals", "proposal_share": "proposal_share", "reads_joints": "reads_joints",
     "hidden_width": "hidden_width", "block_width": "block_width", "threads": "threads",
 }
 
@@ -78,6 +78,9 @@ def register(subparsers) -> None:
     parser.add_argument("--approach-negatives", type=fraction, default=None, metavar="FRACTION",
                         help="evaluator only: share of the hard negatives made by pushing a lifted grasp 2-5 cm "
                              "into the object along its approach axis (default 0, the paper's mix)")
+    parser.add_argument("--reads-joints", action="store_const", const=True, default=None,
+                        help="evaluator only: the evaluator reads each grasp's 12 joints beside its pose (default: "
+                             "the pose alone, the paper's)")
     parser.add_argument("--proposals", default=None, metavar="DIR",
                         help="evaluator only: a proposal dataset (dexdrake datagen --proposals; several separated by "
                              "commas) whose executed proposals of the split's objects join the mix, paired with their "

@@ -55,7 +55,7 @@ def kind_of(network: nn.Module) -> str:
 # Config fields added after checkpoints were first written, left out of config.yaml while they hold these
 # defaults: a checkpoint saved again keeps its bytes (and so its fingerprint, which a proposal dataset's plan
 # records: dexdrake.datagen.proposals.model_fingerprint).
-LATER_FIELD_DEFAULTS = {"fill_slots": False}
+LATER_FIELD_DEFAULTS = {"fill_slots": False, "joint_inputs": 0}
 
 
 def _config_to_dict(config) -> dict:

@@ -611,7 +611,7 @@ class EvaluatorTrainingSet(_TrainingSet):
     each epoch, so every proposal is seen about equally often. `is_proposal` (len,) says which items are.
     """
 
-    keys = ("bps", "rotation", "translation", "label")
+    keys = ("bps", "rotation", "translation", "joints", "label")
     # The proposal share when `proposals` are given without one (issue 10: at least 30 %).
     DEFAULT_PROPOSAL_SHARE = 0.3
 
@@ -651,6 +651,7 @@ class EvaluatorTrainingSet(_TrainingSet):
         self._proposal_view = np.concatenate([p.grasp_view + offset for p, offset in zip(proposals, view_offsets)])
         self._proposal_R_OG = np.concatenate([p.record.grasp_rotations for p in proposals]).astype(np.float64)
         self._proposal_p_OG = np.concatenate([p.record.grasp_translations for p in proposals]).astype(np.float64)
+        self._proposal_joints = np.concatenate([p.record.grasp_joints for p in proposals]).astype(np.float32)
         self._proposal_label = np.concatenate([p.record.positive_mask for p in proposals]).astype(np.float64)
         self._proposal_X_CO = np.concatenate([p.record.view_X_CO for p in proposals])
         self._proposal_bps = np.concatenate([p.record.view_bps.astype(np.float32) for p in proposals])
@@ -672,12 +673,13 @@ class EvaluatorTrainingSet(_TrainingSet):
         views = self._proposal_view[picks]
         R_CG, p_CG = _centroid_frame(self._proposal_X_CO[views], self._proposal_R_OG[picks], self._proposal_p_OG[picks])
         extra = {"view": len(self.view_object) + views, "rotation": R_CG.reshape(-1, 9), "translation": p_CG,
-                 "label": self._proposal_label[picks], "_proposal": np.ones(wanted, dtype=bool)}
+                 "joints": self._proposal_joints[picks], "label": self._proposal_label[picks],
+                 "_proposal": np.ones(wanted, dtype=bool)}
         return {key: np.concatenate([columns[key], extra[key]]) for key in columns}
 
     def _draw_base(self, rng: np.random.Generator) -> dict:
         first_view = np.concatenate([[0], np.cumsum([r.num_views for r in self.objects])])
-        columns = {"view": [], "R_OG": [], "p_OG": [], "label": []}
+        columns = {"view": [], "R_OG": [], "p_OG": [], "joints": [], "label": []}
         for k, record in enumerate(self.objects):
             total = max(record.num_grasps, record.num_views)
             positives = np.flatnonzero(record.positive_mask)
@@ -701,9 +703,12 @@ class EvaluatorTrainingSet(_TrainingSet):
             picks = np.concatenate([pick_pos, pick_fail])
             columns["R_OG"] += [record.grasp_rotations[picks].astype(np.float64), R_hard]
             columns["p_OG"] += [record.grasp_translations[picks].astype(np.float64), p_hard]
+            # A hard negative keeps the joints of the positive it perturbs.
+            columns["joints"] += [record.grasp_joints[picks].astype(np.float32), record.grasp_joints[pick_hard].astype(np.float32)]
             columns["label"] += [np.ones(n_pos), np.zeros(n_fail), np.zeros(n_hard)]
             columns["view"].append(first_view[k] + rng.integers(0, record.num_views, n_pos + n_fail + n_hard))
         views = np.concatenate(columns["view"])
         R_CG, p_CG = _centroid_frame(self.view_X_CO[views], np.concatenate(columns["R_OG"]), np.concatenate(columns["p_OG"]))
-        return {"view": views, "rotation": R_CG.reshape(-1, 9), "translation": p_CG, "label": np.concatenate(columns["label"])}
+        return {"view": views, "rotation": R_CG.reshape(-1, 9), "translation": p_CG,
+                "joints": np.concatenate(columns["joints"]), "label": np.concatenate(columns["label"])}
 

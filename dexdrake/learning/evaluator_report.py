@@ -48,7 +48,8 @@ def roc_auc(scores, labels) -> float:
 def score_proposals(proposals, scorer: Callable, batch: int = 4096) -> list[np.ndarray]:
     """Per ProposalRecord, the scorer's scores (G,) of its grasps, each in its scene view's centroid frame.
 
-    scorer(bps (B, D) float32, rotation (B, 9) row-major R_CG, translation (B, 3) p_CG) -> (B,) scores."""
+    scorer(bps (B, D) float32, rotation (B, 9) row-major R_CG, translation (B, 3) p_CG, joints (B, 12) rad)
+    -> (B,) scores."""
     from dexdrake.learning.dataset import _centroid_frame  # lazy: this module is pure numpy (docstring)
 
     out = []
@@ -61,7 +62,9 @@ def score_proposals(proposals, scorer: Callable, batch: int = 4096) -> list[np.n
             rows = slice(start, start + batch)
             scores[rows] = np.asarray(scorer(record.view_bps[p.grasp_view[rows]].astype(np.float32),
                                              R_CG[rows].reshape(-1, 9).astype(np.float32),
-                                             p_CG[rows].astype(np.float32)), dtype=np.float64).reshape(-1)
+                                             p_CG[rows].astype(np.float32),
+                                             record.grasp_joints[rows].astype(np.float32)),
+                                      dtype=np.float64).reshape(-1)
         out.append(scores)
     return out
 
@@ -124,10 +127,10 @@ def evaluator_scorer(network, device: str = "cpu") -> Callable:
 
     network = network.to(device).eval()
 
-    def scorer(bps, rotation, translation):
+    def scorer(bps, rotation, translation, joints):
         with torch.no_grad():
             logits = network(torch.as_tensor(bps, device=device), torch.as_tensor(rotation, device=device),
-                             torch.as_tensor(translation, device=device))
+                             torch.as_tensor(translation, device=device), torch.as_tensor(joints, device=device))
         return torch.sigmoid(logits.reshape(-1)).cpu().numpy()
 
     return scorer

@@ -328,7 +328,11 @@ class FastEvaluator(_FastStack):
     def __init__(self, module: networks.DexEvaluator, precision: str = "float32"):
         if not isinstance(module, networks.DexEvaluator):
             raise TypeError(f"FastEvaluator needs a DexEvaluator, got {type(module).__name__}")
-        self._init_from(module, [module.rb1, module.rb2, module.rb3], per_sample_dim=12, precision=precision)
+        joint_inputs = module.config.joint_inputs
+        self._init_from(module, [module.rb1, module.rb2, module.rb3], per_sample_dim=12 + joint_inputs,
+                        precision=precision)
+        # Hand joints read beside the pose (EvaluatorConfig.joint_inputs; 0: the pose alone).
+        self.joint_inputs = joint_inputs
 
     def _init_from(self, module, blocks, per_sample_dim: int, precision: str):
         config = module.config
@@ -347,8 +351,9 @@ class FastEvaluator(_FastStack):
         return torch.addmm(self.output_bias, x.to(self.output_bias.dtype), self.output_weight_t).squeeze(-1)
 
     @torch.inference_mode()
-    def forward(self, bps, rotation, translation) -> torch.Tensor:
-        """bps (bps_dim,) or (B, bps_dim), rotation (M, 9) or (M, 3, 3), translation (M, 3) -> logits (M,)."""
+    def forward(self, bps, rotation, translation, joints=None) -> torch.Tensor:
+        """bps (bps_dim,) or (B, bps_dim), rotation (M, 9) or (M, 3, 3), translation (M, 3), joints (M, J)
+        -> logits (M,). The joints are ignored unless the evaluator reads them (joint_inputs)."""
         dtype, device = self.output_bias.dtype, self.output_bias.device
         rotation = torch.as_tensor(rotation, dtype=dtype, device=device)
         translation = torch.as_tensor(translation, dtype=dtype, device=device)
@@ -356,7 +361,12 @@ class FastEvaluator(_FastStack):
         buffer = self.new_input(rows, device)
         width = self.blocks[0].out_width
         buffer[:, width : width + 9] = rotation.reshape(rows, 9)
-        buffer[:, width + 9 :] = translation
+        buffer[:, width + 9 : width + 12] = translation
+        if self.joint_inputs:
+            if joints is None or joints.shape[-1] != self.joint_inputs:
+                raise ValueError(f"this evaluator reads {self.joint_inputs} hand joints beside the pose; pass joints (M, "
+                                 f"{self.joint_inputs})")
+            buffer[:, width + 12 :] = torch.as_tensor(joints, dtype=dtype, device=device)
         return self._logits(bps, buffer[:, width:], buffer)
 
 
@@ -589,15 +599,13 @@ class GraspSampler:
         """(N,) float32 sigmoid of the scorer's logits for centroid-frame grasps (tensors on the device)."""
         if self.scorer_module is None:
             raise DexdrakeError("this GraspSampler has no scorer; pass an evaluator or a discriminator")
-        discriminator = isinstance(self.scorer_module, networks.DexDiscriminator)
+        # Both scorers take the joints (an evaluator of the pose alone ignores them).
         if self.fast_scorer is not None:
-            extra = (joints,) if discriminator else ()
-            logits = self.fast_scorer(bps_tensor, rotations, translations, *extra)
+            logits = self.fast_scorer(bps_tensor, rotations, translations, joints)
         else:
             with torch.inference_mode():
                 rows = bps_tensor.expand(rotations.shape[0], -1)
-                extra = (joints,) if discriminator else ()
-                logits = self.scorer_module(rows, rotations.reshape(-1, 9), translations, *extra)
+                logits = self.scorer_module(rows, rotations.reshape(-1, 9), translations, joints)
         return torch.sigmoid(logits).cpu().numpy()
 
     def sample(self, bps, num_samples: int, seed: int | None = None) -> GraspCandidates:

@@ -11,8 +11,9 @@ all inputs are expressed in the centroid frame of the object's point cloud, metr
                                  existence logits (B, K)
     DexDiscriminator.forward  bps (B, 4096), rotation (B, 9) row-major R_CG, translation (B, 3),
                               joints (B, 12) -> logits (B,)   (sigmoid gives P(real))
-    DexEvaluator.forward      bps (B, 4096), rotation (B, 9), translation (B, 3)
-                              -> logits (B,)   (sigmoid gives P(success)); it never sees the joints
+    DexEvaluator.forward      bps (B, 4096), rotation (B, 9), translation (B, 3)[, joints (B, 12)]
+                              -> logits (B,)   (sigmoid gives P(success)); the joints are read only
+                              when EvaluatorConfig.joint_inputs says so (the paper's reads the pose)
     FFHGenerator.forward      bps, rotation (B, 9), translation, joints
                               -> rotation_6d, translation, joints, mu (B, 5), logvar (B, 5)
 
@@ -115,6 +116,9 @@ class EvaluatorConfig:
     block_width: int = 512
     # Dropout probability after each residual block (training only).
     dropout: float = 0.3
+    # Hand joints read beside the pose: 0 = cat[bps, R, t], FFHNet's evaluator and the paper's; 12 = the
+    # grasp's joints too (its preshape), as the DexDiscriminator reads them.
+    joint_inputs: int = 0
 
 
 @dc.dataclass
@@ -397,12 +401,15 @@ class DexDiscriminator(nn.Module):
 
 
 class DexEvaluator(nn.Module):
-    """X0 = BN(cat[bps, R9, t]); rb1, dropout, rb2(cat[X0, x]), dropout, rb3(cat[X0, x]), dropout, Linear."""
+    """X0 = BN(cat[bps, R9, t(, joints)]); rb1, dropout, rb2(cat[X0, x]), dropout, rb3(cat[X0, x]), dropout,
+    Linear. The joints are part of X0 only with `EvaluatorConfig.joint_inputs`."""
 
     def __init__(self, config: EvaluatorConfig | None = None):
         super().__init__()
         self.config = config = config or EvaluatorConfig()
-        input_dim = config.bps_dim + ROTATION_MATRIX_DIM + TRANSLATION_DIM
+        if config.joint_inputs < 0:
+            raise ValueError(f"joint_inputs must be 0 or the hand's joint count, got {config.joint_inputs}")
+        input_dim = config.bps_dim + ROTATION_MATRIX_DIM + TRANSLATION_DIM + config.joint_inputs
         self.bn_input = nn.BatchNorm1d(input_dim)
         self.rb1 = ResBlock(input_dim, config.block_width, config.hidden_width)
         self.rb2 = ResBlock(input_dim + config.block_width, config.block_width, config.hidden_width)
@@ -411,14 +418,26 @@ class DexEvaluator(nn.Module):
         self.output = nn.Linear(config.block_width, 1)
         init_weights(self)
 
-    def forward(self, bps, rotation, translation) -> torch.Tensor:
-        """bps (B, bps_dim), rotation (B, 9) or (B, 3, 3), translation (B, 3) -> logits (B,)."""
+    def forward(self, bps, rotation, translation, joints=None) -> torch.Tensor:
+        """bps (B, bps_dim), rotation (B, 9) or (B, 3, 3), translation (B, 3), joints (B, J) -> logits (B,).
+        The joints are ignored unless the config reads them; then they are required."""
         rotation = rotation.reshape(rotation.shape[0], ROTATION_MATRIX_DIM)
-        x0 = self.bn_input(torch.cat((bps, rotation, translation), dim=1))
+        x0 = self.bn_input(torch.cat((bps, rotation, translation, *self.joint_columns(joints)), dim=1))
         x = self.dropout(self.rb1(x0))
         x = self.dropout(self.rb2(torch.cat((x0, x), dim=1)))
         x = self.dropout(self.rb3(torch.cat((x0, x), dim=1)))
         return self.output(x).squeeze(-1)
+
+    def joint_columns(self, joints) -> tuple:
+        """() for an evaluator of the pose alone, else (joints,) checked against `joint_inputs`."""
+        wanted = self.config.joint_inputs
+        if not wanted:
+            return ()
+        if joints is None:
+            raise ValueError(f"this evaluator reads {wanted} hand joints beside the pose (joint_inputs); pass joints")
+        if joints.shape[-1] != wanted:
+            raise ValueError(f"this evaluator reads {wanted} hand joints, got {joints.shape[-1]}")
+        return (joints,)
 
 
 class FFHEncoder(nn.Module):

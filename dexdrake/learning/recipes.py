@@ -79,6 +79,9 @@ class TrainingRecipe:
     proposals: typing.Optional[str] = None
     # evaluator only: the share (0-1, exclusive) of every epoch's items that are proposals (with `proposals`).
     proposal_share: float = 0.3
+    # evaluator only: it reads each grasp's 12 joints (its preshape) beside the pose
+    # (networks.EvaluatorConfig.joint_inputs); false: the paper's cat[bps, R, t].
+    reads_joints: bool = False
     # Pair each view with the grasps of every resting pose of its object (false: only its own pose's).
     mix_poses: bool = False
     # gan and vae: the generator's normalisation layers, "batch" (the paper's) or "layer" (per sample;
@@ -131,6 +134,7 @@ _ONLY_FOR = {
     "approach_negatives": (("evaluator",), "--approach-negatives"),
     "proposals": (("evaluator",), "--proposals"),
     "proposal_share": (("evaluator",), "--proposal-share"),
+    "reads_joints": (("evaluator",), "--reads-joints"),
 }
 
 

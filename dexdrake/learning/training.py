@@ -66,6 +66,7 @@ from dexdrake.learning.dataset import (
     GeneratorTrainingSet,
     ObjectRecord,
 )
+from dexdrake.learning.grasps import NUM_JOINTS
 from dexdrake.learning.networks import (
     DexDiscriminator,
     DexEvaluator,
@@ -511,7 +512,7 @@ class EvaluatorStrategy:
     def step(self, batch: dict, noise: torch.Generator) -> dict[str, float]:
         network, optimiser = self.networks["evaluator"], self.optimisers["evaluator"]
         optimiser.zero_grad(set_to_none=True)
-        logits = network(batch["bps"], batch["rotation"], batch["translation"])
+        logits = network(batch["bps"], batch["rotation"], batch["translation"], batch["joints"])
         loss = F.binary_cross_entropy_with_logits(logits, batch["label"])
         loss.backward()
         optimiser.step()
@@ -849,4 +850,5 @@ def train_recipe(recipe, objects: list[ObjectRecord], bps_dim: int, out_dir=None
     share = recipe.proposal_share if proposals else None
     return train_evaluator(EvaluatorTrainingSet(objects, seed=recipe.seed, mix=mix, proposals=proposals,
                                                 proposal_share=share), out_dir, config,
-                           EvaluatorConfig(bps_dim=bps_dim, **widths), resume=resume, metadata=metadata)
+                           EvaluatorConfig(bps_dim=bps_dim, joint_inputs=NUM_JOINTS if recipe.reads_joints else 0,
+                                           **widths), resume=resume, metadata=metadata)
