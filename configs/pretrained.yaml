@@ -1,22 +1,29 @@
 # The recipes of the shipped model (dexdrake/learning/pretrained/, its README is the model card): one
-# named recipe per network folder, each the settings of one `dexdrake train` run on datasets/sim_train_v2
-# (the datasheet lift trial's data, docs/dataset.md).
+# named recipe per network folder, each the settings of one `dexdrake train` run on datasets/sim_train_v3
+# (the half-space table trial's data, docs/dataset.md).
 #
-#   dexdrake datagen --out datasets/sim_train_v2 --render-views          # the view cache, ~12 min, once
-#   dexdrake train all --data datasets/sim_train_v2 --out runs/model --config configs/pretrained.yaml
+#   dexdrake datagen --out datasets/sim_train_v3 --render-views          # the view cache, ~5 min, once
+#   dexdrake train all --data datasets/sim_train_v3 --out runs/model --config configs/pretrained.yaml
 #
 # writes the whole model folder (generator/, discriminator/, evaluator/, ffhnet/; the runs under
-# runs/model/runs/NAME; about 50 + 45 + 40 minutes on one thread each, the first two side by side). The
-# evaluator learns from executed proposals of a generator of this file's `generator` recipe, labelled
-# before it trains (the shipped evaluator's: datasets/proposals_train and datasets/proposals_parts_train):
+# runs/model/runs/NAME; about 60 + 52 + 45 minutes on one thread each, side by side on two cores: 65 min).
+# The evaluator learns from executed proposals of a generator of this file's `generator` recipe, labelled
+# before it trains (the shipped evaluator's: datasets/proposals_train_v3 and datasets/proposals_parts_train_v3,
+# with the guarded approach that goes on up to 2 cm past the grasp until contact):
 #
-#   dexdrake train gan --data datasets/sim_train_v2 --out runs/model/runs/generator \
+#   dexdrake train gan --data datasets/sim_train_v3 --out runs/model/runs/generator \
 #       --config configs/pretrained.yaml --config_name generator [--resume]
-#   dexdrake datagen --proposals runs/model/runs/generator --split train --out datasets/proposals_train \
-#       --workers 2                                   # 40 scenes x (8 generated + 4 heuristic) per object
-#   dexdrake datagen --proposals runs/model/runs/generator --split train --out datasets/proposals_parts_train \
-#       --workers 2 --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10
-#   dexdrake train all --data datasets/sim_train_v2 --out runs/model --config configs/pretrained.yaml --resume
+#   dexdrake datagen --proposals runs/model/runs/generator --split train --out datasets/proposals_train_v3 \
+#       --workers 2 --approach-overshoot 0.02         # 40 scenes x (8 generated + 4 heuristic) per object
+#   dexdrake datagen --proposals runs/model/runs/generator --split train --out datasets/proposals_parts_train_v3 \
+#       --workers 2 --approach-overshoot 0.02 --generated-per-scene 0 --heuristic-per-scene 0 \
+#       --part-aimed-per-scene 8 --scenes-per-object 10
+#   dexdrake train all --data datasets/sim_train_v3 --out runs/model --config configs/pretrained.yaml --resume
+#
+# (scripts/retrain.sh MINUTES runs these steps across working sessions.) The set generator's samples past
+# its existing slots are its other slots by probability (fill_slots), set in the shipped generator/
+# config.yaml after training: `python -c 'from dexdrake.learning.checkpoints import set_fill_slots;
+# set_fill_slots("runs/model/generator")'`.
 #
 #   dexdrake bench gate --steps 6000                  # the fitting gate of the generator recipe (passes)
 #
@@ -55,7 +62,7 @@ generator:
 # what it will be shown (issue 10, part 3; docs/training.md).
 evaluator:
   model: evaluator
-  proposals: datasets/proposals_train,datasets/proposals_parts_train
+  proposals: datasets/proposals_train_v3,datasets/proposals_parts_train_v3
   proposal_share: 0.3
   store_half: true
   epochs: 30
@@ -80,7 +87,7 @@ ffhnet:
   threads: 1
 
 # The vanilla cGAN of the ablation (not shipped; `train all` skips it): the paper's architecture with no
-# distance losses, the first data set's settings (not rerun on datasets/sim_train_v2).
+# distance losses, the first data set's settings (not rerun on datasets/sim_train_v2 or v3).
 cgan:
   model: gan
   distance_losses: false

@@ -46,8 +46,8 @@ CGAN_SUBDIR = "cgan/generator"
 # The committed dataset splits, as paths relative to the repository root (docs/dataset.md): the training
 # split the shipped model was trained on (its checkpoints' ``dataset``) and the test split its figures and
 # tests use. Shipping a model trained on another split changes these two names and nothing else in code.
-TRAINING_SPLIT = "datasets/sim_train_v2"
-TEST_SPLIT = "datasets/sim_test_v2"
+TRAINING_SPLIT = "datasets/sim_train_v3"
+TEST_SPLIT = "datasets/sim_test_v3"
 
 
 def pretrained_dir() -> Path:

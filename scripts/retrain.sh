@@ -121,10 +121,10 @@ wait_for_ffhnet() {
 # labelled; the model step waits for it and runs `train all` again (finished: it returns at once).
 evaluator_job=""
 recipes() {
-    # The committed recipes are the shipped model's (tests hold them to it), so its evaluator reads the
-    # earlier proposals; this run's copy reads the v3 ones. Ship it with that change.
+    # The committed recipes read the v3 proposals under datasets/; this run's copy reads them under
+    # $DATASETS (the same folder unless RETRAIN_DATASETS moves it, as the tests do).
     mkdir -p "$MODEL"
-    sed "s#^\(  proposals: \)datasets/proposals_train,datasets/proposals_parts_train\$#\1$DATASETS/proposals_train_v3,$DATASETS/proposals_parts_train_v3#" \
+    sed "s#^\(  proposals: \)datasets/proposals_train_v3,datasets/proposals_parts_train_v3\$#\1$DATASETS/proposals_train_v3,$DATASETS/proposals_parts_train_v3#" \
         "$CONFIG" > "$MODEL/recipes.yaml"
     grep -q "proposals_train_v3,$DATASETS/proposals_parts_train_v3" "$MODEL/recipes.yaml" \
         || { log "$CONFIG's evaluator proposals are not the ones this script replaces; edit it"; exit 2; }

@@ -12,7 +12,7 @@ geodesic angle between R_CG and the positive's, deg; both conditions on the same
 is pointless while an objective cannot fit this much; `dexdrake bench gate` prints the figures and the
 slow test in tests/test_gate.py holds the targets.
 
-    record = load_group("datasets/sim_train_v2", "spray_bottle_00@pose0")
+    record = load_group("datasets/sim_train_v3", "spray_bottle_00@pose0")
     result = run_gate(record, recipe, steps=800)      -> GateResult (scores, steps, seconds)
     scores = gate_scores(generator, record)           -> GateScores of any trained generator
 """

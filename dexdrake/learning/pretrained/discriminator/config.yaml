@@ -10,7 +10,7 @@ metadata:
   distance_target: chamfer
   latent_samples: 2
   pull_back_distance: 0.0
-  dataset: datasets/sim_train_v2
+  dataset: datasets/sim_train_v3
   split: train
   views_paired_by_pose: true
   recipe:

@@ -6,10 +6,10 @@ config:
   block_width: 512
   dropout: 0.3
 metadata:
-  dataset: datasets/sim_train_v2
+  dataset: datasets/sim_train_v3
   split: train
   views_paired_by_pose: true
-  proposal_grasps: 34630
+  proposal_grasps: 36998
   recipe:
     model: evaluator
     split: train
@@ -26,7 +26,7 @@ metadata:
     positives_per_item: 16
     samples_per_view: 1
     approach_negatives: 0.0
-    proposals: datasets/proposals_train,datasets/proposals_parts_train
+    proposals: datasets/proposals_train_v3,datasets/proposals_parts_train_v3
     proposal_share: 0.3
     mix_poses: false
     normalization: batch

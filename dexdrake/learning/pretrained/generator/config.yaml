@@ -8,12 +8,13 @@ config:
   num_joints: 12
   normalization: layer
   slots: 128
+  fill_slots: true
 metadata:
   distance_losses: true
   distance_target: chamfer
   latent_samples: 2
   pull_back_distance: 0.0
-  dataset: datasets/sim_train_v2
+  dataset: datasets/sim_train_v3
   split: train
   views_paired_by_pose: true
   recipe:
