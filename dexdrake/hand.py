@@ -160,11 +160,17 @@ def _finger_command_to_joints(finger: str, command: np.ndarray) -> np.ndarray:
 
 
 def _finger_joints_to_command(finger: str, joints: np.ndarray) -> np.ndarray:
+    # The contact-free path in (joint_1, joint_2) has two legs: joint_1 closing with joint_2 at lo2, then
+    # joint_2 closing with joint_1 at hi1. The command is that of the leg nearer the (clipped) joints: a
+    # half-open joint_1 with joint_2 a hair above lo2 (a generator's output) is a half-open finger, not a
+    # finger whose joint_1 must first close to its limit.
     (lo1, hi1), (lo2, hi2), _ = _finger_limits(finger)
     from_joint_1 = COMMAND_JOINT_2_START * np.clip((joints[..., 0] - lo1) / (hi1 - lo1), 0.0, 1.0)
     phase_2 = np.clip((joints[..., 1] - lo2) / (hi2 - lo2), 0.0, 1.0)
     from_joint_2 = COMMAND_JOINT_2_START + (COMMAND_MAX - COMMAND_JOINT_2_START) * phase_2
-    return np.where(phase_2 > 0.0, from_joint_2, from_joint_1)
+    off_first_leg = np.abs(joints[..., 1] - lo2)
+    off_second_leg = np.abs(hi1 - joints[..., 0])
+    return np.where(off_second_leg < off_first_leg, from_joint_2, from_joint_1)
 
 
 def command_to_joints(finger_a, finger_b, finger_c, scissor) -> np.ndarray:
@@ -195,9 +201,15 @@ def joints_to_command(q) -> np.ndarray:
     """Robotiq commands [A, B, C, S] (floats in 0..255) for joint angles q (..., 12) in JOINT_NAMES order.
 
     The inverse of ``command_to_joints`` on its image (exact up to rounding); any other q is first
-    clipped to the limits, then each finger's command is read from joint_2 once joint_2 has left 0
-    and from joint_1 otherwise (joint_3 is ignored), and S from the mean of palm_finger_1 and
-    -palm_finger_2. Round to integers for the wire.
+    clipped to the limits, then each finger's command is that of the nearest point of its contact-free
+    path in (joint_1, joint_2) (joint_3 is ignored): read from joint_1 while joint_2 is nearer its open
+    limit than joint_1 is to its closed one, else from joint_2. S comes from the mean of palm_finger_1
+    and -palm_finger_2. Round to integers for the wire.
+
+    Until session 20 a finger's command was read from joint_2 as soon as joint_2 left 0, so the
+    generators' preshapes (joint_2 a few mrad above 0 at a half-open joint_1, 88 % of the v3 generator's
+    proposals) asked for joint_1 fully closed: the diagram's hand closed those fingers' joint_1 to its
+    limit while it moved to the pre-grasp, and the lift trial closed joint_1 and joint_2 together.
     """
     joints = clip_to_limits(q)
     out = np.zeros(joints.shape[:-1] + (4,))

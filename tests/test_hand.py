@@ -173,6 +173,25 @@ def test_command_joints_command_round_trip():
         np.testing.assert_allclose(hand.command_to_joints(*hand.joints_to_command(joints)), joints, atol=1e-12)
 
 
+def test_a_half_open_finger_with_joint_2_a_hair_above_zero_is_commanded_half_open():
+    # A generated preshape: every joint_1 at ~0.3 rad, joint_2 a few mrad closed (network output noise).
+    joints = hand.command_to_joints(30.0, 36.0, 24.0, hand.SCISSOR_BASIC)
+    for finger in hand.FINGERS:
+        joints[hand.JOINT_NAMES.index(hand.FINGER_JOINTS[finger][1])] = 0.004
+    command = hand.joints_to_command(joints)
+    np.testing.assert_allclose(command, [30.0, 36.0, 24.0, hand.SCISSOR_BASIC], atol=1e-9)
+    # The free-motion joints of that command are the preshape but for the hair on joint_2.
+    np.testing.assert_allclose(hand.command_to_joints(*command), joints, atol=0.005)
+    # A finger whose joint_1 is nearly closed and joint_2 well on its way is on the second leg.
+    curled = hand.command_to_joints(128.0, 200.0, 128.0, hand.SCISSOR_BASIC)
+    curled[hand.JOINT_NAMES.index("finger_1_joint_1")] -= 0.01
+    assert hand.joints_to_command(curled)[1] == pytest.approx(200.0, abs=1e-6)
+    # The hand controller (AdaptiveHandController.preshape_state) starts it from this drive with an
+    # offset of a few mrad to fade out, not the 0.9 rad of a joint_1 that the drive says is closed.
+    offset = joints - hand.command_to_joints(*np.clip(command, 0.0, 255.0))
+    assert np.abs(offset).max() < 0.005
+
+
 def test_command_mapping_follows_the_public_coupling():
     j = hand.command_to_joints
     np.testing.assert_allclose(j(0, 0, 0, 0)[6:9], [hand.LOWER_LIMITS[6], 0.0, hand.UPPER_LIMITS[8]])
