@@ -118,6 +118,20 @@ def test_default_scenario_lifts_the_object():
     assert result.success is True and result.affordance is None
 
 
+def test_the_learned_scenario_lifts_the_can_with_the_shipped_model():
+    """scenarios/learned.yaml: the shipped DexGAN + evaluator. Its first grasp's fingers are half open with
+    joint_2 a few mrad off 0; commanded as closed fingers (before session 20) two of them shut on the way
+    to the pre-grasp and the can slipped out (docs/trials.md, section 7)."""
+    from dexdrake import hand
+    from dexdrake.pipeline import run
+
+    result = run(LoadScenario(filename=scenarios_dir() / "learned.yaml", scenario_name="DexGan"))
+    assert result.success is True and result.message.startswith("lifted"), result.message
+    proximal = [hand.JOINT_NAMES.index(hand.FINGER_JOINTS[finger][0]) for finger in hand.FINGERS]
+    assert np.all(result.grasp.joints[proximal] < 0.5 * hand.UPPER_LIMITS[proximal])  # a half-open preshape
+    assert np.all(hand.joints_to_command(result.grasp.joints)[:3] < hand.COMMAND_JOINT_2_START)
+
+
 def test_out_of_reach_ends_with_no_reachable_grasp():
     from dexdrake.pipeline import run
 
