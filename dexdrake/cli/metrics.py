@@ -13,6 +13,7 @@ from dexdrake.cli.arguments import check_device, device, int_range, model_path, 
 # The folders of a model folder that hold a generator, in the order they are tried.
 GENERATOR_DIRECTORIES = ("generator", "ffhnet")
 
+
 def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "metrics", help="MAGD and coverage of a generator on a held-out split",
@@ -26,7 +27,8 @@ def register(subparsers) -> None:
                         "dataset, or several separated by commas)")
     parser.add_argument("--model", type=model_path, default=None,
                         help="generator: a generator/ffhnet checkpoint (a path or pretrained://NAME) or a model folder "
-                             "with generator/ or ffhnet/ (default: the shipped generator); evaluator: an evaluator checkpoint or a model folder with evaluator/ (default: the shipped model)")
+                             "with generator/ or ffhnet/ (default: the shipped generator); evaluator: an evaluator checkpoint "
+                             "or a model folder with evaluator/ (default: the shipped model)")
     parser.add_argument("--criterion", choices=("lifted", "risen"), default="lifted",
                         help="evaluator only: success = lifted and held (default) or the paper's rise > 15 cm")
     parser.add_argument("--report", default=None, metavar="FILE",

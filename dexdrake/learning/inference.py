@@ -362,11 +362,8 @@ class FastEvaluator(_FastStack):
         width = self.blocks[0].out_width
         buffer[:, width : width + 9] = rotation.reshape(rows, 9)
         buffer[:, width + 9 : width + 12] = translation
-        if self.joint_inputs:
-            if joints is None or joints.shape[-1] != self.joint_inputs:
-                raise ValueError(f"this evaluator reads {self.joint_inputs} hand joints beside the pose; pass joints (M, "
-                                 f"{self.joint_inputs})")
-            buffer[:, width + 12 :] = torch.as_tensor(joints, dtype=dtype, device=device)
+        for columns in networks.evaluator_joint_columns(joints, self.joint_inputs):
+            buffer[:, width + 12 :] = torch.as_tensor(columns, dtype=dtype, device=device)
         return self._logits(bps, buffer[:, width:], buffer)
 
 

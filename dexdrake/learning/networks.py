@@ -430,14 +430,18 @@ class DexEvaluator(nn.Module):
 
     def joint_columns(self, joints) -> tuple:
         """() for an evaluator of the pose alone, else (joints,) checked against `joint_inputs`."""
-        wanted = self.config.joint_inputs
-        if not wanted:
-            return ()
-        if joints is None:
-            raise ValueError(f"this evaluator reads {wanted} hand joints beside the pose (joint_inputs); pass joints")
-        if joints.shape[-1] != wanted:
-            raise ValueError(f"this evaluator reads {wanted} hand joints, got {joints.shape[-1]}")
-        return (joints,)
+        return evaluator_joint_columns(joints, self.config.joint_inputs)
+
+
+def evaluator_joint_columns(joints, joint_inputs: int) -> tuple:
+    """The joints an evaluator with `joint_inputs` reads: () when 0, else (joints,) after checking their
+    width (ValueError naming it); the folded inference path shares it."""
+    if not joint_inputs:
+        return ()
+    if joints is None or joints.shape[-1] != joint_inputs:
+        got = "none" if joints is None else joints.shape[-1]
+        raise ValueError(f"this evaluator reads {joint_inputs} hand joints beside the pose (joint_inputs); got {got}")
+    return (joints,)
 
 
 class FFHEncoder(nn.Module):
