@@ -152,7 +152,7 @@ def read_proposals(directory, split: str | None = None) -> list[ProposalRecord]:
     order), sorted by object name; only `split`'s objects when given (DexdrakeError when none).
 
     `directory` may name several proposal datasets, as a list or one string separated by commas
-    ("datasets/proposals_train,datasets/proposals_parts_train"): an object's records of all of them
+    ("datasets/proposals_train_v3,datasets/proposals_parts_train_v3"): an object's records of all of them
     merge into one, in the order given."""
     directories = proposal_directories(directory)
     by_name: dict[str, list[ProposalRecord]] = {}
