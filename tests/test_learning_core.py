@@ -314,6 +314,9 @@ def test_an_evaluator_that_reads_the_joints_folds_them_as_per_sample_inputs():
         torch.testing.assert_close(pose_only(features.expand(40, -1), R.reshape(40, 9), t, joints),
                                    pose_only(features.expand(40, -1), R.reshape(40, 9), t))
     torch.testing.assert_close(FastEvaluator(pose_only)(features, R, t, joints), FastEvaluator(pose_only)(features, R, t))
+    # Only the pose alone or the hand's whole joint vector is an evaluator: a config saying 11 is refused.
+    with pytest.raises(ValueError, match="joint_inputs must be 0 .* or 12 .* got 11"):
+        DexEvaluator(dc.replace(TINY_EVALUATOR, joint_inputs=11))
 
 
 def test_fused_onednn_path_matches_the_addmm_path():

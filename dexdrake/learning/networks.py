@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from dexdrake.learning.grasps import NUM_JOINTS
 from dexdrake.learning.rotations import rotation_6d_to_matrix
 
 LEAKY_SLOPE = 0.2
@@ -407,8 +408,9 @@ class DexEvaluator(nn.Module):
     def __init__(self, config: EvaluatorConfig | None = None):
         super().__init__()
         self.config = config = config or EvaluatorConfig()
-        if config.joint_inputs < 0:
-            raise ValueError(f"joint_inputs must be 0 or the hand's joint count, got {config.joint_inputs}")
+        if config.joint_inputs not in (0, NUM_JOINTS):
+            raise ValueError(f"EvaluatorConfig.joint_inputs must be 0 (the pose alone) or {NUM_JOINTS} (the hand's "
+                             f"joints too), got {config.joint_inputs}")
         input_dim = config.bps_dim + ROTATION_MATRIX_DIM + TRANSLATION_DIM + config.joint_inputs
         self.bn_input = nn.BatchNorm1d(input_dim)
         self.rb1 = ResBlock(input_dim, config.block_width, config.hidden_width)
