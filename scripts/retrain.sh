@@ -136,6 +136,15 @@ wait_for_evaluator() {
 }
 trap 'wait_for_ffhnet; wait_for_evaluator' EXIT
 
+# The proposal steps label the generator step's run: without it (a fresh machine), a one-line error
+# instead of starting the evaluator's `train all` beside a datagen that cannot run.
+need_generator() {
+    [[ -e $GENERATOR/training_state.pt ]] && return 0
+    log "$GENERATOR has no generator run: run the generator step first, or label the shipped generator's"
+    log "proposals with \`dexdrake datagen --proposals pretrained ...\` (docs/training.md)"
+    return 1
+}
+
 # Each step's commands are joined by && : inside the `case ... esac || ...` below, `set -e` does not stop
 # at a failed command, so a step's status must be that of its first failure.
 for step in "${steps[@]}"; do
@@ -154,21 +163,26 @@ for step in "${steps[@]}"; do
             ffhnet_job=$!
             train "$GENERATOR" gan --data "$TRAIN" --config "$CONFIG" --config_name generator ;;
         proposals)
+            need_generator &&
             datagen "$DATASETS/proposals_train_v3" --proposals "$GENERATOR" --split train \
                 --approach-overshoot "$OVERSHOOT" &&
             datagen "$DATASETS/proposals_parts_train_v3" --proposals "$GENERATOR" --split train \
                 --approach-overshoot "$OVERSHOOT" --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
         test_proposals)
             wait_for_ffhnet
-            if complete "$DATASETS/proposals_train_v3" && complete "$DATASETS/proposals_parts_train_v3"; then
-                recipes
-                train "$MODEL" all --data "$TRAIN" --config "$MODEL/recipes.yaml" &
-                evaluator_job=$!
-            fi
-            datagen "$DATASETS/proposals_test_v3" --proposals "$GENERATOR" --split test --scenes-per-object 10 \
-                --approach-overshoot "$OVERSHOOT" &&
-            datagen "$DATASETS/proposals_parts_test_v3" --proposals "$GENERATOR" --split test \
-                --approach-overshoot "$OVERSHOOT" --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10 ;;
+            if need_generator; then
+                if complete "$DATASETS/proposals_train_v3" && complete "$DATASETS/proposals_parts_train_v3"; then
+                    recipes
+                    train "$MODEL" all --data "$TRAIN" --config "$MODEL/recipes.yaml" &
+                    evaluator_job=$!
+                fi
+                datagen "$DATASETS/proposals_test_v3" --proposals "$GENERATOR" --split test --scenes-per-object 10 \
+                    --approach-overshoot "$OVERSHOOT" &&
+                datagen "$DATASETS/proposals_parts_test_v3" --proposals "$GENERATOR" --split test \
+                    --approach-overshoot "$OVERSHOOT" --generated-per-scene 0 --heuristic-per-scene 0 --part-aimed-per-scene 8 --scenes-per-object 10
+            else
+                false
+            fi ;;
         model)
             wait_for_ffhnet
             wait_for_evaluator

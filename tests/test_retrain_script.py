@@ -169,3 +169,14 @@ def test_a_long_datagen_run_goes_in_slices_each_a_fresh_process(tmp_path):
     (tmp_path / "again").mkdir()
     result, calls = _run(tmp_path / "again", "30", "data", STUB_INCOMPLETE="sim_train_v3")
     assert result.returncode == 1 and len(calls) == 1
+
+
+def test_the_proposal_steps_refuse_without_the_generator_run(tmp_path):
+    # A fresh machine: no runs/model_v3 generator. Nothing starts (not the evaluator's `train all` in the
+    # background either), and the message says what to do instead.
+    for step in ("proposals", "test_proposals"):
+        result, calls = _run(tmp_path, "30", step)
+        assert result.returncode == 1 and calls == [], (step, calls)
+        assert "has no generator run: run the generator step first" in result.stderr
+        assert "dexdrake datagen --proposals pretrained" in result.stderr
+        assert f"step {step} is not finished" in result.stderr
