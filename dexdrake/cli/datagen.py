@@ -94,6 +94,17 @@ def register(subparsers) -> None:
     proposals.add_argument("--approach-overshoot", type=float_range(0.0, 0.1), default=None, metavar="M",
                            help="let that approach go on up to this far past each grasp until the hand meets the "
                                 f"object (m; default {PROPOSAL_FLAGS['approach_overshoot']}, dexdrake evaluate's)")
+    relabel = parser.add_argument_group(
+        "relabelling", "With --relabel: the proposal dataset in --out keeps its scenes and grasps, and the grasps of "
+        "--relabel-proposers in every shard labelled by an older execution (its meta_label_version) are executed "
+        "again with today's lift trial and hand commands, their outcomes and rises rewritten in place "
+        "(dexdrake.datagen.relabel). Resumable; takes --workers, --scheduler, --stop-after and --json only.")
+    relabel.add_argument("--relabel", action="store_true",
+                         help="relabel the proposal dataset in --out instead of generating data")
+    relabel.add_argument("--relabel-proposers", nargs="+", default=None, metavar="NAME",
+                         choices=("generator", "heuristic", "part"),
+                         help="the proposers whose grasps are executed again (default: all; the others keep "
+                              "their labels)")
     parser.add_argument("--stop-after", type=float_range(0.01, 1e6), default=None, metavar="MINUTES",
                         help="stop generating after this many minutes: the shards still running are dropped, the "
                              "finished ones kept (and compacted with --compact); the same command resumes")
@@ -123,6 +134,8 @@ def _run(args) -> int:
     if removed:
         print(f"dexdrake datagen: removed {len(removed)} temporary files an interrupted run left in {args.out}",
               file=sys.stderr)
+    if args.relabel or args.relabel_proposers is not None:
+        return _run_relabel(args)
     if args.render_views:
         from dexdrake.datagen.view_cache import render_view_cache
 
@@ -200,3 +213,43 @@ def _run_proposals(args, sources, view_config) -> int:
                               scheduler=args.scheduler, progress=not args.json or sys.stderr.isatty(),
                               stop_after=None if args.stop_after is None else 60.0 * args.stop_after)
     return _report(args, run_proposals(options), "proposal shards")
+
+
+# The flags a relabel run reads besides --out (argparse dest); any other given flag is refused by name.
+RELABEL_READS = {"out", "relabel", "relabel_proposers", "workers", "scheduler", "stop_after", "json", "handler", "command"}
+
+
+def _run_relabel(args) -> int:
+    """`dexdrake datagen --out DIR --relabel`: the proposal dataset's labels again (dexdrake.datagen.relabel)."""
+    from pathlib import Path
+
+    from dexdrake.datagen.relabel import RelabelOptions, run_relabel
+    from dexdrake.errors import DexdrakeError
+
+    if not args.relabel:
+        raise DexdrakeError("--relabel-proposers only applies to a relabel run; add --relabel")
+    defaults = vars(register_defaults())
+    given = sorted(f"--{dest.replace('_', '-')}" for dest, value in vars(args).items()
+                   if dest not in RELABEL_READS and dest in defaults and value != defaults[dest])
+    if given:
+        raise DexdrakeError(f"{', '.join(given)}: a relabel run keeps the dataset's plan and takes only --workers, "
+                            "--scheduler, --stop-after and --json; drop them")
+    options = RelabelOptions(out=Path(args.out), proposers=tuple(args.relabel_proposers or ("generator", "heuristic", "part")),
+                             workers=args.workers, scheduler=args.scheduler,
+                             progress=not args.json or sys.stderr.isatty(),
+                             stop_after=None if args.stop_after is None else 60.0 * args.stop_after)
+    summary = run_relabel(options)
+    relabel = summary["relabel"]
+    print(f"dexdrake datagen: relabelled {relabel['shards_relabelled']} shards ({relabel['trials']} trials of "
+          f"{', '.join(relabel['proposers'])}; {relabel['labels_changed']} outcomes changed), "
+          f"{relabel['shards_left']} left", file=sys.stderr)
+    return _report(args, summary, "shards")
+
+
+def register_defaults():
+    """The parsed defaults of `dexdrake datagen` (what a flag left out gives)."""
+    import argparse
+
+    subparsers = argparse.ArgumentParser().add_subparsers()
+    register(subparsers)
+    return subparsers.choices["datagen"].parse_args(["--out", "x"])

@@ -76,6 +76,11 @@ from dexdrake.paths import GENERATOR_SUBDIR, pretrained_dir
 # Bumped whenever the proposal labels change meaning (2: the lift trial's half-space table); a resumed
 # run regenerates shards of another version.
 PROPOSAL_GENERATOR_VERSION = "dexdrake-proposals/2"
+# The execution that labels the proposals, stored in every shard as meta_label_version (absent: 1).
+# Bumped when a change to the trial or to the hand's commands alters some outcomes without changing what a
+# proposal is; `dexdrake datagen --relabel` (dexdrake.datagen.relabel) brings older shards to it.
+# 2: session 20's preshape command (dexdrake.hand.joints_to_command, docs/trials.md section 7).
+LABEL_VERSION = 2
 # `--proposals pretrained`: the shipped model (dexdrake/learning/pretrained/).
 PRETRAINED = "pretrained"
 # Salts of the proposal run's random streams, so its scenes are not the grasp data's.
@@ -373,6 +378,7 @@ def generate_proposal_shard(spec: shard_lib.ShardSpec, settings: ProposalSetting
         "shard_seed": spec.seed, "stable_pose_index": spec.stable_pose_index, "yaw": spec.yaw,
         "requested_views": spec.num_views, "views": record.num_views, "trials": record.num_grasps,
         "model_fingerprint": settings.model_fingerprint, "approach_distance": settings.approach_distance,
+        "label_version": LABEL_VERSION,
         "trial_time": round(stats["trial_time"], 4), "wall_time": round(time.perf_counter() - start, 4),
         "worker": shard_lib._worker_name(),
     })
@@ -525,11 +531,14 @@ def build_proposal_summary(out: Path, plan: ProposalPlan, run: dict, wall_time: 
 
     per_object: dict[str, dict] = {}
     done = 0
+    label_versions: dict[str, int] = {}
     for spec in plan.shards:
         reason, attributes, proposals = load_proposal_shard(out, spec)
         if reason is not None:
             continue
         done += 1
+        version = str(int(attributes.get("meta_label_version", 1)))
+        label_versions[version] = label_versions.get(version, 0) + 1
         record = proposals.record
         entry = per_object.setdefault(record.name, {"split": record.split, "scenes": 0, "scenes_with_a_lift": 0,
                                                     "shards": 0, "proposers": {}})
@@ -568,6 +577,7 @@ def build_proposal_summary(out: Path, plan: ProposalPlan, run: dict, wall_time: 
         "shards": {"planned": len(plan.shards), "done": done, "generated_this_run": run["shards"],
                    "failed": dict(run["failed"]), "corrupt_regenerated": list(corrupt), "resumed": bool(resumed),
                    "stopped": bool(run.get("stopped", False)), "interrupted": bool(run.get("interrupted", False))},
+        "label_versions": dict(sorted(label_versions.items())),
         "totals": {"objects": len(per_object), "trials": trials, "scenes": scenes,
                    "scenes_with_a_lift": sum(e["scenes_with_a_lift"] for e in per_object.values()),
                    "proposers": totals},
@@ -591,6 +601,7 @@ def proposal_summary_markdown(summary: dict) -> str:
         f"{totals['scenes_with_a_lift']} of them (the oracle)",
         f"- this run: {timing['wall_time_s']:.1f} s wall, {timing['trials_this_run']} trials, {timing['workers']} workers, "
         f"{timing['trials_per_s']:.2f} trials/s",
+        *_label_lines(summary),
         "", "| proposer | trials | lifted | lifted rate | rose > 15 cm | candidates passing the scene check |",
         "|---|---:|---:|---:|---:|---:|",
     ]
@@ -608,6 +619,21 @@ def proposal_summary_markdown(summary: dict) -> str:
                  for proposer in shown]
         lines.append(f"| {name} | {entry['split']} | {entry['scenes']} | {entry['scenes_with_a_lift']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _label_lines(summary: dict) -> list[str]:
+    """The summary's line on the shards' label versions (none when every shard has today's)."""
+    versions = summary.get("label_versions") or {}
+    older = {version: count for version, count in versions.items() if int(version) < LABEL_VERSION}
+    relabel = summary.get("relabel")
+    lines = []
+    if relabel:
+        lines.append(f"- relabelled this run: {relabel['shards_relabelled']} shards, {relabel['trials']} trials of "
+                     f"{', '.join(relabel['proposers'])}, {relabel['labels_changed']} outcomes changed")
+    if older:
+        lines.append(f"- labels of an older execution in {sum(older.values())} shards (version "
+                     f"{', '.join(sorted(older))}; today's is {LABEL_VERSION}): `dexdrake datagen --out DIR --relabel`")
+    return lines
 
 
 def write_proposal_summary(out: Path, summary: dict) -> None:
