@@ -622,14 +622,10 @@ def run_protocol(objects, methods, seeds=(0,), model_dir=None, config: Evaluatio
                 index, seed, trial = task
                 account(run_trial(objects[index], suite, seed, trial), task)
         elif todo:
-            import multiprocessing  # lazy: CLI start-up (see the imports)
+            from dexdrake.worker_pool import RecyclingPool  # lazy: CLI start-up (see the imports)
 
-            context = multiprocessing.get_context("spawn")
-            with concurrent.futures.ProcessPoolExecutor(
-                max_workers=int(workers), mp_context=context, initializer=_worker_init,
-                initargs=(methods, None if model_dir is None else str(model_dir), config, 1),
-                max_tasks_per_child=SCENES_PER_WORKER,
-            ) as pool:
+            with RecyclingPool(int(workers), SCENES_PER_WORKER, initializer=_worker_init,
+                               initargs=(methods, None if model_dir is None else str(model_dir), config, 1)) as pool:
                 # A few trials queued per worker, so that --stop-after leaves none half-submitted.
                 waiting, running = iter(todo), {}
                 while True:

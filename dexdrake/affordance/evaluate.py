@@ -24,10 +24,8 @@ the floating-hand trials of `dexdrake.affordance.floating` instead (``task_orien
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import json
 import math
-import multiprocessing
 import os
 import shlex
 import sys
@@ -43,6 +41,7 @@ from dexdrake.cli.arguments import model_path
 from dexdrake.errors import DexdrakeError
 from dexdrake.evaluation import draw_resting_pose  # the success protocol's draw
 from dexdrake.paths import scenarios_dir
+from dexdrake.worker_pool import RecyclingPool
 
 # Task name -> (scenario name in scenarios/tasks.yaml, the part the task grasps).
 TASK_CASES = {
@@ -308,9 +307,7 @@ def main(argv=None) -> int:
             for method in args.filters for task in args.tasks for trial in range(args.trials)]
     records = {method: [] for method in args.filters}
     started = time.perf_counter()
-    spawn = multiprocessing.get_context("spawn")  # max_tasks_per_child needs it
-    with concurrent.futures.ProcessPoolExecutor(max_workers=args.workers, mp_context=spawn,
-                                                max_tasks_per_child=TRIALS_PER_WORKER[args.protocol]) as pool:
+    with RecyclingPool(args.workers, TRIALS_PER_WORKER[args.protocol]) as pool:
         for job, record in zip(jobs, pool.map(_worker, jobs)):
             record["filter"] = job[4]
             records[job[4]].append(record)
