@@ -117,8 +117,12 @@ def test_relabel_refuses_what_it_cannot_do(tmp_path, capsys):
     from dexdrake.cli.main import main
 
     assert main(["datagen", "--out", str(tmp_path / "none"), "--relabel"]) == 2
+    assert "none does not exist: --relabel needs a proposal dataset" in capsys.readouterr().err
+    assert not (tmp_path / "none").exists()  # nothing made
+    (tmp_path / "empty").mkdir()
+    assert main(["datagen", "--out", str(tmp_path / "empty"), "--relabel"]) == 2
     assert "has no plan.json: --relabel needs a proposal dataset" in capsys.readouterr().err
-    assert main(["datagen", "--out", str(tmp_path / "x"), "--relabel", "--candidates", "5"]) == 2
+    assert main(["datagen", "--out", str(tmp_path / "empty"), "--relabel", "--candidates", "5"]) == 2
     assert "--candidates: a relabel run keeps the dataset's plan" in capsys.readouterr().err
     assert main(["datagen", "--out", str(tmp_path / "x"), "--relabel-proposers", "generator"]) == 2
     assert "--relabel-proposers only applies to a relabel run; add --relabel" in capsys.readouterr().err

@@ -113,9 +113,16 @@ def register(subparsers) -> None:
 
 
 def run(args) -> int:
+    from pathlib import Path
+
     from dexdrake.cli.arguments import check_output_dir
     from dexdrake.datagen.run_lock import exclusive_run
 
+    if args.relabel and not Path(args.out).is_dir():
+        from dexdrake.errors import DexdrakeError
+
+        raise DexdrakeError(f"{args.out} does not exist: --relabel needs a proposal dataset made by "
+                            "`dexdrake datagen --proposals MODEL --out DIR`")
     # A file, or a folder that cannot be written, fails before anything is planned or written.
     check_output_dir(args.out, what="--out", allow_existing=True)
     with exclusive_run(args.out):
