@@ -126,3 +126,58 @@ def test_relabel_refuses_what_it_cannot_do(tmp_path, capsys):
     assert "--candidates: a relabel run keeps the dataset's plan" in capsys.readouterr().err
     assert main(["datagen", "--out", str(tmp_path / "x"), "--relabel-proposers", "generator"]) == 2
     assert "--relabel-proposers only applies to a relabel run; add --relabel" in capsys.readouterr().err
+
+
+def test_the_resting_pose_is_the_one_the_views_recorded_when_the_solver_orders_a_tie_another_way():
+    from dexdrake.datagen.views import object_pose_on_table
+    from dexdrake.objects import get_object
+
+    obj = get_object("cylinder_00")
+    poses = obj.stable_poses()
+    assert abs(poses[0][1] - poses[1][1]) < 1e-9  # its two ends: a tie the solver may order either way
+    spec = shard_lib.ShardSpec(name="cylinder_00-p00-s000", object_name="cylinder_00", source="cylinder_00",
+                               split="train", pose_slot=0, stable_pose_index=0, yaw=0.9, block=0, num_grasps=1,
+                               num_views=1, seed=1)
+    X_WCamera = np.eye(4)
+    X_WCamera[:3, :3] = object_pose_on_table(np.eye(4), 0.4)[:3, :3]  # any camera; R_CO follows from it
+
+    def recorded(X_WO):
+        X_CO = np.eye(4)
+        X_CO[:3, :3] = X_WCamera[:3, :3].T @ X_WO[:3, :3]
+        return X_CO
+
+    # Recorded as the shard says: its own index and yaw, exactly.
+    rest = relabel_lib.recorded_rest(obj, spec, X_WCamera, recorded(object_pose_on_table(poses[0][0], 0.9)))
+    assert rest == {"stable_pose_index": 0, "yaw": 0.9}
+    # Recorded with the other end down (the generating machine's pose 0 was this machine's pose 1).
+    rest = relabel_lib.recorded_rest(obj, spec, X_WCamera, recorded(object_pose_on_table(poses[1][0], 0.9)))
+    assert rest["stable_pose_index"] == 1
+    np.testing.assert_allclose(object_pose_on_table(poses[1][0], rest["yaw"])[:3, :3],
+                               object_pose_on_table(poses[1][0], 0.9)[:3, :3], atol=1e-9)
+    # A rotation none of this machine's stable poses has: the recorded one, rested on the table.
+    tilted = object_pose_on_table(poses[0][0], 0.9)
+    tilted[:3, :3] = tilted[:3, :3] @ np.array([[1, 0, 0], [0, np.cos(0.3), -np.sin(0.3)], [0, np.sin(0.3), np.cos(0.3)]])
+    rest = relabel_lib.recorded_rest(obj, spec, X_WCamera, recorded(tilted))
+    X_WO = rest["resting_pose"]
+    np.testing.assert_allclose(X_WO[:3, :3], tilted[:3, :3], atol=1e-12)
+    hull_W = obj.surface_mesh().convex_hull.vertices @ X_WO[:3, :3].T + X_WO[:3, 3]
+    assert abs(hull_W[:, 2].min()) < 1e-9  # on the table
+
+
+def test_a_trial_at_a_resting_pose_is_the_trial_at_that_stable_pose(proposal_dataset):
+    from dexdrake.datagen.lift_trial import LiftTrialConfig, run_lift_trial
+    from dexdrake.datagen.views import object_pose_on_table
+    from dexdrake.objects import get_object
+
+    source, _ = proposal_dataset
+    _, proposals = read_proposal_shard(source / f"{SHARDS[0]}.h5")
+    record, obj = proposals.record, get_object("cylinder_00")
+    X_OG = np.eye(4)
+    X_OG[:3, :3], X_OG[:3, 3] = record.grasp_rotations[0], record.grasp_translations[0]
+    config = LiftTrialConfig(approach_distance=0.025, approach_overshoot=0.02)
+    by_index = run_lift_trial(obj, X_OG, record.grasp_joints[0], stable_pose_index=1, yaw=0.5, config=config)
+    at_pose = run_lift_trial(obj, X_OG, record.grasp_joints[0], config=config,
+                             resting_pose=object_pose_on_table(obj.stable_poses()[1][0], 0.5))
+    assert at_pose.outcome == by_index.outcome and abs(at_pose.object_rise - by_index.object_rise) < 1e-3
+    with pytest.raises(relabel_lib.DexdrakeError, match="resting_pose must be a finite 4x4"):
+        run_lift_trial(obj, X_OG, record.grasp_joints[0], resting_pose=np.eye(3))

@@ -515,12 +515,14 @@ def _hand_joint_vector(plant, plant_context, hand_instance) -> np.ndarray:
 
 
 def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float = 0.0,
-                   config: LiftTrialConfig | None = None) -> TrialResult:
+                   config: LiftTrialConfig | None = None, resting_pose=None) -> TrialResult:
     """Simulate one floating-hand lift trial of grasp (X_OG, joints) on ``obj`` (an ObjectModel).
 
     ``X_OG`` (4x4) is the grasp frame G in the object frame O (metres); ``joints`` (12,) the preshape
     in rad (clipped to the hand's limits). The object rests in ``obj.stable_poses()[stable_pose_index]``
-    turned by ``yaw`` (rad) about the table normal. Deterministic: the same inputs give the same result.
+    turned by ``yaw`` (rad) about the table normal, or at ``resting_pose`` (4x4 X_WO, its lowest point on
+    the table at z = 0, e.g. as a stored view recorded it) when given. Deterministic: the same inputs
+    give the same result.
     """
     config = config or LiftTrialConfig()
     start = time.perf_counter()
@@ -529,14 +531,19 @@ def run_lift_trial(obj, X_OG, joints, *, stable_pose_index: int = 0, yaw: float 
     if joints.shape != (len(hand.JOINT_NAMES),) or not np.all(np.isfinite(joints)):
         raise DexdrakeError(f"grasp joints must be {len(hand.JOINT_NAMES)} finite values, got {joints.shape}")
     joints = np.asarray(hand.clip_to_limits(joints), dtype=float)
-    poses = obj.stable_poses()
-    if not 0 <= stable_pose_index < len(poses):
-        raise DexdrakeError(f"object {obj.name!r} has {len(poses)} stable poses; "
-                            f"stable_pose_index {stable_pose_index} is out of range")
-    X_TO = poses[stable_pose_index][0]
-    X_WO = np.eye(4)
-    X_WO[:3, :3] = _rotation_z(yaw) @ X_TO[:3, :3]
-    X_WO[:3, 3] = _rotation_z(yaw) @ X_TO[:3, 3]
+    if resting_pose is not None:
+        X_WO = np.array(resting_pose, dtype=float)
+        if X_WO.shape != (4, 4) or not np.all(np.isfinite(X_WO)):
+            raise DexdrakeError(f"resting_pose must be a finite 4x4 X_WO, got shape {X_WO.shape}")
+    else:
+        poses = obj.stable_poses()
+        if not 0 <= stable_pose_index < len(poses):
+            raise DexdrakeError(f"object {obj.name!r} has {len(poses)} stable poses; "
+                                f"stable_pose_index {stable_pose_index} is out of range")
+        X_TO = poses[stable_pose_index][0]
+        X_WO = np.eye(4)
+        X_WO[:3, :3] = _rotation_z(yaw) @ X_TO[:3, :3]
+        X_WO[:3, 3] = _rotation_z(yaw) @ X_TO[:3, 3]
     X_WO[2, 3] += config.drop_clearance
     X_WG = X_WO @ X_OG
 

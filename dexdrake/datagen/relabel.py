@@ -6,8 +6,9 @@ the execution alters some outcomes without changing what a proposal is (the scen
 settings in plan.json), the shards keep their grasps and views and only their labels are stale: each
 shard records the execution that labelled it as ``meta_label_version`` (absent: 1;
 `proposals.LABEL_VERSION` is today's). A relabel run re-executes, shard by shard on the Dask workers,
-every grasp of the chosen proposers in each shard of an older version, at the shard's resting pose and
-yaw with the plan's lift trial (the same `run_lift_trial` call the shard was made with), and this process
+every grasp of the chosen proposers in each shard of an older version, at the shard's resting pose as
+its views recorded it (`recorded_rest`: this machine may order near-tied stable poses another
+way) with the plan's lift trial (the `run_lift_trial` call the shard was made with), and this process
 rewrites the shard's outcomes and rises, stamps the version, the proposers re-executed and how many
 labels changed, and moves it into place atomically (a copy in the staging folder first). Grasps of the
 other proposers keep their labels. An interrupted or stopped run resumes: shards of today's version are
@@ -61,6 +62,31 @@ def label_version(attributes: dict) -> int:
     return int(attributes.get(LABEL_VERSION_ATTRIBUTE, 1))
 
 
+def recorded_rest(obj, spec: shard_lib.ShardSpec, X_WCamera, X_CO) -> dict:
+    """How the object rested when a shard's view was recorded (R_WO = R_WCamera · R_CO), as the lift
+    trial's keyword arguments: the shard's own ``stable_pose_index`` and ``yaw`` when this machine's
+    `obj.stable_poses()` give that rotation (the trial the shard was made with, bit for bit), else the
+    index and yaw of this machine's pose that does, else ``resting_pose``: the recorded rotation rested
+    on the table as every stable pose is (`view_cache.recorded_pose_on_table`). The stable-pose solver
+    orders near-ties another way and turns near-symmetric hulls differently on other machines (trimesh /
+    qhull versions: the cylinder's two ends have probabilities equal to 1e-16), and a trial at the
+    shard's index would rest such an object upside down."""
+    from dexdrake.datagen.view_cache import X_CO_TOLERANCE, recorded_pose_on_table, stored_rotation
+    from dexdrake.datagen.views import object_pose_on_table
+
+    R_WO = stored_rotation(X_WCamera, X_CO)
+    poses = obj.stable_poses()
+    if 0 <= spec.stable_pose_index < len(poses) and np.allclose(
+            object_pose_on_table(poses[spec.stable_pose_index][0], spec.yaw)[:3, :3], R_WO, atol=X_CO_TOLERANCE):
+        return {"stable_pose_index": spec.stable_pose_index, "yaw": float(spec.yaw)}
+    for index, (X_TO, _) in enumerate(poses):
+        turn = R_WO @ np.asarray(X_TO, dtype=float)[:3, :3].T  # Rz(yaw) when this pose is the recorded one
+        yaw = float(np.arctan2(turn[1, 0], turn[0, 0]))
+        if np.allclose(object_pose_on_table(X_TO, yaw)[:3, :3], R_WO, atol=X_CO_TOLERANCE):
+            return {"stable_pose_index": index, "yaw": yaw}
+    return {"resting_pose": recorded_pose_on_table(obj, [X_WCamera], [X_CO], spec.name)}
+
+
 def relabel_shard(spec: shard_lib.ShardSpec, directory: str, settings, proposer_codes: tuple[int, ...]) -> dict:
     """Execute the grasps of ``proposer_codes`` stored in plan spec ``spec``'s shard of ``directory``
     again. -> {"indices", "outcomes" (codes), "rise" (m), "changed", "wall_time"}. Runs on a Dask worker."""
@@ -76,6 +102,8 @@ def relabel_shard(spec: shard_lib.ShardSpec, directory: str, settings, proposer_
     lift_config = _evaluation_config(settings).lift_config()
     obj = get_object(spec.source)
     indices = np.flatnonzero(np.isin(proposals.grasp_proposer, proposer_codes))
+    if len(indices):  # every grasp belongs to one of the shard's views
+        rest = recorded_rest(obj, spec, record.view_X_WCamera[0], record.view_X_CO[0])
     outcomes = np.zeros(len(indices), dtype=np.uint8)
     rise = np.zeros(len(indices), dtype=np.float32)
     for row, k in enumerate(indices):
@@ -83,7 +111,7 @@ def relabel_shard(spec: shard_lib.ShardSpec, directory: str, settings, proposer_
         X_OG[:3, :3] = record.grasp_rotations[k]
         X_OG[:3, 3] = record.grasp_translations[k]
         result = run_lift_trial(obj, X_OG, np.asarray(record.grasp_joints[k], dtype=float),
-                                stable_pose_index=spec.stable_pose_index, yaw=spec.yaw, config=lift_config)
+                                config=lift_config, **rest)
         outcomes[row] = OUTCOMES.index(result.outcome)
         rise[row] = result.object_rise
         if row == 0:

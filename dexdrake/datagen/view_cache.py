@@ -135,10 +135,10 @@ def render_shard_cache(path, source: str | None = None, view_config: dict | None
         obj = get_object(source or name)
         X_TO = obj.stable_poses()[int(attributes["meta_stable_pose_index"])][0]
         X_WO = object_pose_on_table(X_TO, float(attributes["meta_yaw"]))
-        if len(X_COs) and not np.allclose(_stored_rotation(X_WCameras[0], X_COs[0]), X_WO[:3, :3], atol=X_CO_TOLERANCE):
+        if len(X_COs) and not np.allclose(stored_rotation(X_WCameras[0], X_COs[0]), X_WO[:3, :3], atol=X_CO_TOLERANCE):
             # This machine's stable-pose solver turned the pose another way (trimesh / qhull versions differ
             # on near-symmetric hulls): rest the object as the shard recorded it instead.
-            X_WO = _recorded_pose_on_table(obj, X_WCameras, X_COs, path)
+            X_WO = recorded_pose_on_table(obj, X_WCameras, X_COs, path)
         renderer = ViewRenderer(obj, X_WO, config)
         features = np.zeros((len(X_WCameras), bps_lib.NUM_BASIS_POINTS), dtype=np.float32)
         for k, (X_WCamera, X_CO) in enumerate(zip(X_WCameras, X_COs)):
@@ -152,16 +152,16 @@ def render_shard_cache(path, source: str | None = None, view_config: dict | None
     return sum(len(value) for value in arrays.values())
 
 
-def _stored_rotation(X_WCamera, X_CO) -> np.ndarray:
+def stored_rotation(X_WCamera, X_CO) -> np.ndarray:
     """R_WO of a stored view: the centroid frame has the camera's axes, so R_WO = R_WCamera · R_CO."""
     return np.asarray(X_WCamera, dtype=float)[:3, :3] @ np.asarray(X_CO, dtype=float)[:3, :3]
 
 
-def _recorded_pose_on_table(obj, X_WCameras, X_COs, path) -> np.ndarray:
+def recorded_pose_on_table(obj, X_WCameras, X_COs, path) -> np.ndarray:
     """X_WO (4, 4) of the object as shard ``path`` recorded it: the views' stored rotation, placed on the
     table as every resting pose is (`dexdrake.objects.stable.rest_on_table`; the yaw turns about the
     table origin, which the centre of mass stands above)."""
-    rotations = [_stored_rotation(X_WCamera, X_CO) for X_WCamera, X_CO in zip(X_WCameras, X_COs)]
+    rotations = [stored_rotation(X_WCamera, X_CO) for X_WCamera, X_CO in zip(X_WCameras, X_COs)]
     if any(not np.allclose(R, rotations[0], atol=X_CO_TOLERANCE) for R in rotations[1:]):
         raise DexdrakeError(f"the views of shard {path} record different object rotations; its views cannot be "
                             "rendered again: regenerate the shard")
