@@ -108,3 +108,27 @@ def test_a_parallel_render_writes_the_same_caches(dataset):
     (record,) = open_dataset(dataset).objects  # one object: the two shards' records joined
     np.testing.assert_array_equal(record.view_bps, np.concatenate([original.view_bps] * 2).astype(np.float32))
     assert view_cache.render_view_cache(dataset, workers=2)["cached_shards"] == 2  # nothing left to render
+
+
+def test_the_committed_splits_record_one_physical_pose_per_pose_index_and_a_flipped_shard_is_found(tmp_path):
+    import h5py
+
+    from dexdrake.paths import TEST_SPLIT, TRAINING_SPLIT
+
+    repository = Path(__file__).resolve().parents[1]
+    for split in (TRAINING_SPLIT, TEST_SPLIT):
+        assert view_cache.mixed_pose_groups(repository / split) == {}, split
+    # Two shards of one (object, pose index) group, one of them recorded with the object the other end up.
+    first = sorted((repository / TEST_SPLIT).glob("*.h5"))[0]
+    with h5py.File(first, "r") as file:
+        pose = int(file.attrs["meta_stable_pose_index"])
+    for name in ("a.h5", "b.h5"):
+        shutil.copyfile(first, tmp_path / name)
+    assert view_cache.mixed_pose_groups(tmp_path) == {}
+    with h5py.File(tmp_path / "b.h5", "r+") as file:
+        name = next(iter(file["objects"]))
+        X_CO = file["objects"][name]["views/X_CO"]
+        flipped = X_CO[()]
+        flipped[:, :3, :3] = flipped[:, :3, :3] @ np.diag([1.0, -1.0, -1.0])
+        X_CO[...] = flipped
+    assert view_cache.mixed_pose_groups(tmp_path) == {(name, pose): 2}

@@ -170,6 +170,32 @@ def recorded_pose_on_table(obj, X_WCameras, X_COs, path) -> np.ndarray:
     return rest_on_table(X_WO, np.asarray(obj.surface_mesh().convex_hull.vertices), obj.mass_properties().p_OScm)
 
 
+def mixed_pose_groups(directory) -> dict[tuple[str, int], int]:
+    """{(object, meta_stable_pose_index): number of distinct resting rotations} for the groups of a
+    dataset's shards whose views record more than one physical pose (the table's up in the object frame,
+    R_WO^T e_z, which the yaw leaves alone, apart by more than 1e-3). Empty for a consistent dataset:
+    training pairs every view with the grasps of its pose index across shards, and shards made on machines
+    whose stable-pose solver orders near-ties differently would pair one end of a cylinder with the other's."""
+    ups: dict[tuple[str, int], list[np.ndarray]] = {}
+    for path in _shards(Path(directory)):
+        with h5py.File(path, "r") as file:
+            pose = int(file.attrs.get("meta_stable_pose_index", -1))
+            for name, group in file["objects"].items():
+                X_COs, X_WCameras = group["views/X_CO"], group["views/X_WCamera"]
+                if len(X_COs):
+                    up = stored_rotation(X_WCameras[0], X_COs[0]).T @ np.array([0.0, 0.0, 1.0])
+                    ups.setdefault((str(name), pose), []).append(up)
+    mixed = {}
+    for key, vectors in ups.items():
+        distinct: list[np.ndarray] = []
+        for up in vectors:
+            if not any(np.allclose(up, seen, atol=1e-3) for seen in distinct):
+                distinct.append(up)
+        if len(distinct) > 1:
+            mixed[key] = len(distinct)
+    return mixed
+
+
 def render_view_cache(directory, progress: bool = False, workers: int = 1) -> dict:
     """Render the cache of every compact shard of ``directory`` that lacks one; -> counts.
 
