@@ -181,3 +181,17 @@ def test_a_trial_at_a_resting_pose_is_the_trial_at_that_stable_pose(proposal_dat
     assert at_pose.outcome == by_index.outcome and abs(at_pose.object_rise - by_index.object_rise) < 1e-3
     with pytest.raises(relabel_lib.DexdrakeError, match="resting_pose must be a finite 4x4"):
         run_lift_trial(obj, X_OG, record.grasp_joints[0], resting_pose=np.eye(3))
+
+
+def test_a_stopped_relabel_says_how_many_shards_are_left(tmp_path, capsys):
+    import argparse
+
+    from dexdrake.cli import datagen as datagen_cli
+
+    (tmp_path / "summary.md").write_text("# summary\n")
+    summary = {"shards": {"stopped": True, "failed": {}, "done": 710, "planned": 710}}
+    args = argparse.Namespace(json=False, out=str(tmp_path))
+    assert datagen_cli._report(args, summary, "shards", progress="290 shards left to relabel") == 0
+    assert "stopped after --stop-after with 290 shards left to relabel; rerun" in capsys.readouterr().err
+    assert datagen_cli._report(args, summary, "shards") == 0  # a generating run counts the plan's
+    assert "with 710 of 710 shards done; rerun" in capsys.readouterr().err

@@ -181,8 +181,9 @@ def _run(args) -> int:
     return _report(args, run_datagen(options), "shards")
 
 
-def _report(args, summary: dict, what: str) -> int:
-    """Print a run's summary (JSON, or its summary.md) and name the shards that failed (exit 1 then)."""
+def _report(args, summary: dict, what: str, progress: str | None = None) -> int:
+    """Print a run's summary (JSON, or its summary.md) and name the shards that failed (exit 1 then).
+    ``progress``: what a stopped run has done, in words (default: "D of P {what} done")."""
     from pathlib import Path
 
     from dexdrake.datagen.runner import SUMMARY_MD
@@ -194,8 +195,9 @@ def _report(args, summary: dict, what: str) -> int:
         sys.stdout.write(Path(args.out, SUMMARY_MD).read_text())
     failed = summary["shards"]["failed"]
     if summary["shards"].get("stopped"):
-        print(f"dexdrake datagen: stopped after --stop-after with {summary['shards']['done']} of "
-              f"{summary['shards']['planned']} {what} done; rerun the same command to resume", file=sys.stderr)
+        progress = progress or f"{summary['shards']['done']} of {summary['shards']['planned']} {what} done"
+        print(f"dexdrake datagen: stopped after --stop-after with {progress}; rerun the same command to resume",
+              file=sys.stderr)
     if failed:
         print(f"dexdrake datagen: {len(failed)} {what} failed ({', '.join(sorted(failed))}); "
               "rerun the same command to retry them", file=sys.stderr)
@@ -250,7 +252,7 @@ def _run_relabel(args) -> int:
     print(f"dexdrake datagen: relabelled {relabel['shards_relabelled']} shards ({relabel['trials']} trials of "
           f"{', '.join(relabel['proposers'])}; {relabel['labels_changed']} outcomes changed), "
           f"{relabel['shards_left']} left", file=sys.stderr)
-    return _report(args, summary, "shards")
+    return _report(args, summary, "shards", progress=f"{relabel['shards_left']} shards left to relabel")
 
 
 def register_defaults():
