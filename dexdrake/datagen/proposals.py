@@ -81,6 +81,7 @@ PROPOSAL_GENERATOR_VERSION = "dexdrake-proposals/2"
 # proposal is; `dexdrake datagen --relabel` (dexdrake.datagen.relabel) brings older shards to it.
 # 2: session 20's preshape command (dexdrake.hand.joints_to_command, docs/trials.md section 7).
 LABEL_VERSION = 2
+LABEL_VERSION_ATTRIBUTE = "meta_label_version"
 # `--proposals pretrained`: the shipped model (dexdrake/learning/pretrained/).
 PRETRAINED = "pretrained"
 # Salts of the proposal run's random streams, so its scenes are not the grasp data's.
@@ -537,7 +538,7 @@ def build_proposal_summary(out: Path, plan: ProposalPlan, run: dict, wall_time: 
         if reason is not None:
             continue
         done += 1
-        version = str(int(attributes.get("meta_label_version", 1)))
+        version = str(label_version(attributes))
         label_versions[version] = label_versions.get(version, 0) + 1
         record = proposals.record
         entry = per_object.setdefault(record.name, {"split": record.split, "scenes": 0, "scenes_with_a_lift": 0,
@@ -619,6 +620,11 @@ def proposal_summary_markdown(summary: dict) -> str:
                  for proposer in shown]
         lines.append(f"| {name} | {entry['split']} | {entry['scenes']} | {entry['scenes_with_a_lift']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def label_version(attributes: dict) -> int:
+    """The execution version that labelled a shard (its attributes): 1 for shards made before versions."""
+    return int(attributes.get(LABEL_VERSION_ATTRIBUTE, 1))
 
 
 def _label_lines(summary: dict) -> list[str]:

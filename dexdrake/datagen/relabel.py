@@ -33,10 +33,11 @@ import h5py
 import numpy as np
 
 from dexdrake.datagen import runner, shards as shard_lib
+# The shard attribute holding the execution version that labelled it, and how it is read: the proposal run's.
+from dexdrake.datagen.proposals import LABEL_VERSION_ATTRIBUTE, label_version
 from dexdrake.errors import DexdrakeError
 
-# The shard attribute holding the execution version that labelled it, and those a relabel adds.
-LABEL_VERSION_ATTRIBUTE = "meta_label_version"
+# The attributes a relabel adds.
 RELABELLED_PROPOSERS_ATTRIBUTE = "meta_relabelled_proposers"
 RELABEL_TRIALS_ATTRIBUTE = "meta_relabel_trials"
 RELABEL_CHANGED_ATTRIBUTE = "meta_relabel_changed"
@@ -55,11 +56,6 @@ class RelabelOptions:
     progress: bool = True
     # Stop after this many seconds (None: run to the end); finished shards are kept.
     stop_after: float | None = None
-
-
-def label_version(attributes: dict) -> int:
-    """The execution version that labelled a shard (its attributes): 1 for shards made before versions."""
-    return int(attributes.get(LABEL_VERSION_ATTRIBUTE, 1))
 
 
 def recorded_rest(obj, spec: shard_lib.ShardSpec, X_WCamera, X_CO) -> dict:
